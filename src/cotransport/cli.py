@@ -1,0 +1,148 @@
+"""The ``cotransport`` command: closed-loop runs and benchmarks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from cotransport.closed_loop import run_closed_loop, trial_randomness
+from cotransport.dare import SIGMA_CONVENTIONS, CostWeights
+from cotransport.errors import CotransportError, ParameterError
+from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.planning import PlannerConfig, Sampling, Variant
+from cotransport.plots import plot_paths
+from cotransport.trajectories import TRAJECTORIES, trajectory
+
+
+def _variants(text: str) -> list[Variant]:
+    return [Variant.parse(name.strip()) for name in text.split(",") if name.strip()]
+
+
+def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by commands that set up a closed-loop problem."""
+    parser.add_argument("--trajectory", default="A", help=f"one of {sorted(TRAJECTORIES)}")
+    parser.add_argument("--Q", type=float, default=1000.0, help="Q = Q·I6 (default 1000)")
+    parser.add_argument("--q", type=float, default=0.4, help="disturbance strength q")
+    parser.add_argument(
+        "--sigma",
+        default="std",
+        choices=SIGMA_CONVENTIONS,
+        help="how to read Σ = q·diag(0.015, 0.025, 0.015): as standard deviations in m "
+        "(default) or literally as a covariance in m² (see dare.sigma_from_q)",
+    )
+    parser.add_argument("--horizon", type=int, default=8, help="MPC horizon H (default 8)")
+    parser.add_argument("--candidates", type=int, default=12, help="|Θ| (default 12)")
+    parser.add_argument("--radius", type=float, default=0.05, help="sampling radius ρ (rad)")
+    parser.add_argument("--sampling", default="random", choices=[s.value for s in Sampling])
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """One or more trials of each algorithm along a trajectory (nominal r̃), in process."""
+    variants = _variants(args.algorithms)
+    if not variants:
+        raise ParameterError("--algorithms", "at least one algorithm name")
+    if args.trials < 1:
+        raise ParameterError("--trials", "an integer >= 1", args.trials)
+    out = Path(args.out)
+    kin = FetchKinematics()
+    theta_start = np.array(CARRY_POSTURE)
+    traj = trajectory(args.trajectory, kin.ee_pose(np.zeros(2), theta_start))
+    weights = CostWeights.paper(args.Q, args.q, sigma=args.sigma)
+    configs = {
+        v: PlannerConfig(
+            weights=weights,
+            variant=v,
+            horizon=args.horizon,
+            n_candidates=args.candidates,
+            radius_rad=args.radius,
+            sampling=Sampling.parse(args.sampling),
+        )
+        for v in variants
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    randomness = trial_randomness(
+        args.seed, range(args.trials), weights.Sigma, len(traj.poses), args.candidates
+    )
+    print(
+        f"trajectory {traj.name} (nominal), Q = {args.Q:g}·I6, q = {args.q:g} "
+        f"(Σ read as {args.sigma}), H = {args.horizon}, {args.trials} trial(s), "
+        f"seed {args.seed}"
+    )
+    summary: dict[str, dict[str, float]] = {}
+    paths = {}
+    for variant, config in configs.items():
+        started = time.perf_counter()
+        result = run_closed_loop(kin, config, traj.poses, theta_start, randomness)
+        elapsed = time.perf_counter() - started
+        summary[variant.value] = {
+            "C_total": float(result.cost_total.mean()),
+            "tracking": float(result.tracking_cost.mean()),
+            "input": float(result.input_cost.mean()),
+            "pose": float(result.pose_cost.mean()),
+            "plan_step_median_us": float(np.median(result.plan_seconds) * 1e6),
+            "seconds": elapsed,
+        }
+        paths[variant.value] = result.ee_poses
+        row = summary[variant.value]
+        print(
+            f"  {variant.value:7s} C_total = {row['C_total']:9.2f}  (tracking "
+            f"{row['tracking']:.2f}, input {row['input']:.2f}, pose {row['pose']:.3f}) "
+            f"in {elapsed:.1f} s"
+        )
+    plot = plot_paths(
+        out / f"paths_{traj.name}.png",
+        traj.poses,
+        paths,
+        f"Trajectory {traj.name}, Q = {args.Q:g}·I, q = {args.q:g}",
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"wrote {plot} and {out / 'summary.json'}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from cotransport.bench import run_benchmark
+
+    run_benchmark(json_path=Path(args.json) if args.json else None, repeats=args.repeats)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cotransport", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="closed-loop trials in process (kinematic backend)")
+    add_problem_arguments(run)
+    run.add_argument("--algorithms", default="PO-HU,NPO-HU", help="comma-separated variants")
+    run.add_argument("--trials", type=int, default=1)
+    run.add_argument("--out", default="results/run", help="output directory")
+    run.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="planning-step benchmark (prints figures, ratios)")
+    bench.add_argument("--json", help="also write the headline figures to this file")
+    bench.add_argument("--repeats", type=int, default=300, help="timed repetitions")
+    bench.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CotransportError as exc:
+        print(f"cotransport: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"cotransport: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

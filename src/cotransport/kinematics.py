@@ -1,0 +1,262 @@
+"""Whole-body kinematics of the Fetch: EE pose s and input matrix B(θ) of the paper.
+
+Coordinates (DESIGN.md): θ = [φ, 7 arm joints], u = [v, η, 7 arm joint rates] ∈ R⁹ and
+s = [x, y, z, roll, pitch, yaw] in the world frame, with Z-Y-X Euler angles. The EE position
+in the frame Ξ (the world frame translated to the base, not rotated) depends on θ only, which
+is why the base heading φ joins the arm joints.
+
+The model file ``assets/fetch.urdf`` is parsed once by Pinocchio. Two evaluators read it:
+
+* :meth:`FetchKinematics.ee_pose_pinocchio` / :meth:`~FetchKinematics.input_matrix_pinocchio`
+  call Pinocchio directly (reference, one configuration at a time);
+* :meth:`FetchKinematics.evaluate` runs the compiled kernel on any batch of configurations,
+  with the joint placements and axes taken from Pinocchio's model of the same file (no
+  hand-written kinematics). Tests hold the two equal to 1e-12.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib.resources import files
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from cotransport import _kernels
+from cotransport.checks import FloatArray, as_float_array, finite_float
+from cotransport.errors import GimbalLockError, ParameterError
+
+MODEL_PATH = Path(str(files("cotransport") / "assets" / "fetch.urdf"))
+
+BASE_JOINTS = ("base_x_joint", "base_y_joint", "base_yaw_joint")
+TORSO_JOINT = "torso_lift_joint"
+ARM_JOINTS = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "upperarm_roll_joint",
+    "elbow_flex_joint",
+    "forearm_roll_joint",
+    "wrist_flex_joint",
+    "wrist_roll_joint",
+)
+#: The joints of θ, in order: base heading φ, then the arm.
+THETA_JOINTS = ("base_yaw_joint", *ARM_JOINTS)
+EE_FRAME = "gripper_link"
+N_THETA = 8
+N_INPUT = 9
+
+#: Configurations whose EE pitch lies within this band of ±π/2 are refused (GimbalLockError).
+GIMBAL_LOCK_MARGIN_RAD = 0.01
+
+#: Torso height used unless configured (m); mid-travel of the lift.
+DEFAULT_TORSO_HEIGHT_M = 0.2
+
+#: θ at the start of a trial: heading 0, elbow bent, gripper level and 0.92 m ahead of the
+#: base at 0.91 m height (torso 0.2 m). Planar, so roll = pitch = yaw = 0 exactly, and
+#: away from joint limits and singularities (smallest singular value of J about 0.2).
+CARRY_POSTURE = (0.0, 0.0, -0.6, 0.0, 1.6, 0.0, -1.0, 0.0)
+
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+
+
+class Chain(NamedTuple):
+    """The θ joints as the compiled kernel reads them (from Pinocchio's model)."""
+
+    placements: FloatArray  # (8, 12): joint frame in the previous joint's moving frame, R | p
+    axes: FloatArray  # (8, 3): rotation axes in the joint frames
+    tip: FloatArray  # (12,): EE frame in the last joint's moving frame
+
+
+class Evaluation(NamedTuple):
+    """Kinematics of a batch of configurations θ (shape (..., 8))."""
+
+    ee_pose_xi: FloatArray  # (..., 6): EE position in Ξ, then roll, pitch, yaw
+    B: FloatArray  # (..., 6, 9): input matrix of s(k+1) = s(k) + B u(k)
+    gimbal_locked: NDArray[np.bool_]  # (...,): pitch within GIMBAL_LOCK_MARGIN_RAD of ±π/2
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Position limits of θ and speed limits of u, read from the model file.
+
+    Attributes:
+        theta_lower: (8,) lower position limits (rad); -inf for continuous joints and φ.
+        theta_upper: (8,) upper position limits (rad); +inf for continuous joints and φ.
+        u_max: (9,) symmetric speed limits of u: v (m/s), η and the arm joints (rad/s).
+    """
+
+    theta_lower: FloatArray
+    theta_upper: FloatArray
+    u_max: FloatArray
+
+    def clip_theta(self, theta: FloatArray) -> FloatArray:
+        """θ projected into its position limits."""
+        return np.clip(theta, self.theta_lower, self.theta_upper)
+
+    def clip_command(self, u: FloatArray, theta: FloatArray, dt_s: float) -> FloatArray:
+        """u (..., 9) within the speed limits, and slowed so that θ + τ·u[1:] stays within
+        the position limits (θ (..., 8) inside them)."""
+        low = np.maximum(-self.u_max[1:], (self.theta_lower - theta) / dt_s)
+        high = np.minimum(self.u_max[1:], (self.theta_upper - theta) / dt_s)
+        out = np.empty_like(u)
+        np.clip(u[..., 0], -self.u_max[0], self.u_max[0], out=out[..., 0])
+        np.clip(u[..., 1:], low, high, out=out[..., 1:])
+        return out
+
+
+class FetchKinematics:
+    """The Fetch model with the torso lift fixed at ``torso_height_m``.
+
+    Args:
+        torso_height_m: Torso lift position (m), within the joint's limits.
+        model_path: The URDF to load; the project's own model by default.
+
+    Raises:
+        ParameterError: A torso height outside the lift's travel.
+    """
+
+    def __init__(
+        self, torso_height_m: float = DEFAULT_TORSO_HEIGHT_M, model_path: Path = MODEL_PATH
+    ) -> None:
+        self.model = pin.buildModelFromUrdf(str(model_path))
+        self.data = self.model.createData()
+        self.model_path = model_path
+        self._ee_frame = self.model.getFrameId(EE_FRAME)
+        torso = self.model.getJointId(TORSO_JOINT)
+        lo = float(self.model.lowerPositionLimit[self.model.idx_qs[torso]])
+        hi = float(self.model.upperPositionLimit[self.model.idx_qs[torso]])
+        height = finite_float(torso_height_m, "torso_height_m")
+        if not lo <= height <= hi:
+            raise ParameterError("torso_height_m", f"a height in [{lo}, {hi}] m", height)
+        self.torso_height_m = height
+        self.limits = self._read_limits()
+        self.chain = self._read_chain()
+
+    # ------------------------------------------------------------------ model facts
+
+    def _joint(self, name: str) -> int:
+        return int(self.model.getJointId(name))
+
+    def _read_limits(self) -> Limits:
+        lower = np.full(N_THETA, -np.inf)
+        upper = np.full(N_THETA, np.inf)
+        speed = np.empty(N_INPUT)
+        # v: the base controller's forward speed limit, stored as base_x_joint's velocity.
+        speed[0] = self.model.velocityLimit[self.model.idx_vs[self._joint("base_x_joint")]]
+        for i, name in enumerate(THETA_JOINTS):
+            jid = self._joint(name)
+            joint = self.model.joints[jid]
+            speed[i + 1] = self.model.velocityLimit[joint.idx_v]
+            if joint.nq == 1:  # bounded revolute; continuous joints have nq = 2 (cos, sin)
+                lower[i] = self.model.lowerPositionLimit[joint.idx_q]
+                upper[i] = self.model.upperPositionLimit[joint.idx_q]
+        return Limits(theta_lower=lower, theta_upper=upper, u_max=speed)
+
+    def _read_chain(self) -> Chain:
+        """Placements and axes of the θ joints at θ = 0, base at the origin, torso fixed."""
+        q = self.configuration(np.zeros(2), np.zeros(N_THETA))
+        pin.forwardKinematics(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        placements = np.empty((N_THETA, 12))
+        axes = np.empty((N_THETA, 3))
+        previous = pin.SE3.Identity()
+        for i, name in enumerate(THETA_JOINTS):
+            jid = self._joint(name)
+            shortname = self.model.joints[jid].shortname()
+            kind = shortname.removeprefix("JointModel")
+            if kind not in {f"R{a}" for a in "XYZ"} | {f"RUB{a}" for a in "XYZ"}:
+                raise ParameterError(f"joint {name}", "a revolute joint about x, y or z", shortname)
+            axes[i] = _AXES[kind[-1]]
+            placement = previous.inverse() * self.data.oMi[jid]
+            placements[i, :9] = placement.rotation.reshape(9)
+            placements[i, 9:] = placement.translation
+            previous = self.data.oMi[jid]
+        tip = previous.inverse() * self.data.oMf[self._ee_frame]
+        tip_flat = np.concatenate([tip.rotation.reshape(9), tip.translation])
+        return Chain(placements, axes, tip_flat)
+
+    # ------------------------------------------------------------------ Pinocchio (reference)
+
+    def configuration(self, base_xy: FloatArray, theta: FloatArray) -> FloatArray:
+        """Pinocchio configuration q for the base position [x, y] and θ (φ is θ[0])."""
+        q = pin.neutral(self.model)
+        values = {
+            "base_x_joint": base_xy[0],
+            "base_y_joint": base_xy[1],
+            TORSO_JOINT: self.torso_height_m,
+        }
+        values.update(zip(THETA_JOINTS, theta, strict=True))
+        for name, value in values.items():
+            joint = self.model.joints[self._joint(name)]
+            if joint.nq == 2:
+                q[joint.idx_q : joint.idx_q + 2] = np.cos(value), np.sin(value)
+            else:
+                q[joint.idx_q] = value
+        return q
+
+    def ee_pose_pinocchio(self, base_xy: FloatArray, theta: FloatArray) -> FloatArray:
+        """World EE pose [x, y, z, roll, pitch, yaw] by Pinocchio."""
+        q = self.configuration(base_xy, theta)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        placement = self.data.oMf[self._ee_frame]
+        return np.concatenate([placement.translation, pin.rpy.matrixToRpy(placement.rotation)])
+
+    def input_matrix_pinocchio(self, theta: FloatArray, dt_s: float) -> FloatArray:
+        """B(θ) (6, 9) from Pinocchio's frame Jacobian and the Euler-rate map."""
+        q = self.configuration(np.zeros(2), theta)
+        J = pin.computeFrameJacobian(
+            self.model, self.data, q, self._ee_frame, pin.LOCAL_WORLD_ALIGNED
+        )
+        pin.updateFramePlacement(self.model, self.data, self._ee_frame)
+        rpy = pin.rpy.matrixToRpy(self.data.oMf[self._ee_frame].rotation)
+        if abs(np.cos(rpy[1])) < np.sin(GIMBAL_LOCK_MARGIN_RAD):
+            raise GimbalLockError(float(rpy[1]), GIMBAL_LOCK_MARGIN_RAD)
+        columns = [self.model.joints[self._joint(n)].idx_v for n in THETA_JOINTS]
+        J_theta = J[:, columns]
+        J_theta[3:] = pin.rpy.computeRpyJacobianInverse(rpy, pin.WORLD) @ J_theta[3:]
+        B = np.zeros((6, N_INPUT))
+        B[0, 0] = np.cos(theta[0])
+        B[1, 0] = np.sin(theta[0])
+        B[:, 1:] = J_theta
+        return dt_s * B
+
+    # ------------------------------------------------------------------ batched kernel
+
+    def evaluate(self, theta: FloatArray, dt_s: float) -> Evaluation:
+        """EE pose in Ξ and B(θ) for a batch of configurations θ (..., 8), in one call.
+
+        Configurations at gimbal lock are flagged, not raised: their B rows are left zero
+        except the base column. Use :meth:`evaluate_checked` to raise instead.
+        """
+        theta = np.ascontiguousarray(theta, dtype=np.float64)
+        batch = theta.shape[:-1]
+        m = math.prod(batch)
+        pose = np.empty((*batch, 6))
+        B = np.empty((*batch, 6, N_INPUT))
+        status = np.empty(batch, dtype=np.uint8)
+        _kernels.chain_fk(
+            *self.chain, N_THETA, m, theta, float(dt_s),
+            np.sin(GIMBAL_LOCK_MARGIN_RAD), pose, B, status,
+        )  # fmt: skip
+        return Evaluation(pose, B, status.view(np.bool_))
+
+    def evaluate_checked(self, theta: FloatArray, dt_s: float) -> Evaluation:
+        """:meth:`evaluate` after validating θ, raising :class:`GimbalLockError` if any
+        configuration is at gimbal lock."""
+        theta = as_float_array(theta, "theta", (*np.shape(theta)[:-1], N_THETA))
+        dt = finite_float(dt_s, "dt_s", minimum=0.0, strict=True)
+        result = self.evaluate(theta, dt)
+        if np.any(result.gimbal_locked):
+            pitch = float(result.ee_pose_xi[..., 4][result.gimbal_locked].flat[0])
+            raise GimbalLockError(pitch, GIMBAL_LOCK_MARGIN_RAD)
+        return result
+
+    def ee_pose(self, base_xy: FloatArray, theta: FloatArray) -> FloatArray:
+        """World EE pose (..., 6) for base positions (..., 2) and θ (..., 8), by the kernel."""
+        pose = self.evaluate(theta, 1.0).ee_pose_xi
+        pose[..., :2] += base_xy
+        return pose

@@ -1,0 +1,46 @@
+"""Figures: tracked paths against the reference (paper Fig. 3 style)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+
+import matplotlib.pyplot as plt
+
+from cotransport.checks import FloatArray
+
+
+def plot_paths(
+    path: Path,
+    nominal: FloatArray,
+    tracked: Mapping[str, FloatArray],
+    title: str,
+) -> Path:
+    """x-y and x-z views of the nominal trajectory and each algorithm's EE paths.
+
+    Args:
+        path: PNG file to write.
+        nominal: (T, 6) the nominal reference r̃.
+        tracked: algorithm -> (trials, T, 6) EE paths, drawn as dot clouds.
+        title: Figure title.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, (j, label) in zip(axes, [(1, "y [m]"), (2, "z [m]")], strict=True):
+        for name, poses in tracked.items():
+            ax.scatter(poses[..., 0].ravel(), poses[..., j].ravel(), s=1, alpha=0.3, label=name)
+        ax.plot(nominal[:, 0], nominal[:, j], "k--", lw=1, label="nominal r̃")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_aspect("equal", adjustable="datalim")
+    axes[0].legend(markerscale=8, fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

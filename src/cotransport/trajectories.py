@@ -1,0 +1,128 @@
+"""The reference trajectories A and B: 500 EE poses at τ = 0.1 s.
+
+The paper shows A and B only in a figure (A smooth, B more complex with sharp turns), so
+they are defined here. Both are paths of the carried object's robot-side handle, walked at a
+human carrying pace, starting at the robot's EE pose so that e(0) = 0 before disturbance:
+
+* the path heading ψ(s) is given as a function of arc length s, and the planar path is its
+  integral (x, y) = ∫(cos ψ, sin ψ) ds, so the EE yaw can follow the walking direction;
+* the walking speed ramps up over the first seconds (the team starts at rest);
+* roll and pitch keep their start values (the object is held level; D has no
+  orientation part, paper eq. 1).
+
+A: ψ(s) = 0.6 sin(2πs / 4 m), 0.18 m/s, EE height ±5 cm over 25 s: a gentle slalom.
+B: a meander of six turns (±90°, ±60°) each completed within 0.3 m of path, 0.18 m/s,
+   and two 8 cm height changes within 1.5 s: sharp turns a predictor cannot anticipate.
+
+Speeds and turn rates stay inside the Fetch's reach with base motion: at most 0.18 m/s
+(base limit 1.0 m/s) and about 1.4 rad/s of yaw in B's corners (base 4.5 rad/s, and the
+shoulder pan adds 1.26 rad/s).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cotransport.checks import FloatArray, as_float_array
+from cotransport.errors import UnknownNameError
+
+N_POINTS = 500
+DT_S = 0.1
+SPEED_MPS = 0.18
+RAMP_S = 2.0
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A reference: ``poses`` (T, 6) world EE poses at ``dt_s`` spacing."""
+
+    name: str
+    poses: FloatArray
+    dt_s: float
+
+
+def _arc_length(t: FloatArray) -> FloatArray:
+    """s(t) walked at SPEED_MPS after a smooth (raised-cosine) ramp from rest."""
+    ramp = np.clip(t / RAMP_S, 0.0, 1.0)
+    speed = SPEED_MPS * 0.5 * (1.0 - np.cos(np.pi * ramp))
+    return np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+
+
+def _smooth_step(x: FloatArray) -> FloatArray:
+    """0 for x <= 0, 1 for x >= 1, raised cosine in between."""
+    return 0.5 * (1.0 - np.cos(np.pi * np.clip(x, 0.0, 1.0)))
+
+
+def _from_heading(
+    start: FloatArray, heading: Callable[[FloatArray], FloatArray], height: FloatArray
+) -> FloatArray:
+    """Poses along the planar path of heading ψ(s), integrated on a fine arc-length grid."""
+    t = np.arange(N_POINTS) * DT_S
+    s = _arc_length(t)
+    fine = np.linspace(0.0, s[-1], 20 * N_POINTS)
+    psi_fine = heading(fine)
+    x = _cumulative_trapezoid(np.cos(psi_fine), fine)
+    y = _cumulative_trapezoid(np.sin(psi_fine), fine)
+    poses = np.tile(start, (N_POINTS, 1))
+    poses[:, 0] += np.interp(s, fine, x)
+    poses[:, 1] += np.interp(s, fine, y)
+    poses[:, 2] += height
+    poses[:, 5] += heading(s)
+    return poses
+
+
+def _cumulative_trapezoid(f: FloatArray, s: FloatArray) -> FloatArray:
+    return np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(s))])
+
+
+def trajectory_a(start: FloatArray) -> Trajectory:
+    """The smooth trajectory A, starting at the EE pose ``start`` (heading along +x)."""
+    start = as_float_array(start, "start", (6,))
+    t = np.arange(N_POINTS) * DT_S
+    height = 0.05 * np.sin(2 * np.pi * t / 25.0)
+    poses = _from_heading(start, lambda s: 0.6 * np.sin(2 * np.pi * s / 4.0), height)
+    return Trajectory("A", poses, DT_S)
+
+
+_B_TURNS = (  # (arc length where the turn starts, m; heading change, rad)
+    (1.2, np.pi / 2),
+    (2.3, -np.pi / 2),
+    (3.5, -np.pi / 2),
+    (4.6, np.pi / 2),
+    (5.9, np.pi / 3),
+    (7.0, -np.pi / 3),
+)
+_B_TURN_LENGTH_M = 0.3
+
+
+def _b_heading(s: FloatArray) -> FloatArray:
+    return sum(
+        (angle * _smooth_step((s - s0) / _B_TURN_LENGTH_M) for s0, angle in _B_TURNS),
+        np.zeros_like(s),
+    )
+
+
+def trajectory_b(start: FloatArray) -> Trajectory:
+    """The sharp-turn trajectory B, starting at the EE pose ``start`` (heading along +x)."""
+    start = as_float_array(start, "start", (6,))
+    t = np.arange(N_POINTS) * DT_S
+    height = 0.08 * (_smooth_step((t - 15.0) / 1.5) - _smooth_step((t - 35.0) / 1.5))
+    return Trajectory("B", _from_heading(start, _b_heading, height), DT_S)
+
+
+TRAJECTORIES: dict[str, Callable[[FloatArray], Trajectory]] = {
+    "A": trajectory_a,
+    "B": trajectory_b,
+}
+
+
+def trajectory(name: str, start: FloatArray) -> Trajectory:
+    """Trajectory ``name`` ("A" or "B") from the EE pose ``start``."""
+    try:
+        make = TRAJECTORIES[name]
+    except KeyError:
+        raise UnknownNameError("trajectory", name, sorted(TRAJECTORIES)) from None
+    return make(start)

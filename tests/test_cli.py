@@ -1,0 +1,47 @@
+"""The ``cotransport`` command as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+COMMAND = [sys.executable, "-m", "cotransport.cli"]
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*COMMAND, *args], capture_output=True, text=True, timeout=300)
+
+
+def test_run_prints_costs_and_writes_a_plot(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = run("run", "--trajectory", "A", "--trials", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    for word in ("PO-HU", "NPO-HU", "C_total"):
+        assert word in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"PO-HU", "NPO-HU"}
+    for row in summary.values():
+        parts = row["tracking"] + row["input"] + row["pose"]
+        assert abs(row["C_total"] - parts) < 1e-9 * row["C_total"]
+    png = (out / "paths_A.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(png) > 10_000
+
+
+def test_bad_input_fails_before_work(tmp_path: Path) -> None:
+    cases = [
+        (["--trajectory", "Z"], "trajectory"),
+        (["--algorithms", "PO-HU,XX"], "variant"),
+        (["--trials", "0"], "--trials"),
+        (["--q", "-1"], "q"),
+        (["--horizon", "0"], "horizon"),
+        (["--out", "/proc/cotransport-cannot-write"], "/proc/cotransport-cannot-write"),
+    ]
+    for args, name in cases:
+        out = ["--out", str(tmp_path / "x")] if "--out" not in args else []
+        proc = run("run", *args, *out)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert name in proc.stderr, (args, proc.stderr)
+        assert "Traceback" not in proc.stderr
