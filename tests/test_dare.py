@@ -76,6 +76,16 @@ def test_zero_sigma_general_weights(problem: tuple[np.ndarray, ...]) -> None:
     assert solve_dare(B, r_tilde, e0, weights).cost == pytest.approx(expected, rel=1e-9)
 
 
+def test_singular_input_matrix(problem: tuple[np.ndarray, ...]) -> None:
+    """An arm singularity: B loses rank (here the yaw row), the recursion must still hold."""
+    B, r_tilde, e0 = problem
+    B = B.copy()
+    B[5] = 0.0
+    weights = CostWeights(Q=1000 * np.eye(6), R=np.eye(9), Sigma=np.zeros((3, 3)))
+    expected = brute_force_cost(B, r_tilde, e0, weights.Q, weights.R, c_H=0.0)
+    assert solve_dare(B, r_tilde, e0, weights).cost == pytest.approx(expected, rel=1e-9)
+
+
 def test_expected_cost_matches_monte_carlo(problem: tuple[np.ndarray, ...]) -> None:
     """Closed-loop expected cost of the policy u*(k) = −K e − k under ϖ ~ N(0, Σ)."""
     B, r_tilde, e0 = problem

@@ -190,16 +190,19 @@ done:
 /* ---------------------------------------------------------------- disturbance-aware DARE */
 
 /*
- * Theorem 1 in a 6x6 symmetric form. With G = B R^-1 B^T, P' = L L^T (Cholesky) and
- * F = I + L^T G L = C C^T, the Woodbury and push-through identities give
- *   W = (I + P'G)^-1,   W P' = L F^-1 L^T = Z Z^T  with Z = L C^-T,
- *   P = Q + Z Z^T,      p = W g = g - L F^-1 L^T G g,   g = P'd + p',
- *   c = c' + d^T P' d + 2 d^T p' + tr(P' S) - g^T G p,   S = D Sigma D^T,
- *   u*(0) = -R^-1 B^T (Z Z^T e0 + p(0)) with the k = 0 quantities.
- * (M = R^-1 B^T W and B M = G W, so these are the paper's recursions term by term.)
- * F >= I, so its Cholesky factorization needs no pivoting and candidates can be processed
- * LANES at a time, one per SIMD lane; P' is only semi-definite when Q is, and a zero
- * pivot then yields a zero column of L, which is exact for PSD matrices.
+ * Theorem 1, evaluated in coordinates where the input acts as the identity.
+ *
+ * With G = B R^-1 B^T = V V^T (Cholesky) and e~ = V^-1 e, the error dynamics become
+ * e~' = e~ + B~ u + d~ with B~ R^-1 B~^T = I. Writing P~ = V^T P V, p~ = V^T p, Q~ = V^T Q V,
+ * d~ = V^-1 d, S~ = V^-1 S V^-T (S = D Sigma D^T), the Woodbury identity turns the paper's
+ * recursion (P'BM = I - W, BM = G W, W = (I + P'G)^-1) into
+ *   Y = (I + P~')^-1,   P~ = Q~ + I - Y,   g~ = P~'d~ + p~',   p~ = Y g~,
+ *   c = c' + d~^T P~' d~ + 2 d~^T p~' + tr(P~' S~) - g~^T p~,
+ *   u*(0) = -R^-1 B^T V^-T (Y P~' e~0 + p~(0)),
+ * and J* = e~0^T P~(0) e~0 + 2 e~0^T p~(0) + c(0) (quadratic forms are invariant). One SPD
+ * 6x6 inverse per step, no pivoting (I + P~' >= I), so candidates run LANES at a time, one
+ * per SIMD lane. A block with a G too close to singular for V^-1 (a pivot below 1e-6 of
+ * G's largest diagonal entry: an arm singularity) takes dare_block_singular instead.
  */
 #define LANES 8
 #define FOR_LANES for (int l = 0; l < LANES; l++)
@@ -214,6 +217,7 @@ typedef struct {
 } BlockIn;
 
 typedef struct {
+    int want_P; /* also return P(0) (solve_dare does, candidate scoring does not) */
     double J[LANES];
     double u0[MAX_NU][LANES];
     double P0[NX * NX][LANES];
@@ -226,8 +230,57 @@ typedef struct {
     const double *Q, *Rinv, *S;
 } Weights;
 
+/* Lower Cholesky factor of SPD 6x6 matrices, one per lane; returns a lane mask of pivots
+ * that were not above tol times the matrix's largest diagonal entry. */
+static inline unsigned chol6(const double (*A)[LANES], double (*Lo)[LANES], double tol) {
+    double scale[LANES];
+    unsigned bad = 0;
+    FOR_LANES {
+        double mx = 0.0;
+        for (int i = 0; i < NX; i++) mx = A[IX(i, i)][l] > mx ? A[IX(i, i)][l] : mx;
+        scale[l] = tol * mx;
+    }
+    for (int j = 0; j < NX; j++) {
+        double inv[LANES];
+        FOR_LANES {
+            double s = A[IX(j, j)][l];
+            for (int k = 0; k < j; k++) s -= Lo[IX(j, k)][l] * Lo[IX(j, k)][l];
+            bad |= (s > scale[l] ? 0u : 1u) << l;
+            double root = sqrt(s > scale[l] ? s : scale[l] + 1e-300);
+            Lo[IX(j, j)][l] = root;
+            inv[l] = 1.0 / root;
+        }
+        for (int i = j + 1; i < NX; i++) {
+            FOR_LANES {
+                double s = A[IX(i, j)][l];
+                for (int k = 0; k < j; k++) s -= Lo[IX(i, k)][l] * Lo[IX(j, k)][l];
+                Lo[IX(i, j)][l] = s * inv[l];
+            }
+        }
+    }
+    return bad;
+}
+
+/* Inverse of a lower-triangular 6x6 matrix per lane (lower triangle only). */
+static inline void tri_inv6(const double (*Lo)[LANES], double (*Li)[LANES]) {
+    for (int j = 0; j < NX; j++) {
+        FOR_LANES Li[IX(j, j)][l] = 1.0 / Lo[IX(j, j)][l];
+        for (int i = j + 1; i < NX; i++) {
+            double s[LANES] = {0};
+            for (int k = j; k < i; k++) FOR_LANES s[l] += Lo[IX(i, k)][l] * Li[IX(k, j)][l];
+            FOR_LANES Li[IX(i, j)][l] = -s[l] / Lo[IX(i, i)][l];
+        }
+    }
+}
+
+/*
+ * The fallback for a block with a (near-)singular G: the same recursion through
+ * P' = L L^T and F = I + L^T G L = C C^T (W P' = L F^-1 L^T = Z Z^T, Z = L C^-T), which never
+ * divides by G. About twice the arithmetic of the fast path, used only at arm singularities.
+ */
+
 /* Lower Cholesky factor of a PSD 6x6 matrix per lane; pivots below tol give zero columns. */
-static inline void chol6(const double (*A)[LANES], double (*Lo)[LANES], double tol) {
+static inline void chol6_psd(const double (*A)[LANES], double (*Lo)[LANES], double tol) {
     for (int j = 0; j < NX; j++) {
         double inv[LANES];
         FOR_LANES {
@@ -249,10 +302,7 @@ static inline void chol6(const double (*A)[LANES], double (*Lo)[LANES], double t
     }
 }
 
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-__attribute__((target_clones("arch=x86-64-v3", "default")))
-#endif
-static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
+static void dare_block_singular(const BlockIn *in, const Weights *w, BlockOut *out) {
     const int nu = w->nu, H = w->H;
     const double (*Bl)[LANES] = in->B;
     const double (*e0)[LANES] = in->e0;
@@ -303,7 +353,7 @@ static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
             double sv = w->S[i];
             if (sv != 0.0) FOR_LANES trPS[l] += P[i][l] * sv;  /* S symmetric */
         }
-        chol6((const double (*)[LANES])P, Lo, tol);
+        chol6_psd((const double (*)[LANES])P, Lo, tol);
         /* X = G L, F = I + L^T X (lower half is enough for the factorization) */
         for (int i = 0; i < NX; i++)
             for (int j = 0; j < NX; j++) {
@@ -318,7 +368,7 @@ static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
                 for (int q = i; q < NX; q++) FOR_LANES s[l] += Lo[IX(q, i)][l] * X[IX(q, j)][l];
                 FOR_LANES F[IX(i, j)][l] = s[l];
             }
-        chol6((const double (*)[LANES])F, C, 0.5);  /* F >= I */
+        chol6_psd((const double (*)[LANES])F, C, 0.5);  /* F >= I */
         /* Z = L C^-T: row r of Z solves C z = L[r, :]^T */
         for (int r = 0; r < NX; r++)
             for (int j = 0; j < NX; j++) {
@@ -390,9 +440,178 @@ static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
         FOR_LANES J[l] += e0[i][l] * acc[l];
     }
     memcpy(out->J, J, sizeof J);
-    memcpy(out->P0, P, sizeof P);
+    if (out->want_P) memcpy(out->P0, P, sizeof P);
     memcpy(out->p0, p, sizeof p);
     memcpy(out->c0, c, sizeof c);
+}
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+__attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
+static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
+    const int nu = w->nu, H = w->H;
+    const double (*Bl)[LANES] = in->B;
+    double T1[NX * MAX_NU][LANES], G[NX * NX][LANES], V[NX * NX][LANES], Vi[NX * NX][LANES];
+    double Qt[NX * NX][LANES], St[NX * NX][LANES], M[NX * NX][LANES];
+    double P[NX * NX][LANES], p[NX][LANES], c[LANES], e[NX][LANES];
+    double Lo[NX * NX][LANES], Li[NX * NX][LANES], Y[NX * NX][LANES], y[NX][LANES];
+
+    /* T1 = B R^-1 (R^-1 is shared: skip its zeros), G = T1 B^T */
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < nu; j++) {
+            double s[LANES] = {0};
+            for (int k = 0; k < nu; k++) {
+                double r = w->Rinv[nu * k + j];
+                if (r != 0.0) FOR_LANES s[l] += Bl[nu * i + k][l] * r;
+            }
+            FOR_LANES T1[nu * i + j][l] = s[l];
+        }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j <= i; j++) {
+            double s[LANES] = {0};
+            for (int k = 0; k < nu; k++) FOR_LANES s[l] += T1[nu * i + k][l] * Bl[nu * j + k][l];
+            FOR_LANES { G[IX(i, j)][l] = s[l]; G[IX(j, i)][l] = s[l]; }
+        }
+    if (chol6((const double (*)[LANES])G, V, 1e-6)) {
+        dare_block_singular(in, w, out);
+        return;
+    }
+    tri_inv6((const double (*)[LANES])V, Vi);
+
+    /* Q~ = V^T Q V via M = Q V (Q shared, V lower) */
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++) {
+            double s[LANES] = {0};
+            for (int k = j; k < NX; k++) {
+                double q = w->Q[IX(i, k)];
+                if (q != 0.0) FOR_LANES s[l] += q * V[IX(k, j)][l];
+            }
+            FOR_LANES M[IX(i, j)][l] = s[l];
+        }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j <= i; j++) {
+            double s[LANES] = {0};
+            for (int k = i; k < NX; k++) FOR_LANES s[l] += V[IX(k, i)][l] * M[IX(k, j)][l];
+            FOR_LANES { Qt[IX(i, j)][l] = s[l]; Qt[IX(j, i)][l] = s[l]; }
+        }
+    /* S~ = V^-1 S V^-T via M = V^-1 S (S shared and mostly zero) */
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++) {
+            double s[LANES] = {0};
+            for (int k = 0; k <= i; k++) {
+                double sv = w->S[IX(k, j)];
+                if (sv != 0.0) FOR_LANES s[l] += Vi[IX(i, k)][l] * sv;
+            }
+            FOR_LANES M[IX(i, j)][l] = s[l];
+        }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j <= i; j++) {
+            double s[LANES] = {0};
+            for (int k = 0; k <= j; k++) FOR_LANES s[l] += M[IX(i, k)][l] * Vi[IX(j, k)][l];
+            FOR_LANES { St[IX(i, j)][l] = s[l]; St[IX(j, i)][l] = s[l]; }
+        }
+    /* e~0 = V^-1 e0 */
+    for (int i = 0; i < NX; i++) {
+        double s[LANES] = {0};
+        for (int k = 0; k <= i; k++) FOR_LANES s[l] += Vi[IX(i, k)][l] * in->e0[k][l];
+        FOR_LANES e[i][l] = s[l];
+    }
+
+    memcpy(P, Qt, sizeof P);
+    memset(p, 0, sizeof p);
+    FOR_LANES c[l] = in->cH[l];
+    for (int k = H - 1; k >= 0; k--) {
+        double dt[NX][LANES], g[NX][LANES];
+        double dPd[LANES] = {0}, dp[LANES] = {0}, trPS[LANES] = {0}, gp[LANES] = {0};
+        for (int i = 0; i < NX; i++) { /* d~ = V^-1 d */
+            double s[LANES] = {0};
+            for (int q = 0; q <= i; q++) FOR_LANES s[l] += Vi[IX(i, q)][l] * in->d[l][k * NX + q];
+            FOR_LANES dt[i][l] = s[l];
+        }
+        for (int i = 0; i < NX; i++) { /* g~ = P~'d~ + p~' */
+            double s[LANES] = {0};
+            for (int j = 0; j < NX; j++) FOR_LANES s[l] += P[IX(i, j)][l] * dt[j][l];
+            FOR_LANES {
+                dPd[l] += dt[i][l] * s[l];
+                dp[l] += dt[i][l] * p[i][l];
+                g[i][l] = s[l] + p[i][l];
+            }
+        }
+        for (int i = 0; i < NX * NX; i++) FOR_LANES trPS[l] += P[i][l] * St[i][l];
+        /* Y = (I + P~')^-1 = Li^T Li with I + P~' = Lo Lo^T */
+        for (int i = 0; i < NX * NX; i++) FOR_LANES M[i][l] = P[i][l];
+        for (int i = 0; i < NX; i++) FOR_LANES M[IX(i, i)][l] += 1.0;
+        chol6((const double (*)[LANES])M, Lo, 0.0);
+        tri_inv6((const double (*)[LANES])Lo, Li);
+        for (int i = 0; i < NX; i++)
+            for (int j = 0; j <= i; j++) {
+                double s[LANES] = {0};
+                for (int q = i; q < NX; q++) FOR_LANES s[l] += Li[IX(q, i)][l] * Li[IX(q, j)][l];
+                FOR_LANES { Y[IX(i, j)][l] = s[l]; Y[IX(j, i)][l] = s[l]; }
+            }
+        for (int i = 0; i < NX; i++) { /* p~ = Y g~ */
+            double s[LANES] = {0};
+            for (int j = 0; j < NX; j++) FOR_LANES s[l] += Y[IX(i, j)][l] * g[j][l];
+            FOR_LANES { y[i][l] = s[l]; gp[l] += g[i][l] * s[l]; }
+        }
+        FOR_LANES c[l] += dPd[l] + 2.0 * dp[l] + trPS[l] - gp[l];
+        if (k == 0) { /* y <- Y P~' e~0 + p~(0), before P~' is overwritten */
+            double pe[NX][LANES];
+            for (int i = 0; i < NX; i++) {
+                double s[LANES] = {0};
+                for (int j = 0; j < NX; j++) FOR_LANES s[l] += P[IX(i, j)][l] * e[j][l];
+                FOR_LANES pe[i][l] = s[l];
+            }
+            for (int i = 0; i < NX; i++) {
+                double s[LANES];
+                FOR_LANES { s[l] = y[i][l]; p[i][l] = y[i][l]; }
+                for (int j = 0; j < NX; j++) FOR_LANES s[l] += Y[IX(i, j)][l] * pe[j][l];
+                FOR_LANES y[i][l] = s[l];
+            }
+        } else {
+            memcpy(p, y, sizeof p);
+        }
+        for (int i = 0; i < NX * NX; i++) FOR_LANES P[i][l] = Qt[i][l] - Y[i][l];
+        for (int i = 0; i < NX; i++) FOR_LANES P[IX(i, i)][l] += 1.0;
+    }
+
+    /* back to the world: v = V^-T y, u0 = -T1^T v, p = V^-T p~, P = V^-T P~ V^-1 */
+    double v[NX][LANES], pw[NX][LANES];
+    for (int i = 0; i < NX; i++) {
+        double s[LANES] = {0}, t[LANES] = {0};
+        for (int k = i; k < NX; k++) FOR_LANES { s[l] += Vi[IX(k, i)][l] * y[k][l]; t[l] += Vi[IX(k, i)][l] * p[k][l]; }
+        FOR_LANES { v[i][l] = s[l]; pw[i][l] = t[l]; }
+    }
+    for (int j = 0; j < nu; j++) {
+        double acc[LANES] = {0};
+        for (int i = 0; i < NX; i++) FOR_LANES acc[l] += T1[nu * i + j][l] * v[i][l];
+        FOR_LANES out->u0[j][l] = -acc[l];
+    }
+    double J[LANES];
+    FOR_LANES J[l] = c[l];
+    for (int i = 0; i < NX; i++) {
+        double acc[LANES];
+        FOR_LANES acc[l] = 2.0 * p[i][l];
+        for (int j = 0; j < NX; j++) FOR_LANES acc[l] += P[IX(i, j)][l] * e[j][l];
+        FOR_LANES J[l] += e[i][l] * acc[l];
+    }
+    memcpy(out->J, J, sizeof J);
+    memcpy(out->c0, c, sizeof c);
+    memcpy(out->p0, pw, sizeof pw);
+    if (out->want_P) {
+        for (int i = 0; i < NX; i++) /* M = V^-T P~ */
+            for (int j = 0; j < NX; j++) {
+                double s[LANES] = {0};
+                for (int k = i; k < NX; k++) FOR_LANES s[l] += Vi[IX(k, i)][l] * P[IX(k, j)][l];
+                FOR_LANES M[IX(i, j)][l] = s[l];
+            }
+        for (int i = 0; i < NX; i++)
+            for (int j = 0; j <= i; j++) {
+                double s[LANES] = {0};
+                for (int k = j; k < NX; k++) FOR_LANES s[l] += M[IX(i, k)][l] * Vi[IX(k, j)][l];
+                FOR_LANES { out->P0[IX(i, j)][l] = s[l]; out->P0[IX(j, i)][l] = s[l]; }
+            }
+    }
 }
 
 static PyObject *dare(PyObject *self, PyObject *args) {
@@ -421,6 +640,7 @@ static PyObject *dare(PyObject *self, PyObject *args) {
         Py_BEGIN_ALLOW_THREADS
         BlockIn in;
         BlockOut out;
+        out.want_P = 1;
         for (Py_ssize_t first = 0; first < m; first += LANES) {
             int count = m - first < LANES ? (int)(m - first) : LANES;
             FOR_LANES {
@@ -525,6 +745,7 @@ static PyObject *evaluate(PyObject *self, PyObject *args) {
         }
         BlockIn in;
         BlockOut out;
+        out.want_P = 0;
         double Bone[NX * MAX_NU];
         for (Py_ssize_t first = 0; first < m; first += LANES) {
             int count = m - first < LANES ? (int)(m - first) : LANES;

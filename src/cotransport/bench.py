@@ -142,10 +142,11 @@ def _matmul_gflops() -> float:
 
 
 def step_flops(n: int, H: int) -> float:
-    """Arithmetic of one planning step as implemented (multiply-adds counted as 2 FLOP):
-    FK and B (~500 FMA), T1 = B R⁻¹ and G (675 FMA) once per candidate, then ~740 FMA per
-    horizon step of the 6x6 recursion (see _kernels.c)."""
-    return 2.0 * n * (500 + 675 + 740 * H)
+    """Arithmetic of one planning step as implemented in _kernels.c, multiply-adds counted
+    as 2 FLOP: per candidate FK and B (~500 FMA), the transform to the input's coordinates
+    (G, its Cholesky factor and inverse, Q~, S~: ~600 FMA), then ~290 FMA per horizon step
+    (one SPD 6x6 inverse and a few matrix-vector products)."""
+    return 2.0 * n * (500 + 600 + 290 * H)
 
 
 def _case(
@@ -220,7 +221,7 @@ def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str
     weights = CostWeights.paper(1000, 0.4)
     kin = FetchKinematics()
     gflops = _matmul_gflops()
-    print(f"matrix multiply (256x256, numpy BLAS): {gflops:.1f} GFLOP/s")
+    print(f"matrix multiply (256x256, numpy BLAS on all cores): {gflops:.1f} GFLOP/s")
     cases = {(n, H): _case(n, H, weights, kin, gflops, repeats) for n, H in CASES}
     headline = {**cases[(12, 8)], "matmul_gflops": gflops}
     if json_path is not None:
