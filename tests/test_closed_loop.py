@@ -5,12 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cotransport.closed_loop import (
-    NominalHorizon,
-    integrate,
-    run_closed_loop,
-    trial_randomness,
-)
+from cotransport.backends import integrate
+from cotransport.closed_loop import NominalHorizon, run_closed_loop, trial_randomness
 from cotransport.dare import CostWeights
 from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.planning import PlannerConfig, Variant

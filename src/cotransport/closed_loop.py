@@ -4,8 +4,8 @@ The robot tracks the realized reference r = r̃ + D·cumsum(ϖ) (the human's han
 t it observes r(t); the planner gets the horizon expected from what has been observed (in
 nominal mode r̃(t..t+H) shifted by the observed offset r(t) − r̃(t): the accumulated
 disturbance persists and future increments have zero mean). The command is integrated
-exactly: unicycle arcs for the base, constant joint rates stopped at the joint limits, and the
-EE pose from the full forward kinematics, not the linearization.
+by a backend (backends.py): exactly by default, or under MuJoCo physics; the EE pose comes from
+the full forward kinematics, not the linearization.
 
 C_total = Σ_{t=1}^{T−1} ‖e(t)‖²_Q + Σ_{t=0}^{T−2} (‖u(t)‖²_R + κ‖θ̄(t) − θ(t)‖²), the paper's
 true cost over the T − 1 transitions of a T-point trajectory, where u(t) is the command the
@@ -19,6 +19,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from cotransport.backends import Backend, KinematicBackend
 from cotransport.checks import FloatArray, positive_int
 from cotransport.disturbance import realized_reference, sample_disturbance
 from cotransport.kinematics import FetchKinematics
@@ -89,24 +90,6 @@ class ClosedLoopResult(NamedTuple):
     plan_seconds: FloatArray  # (T−1,) wall time of each batched planning call
 
 
-def integrate(
-    kinematics: FetchKinematics, base_xy: FloatArray, theta: FloatArray, u: FloatArray, dt_s: float
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Apply u (trials, 9) for dt_s: returns (base_xy, θ, u as executed).
-
-    The robot enforces its own limits whatever it is sent: speeds clipped, joints stopped
-    at their position limits.
-    """
-    u = kinematics.limits.clip_command(u, theta, dt_s)
-    v, eta = u[:, 0], u[:, 1]
-    half_turn = 0.5 * eta * dt_s
-    chord = v * dt_s * np.sinc(half_turn / np.pi)  # exact arc: chord = 2 v/η sin(η τ / 2)
-    heading = theta[:, 0] + half_turn
-    base_next = base_xy + chord[:, None] * np.column_stack([np.cos(heading), np.sin(heading)])
-    theta_next = kinematics.limits.clip_theta(theta + dt_s * u[:, 1:])
-    return base_next, theta_next, u
-
-
 def run_closed_loop(
     kinematics: FetchKinematics,
     config: PlannerConfig,
@@ -114,6 +97,7 @@ def run_closed_loop(
     theta_start: FloatArray,
     randomness: TrialRandomness,
     horizon_source: HorizonSource | None = None,
+    backend: Backend | None = None,
 ) -> ClosedLoopResult:
     """Run a batch of trials of one algorithm along the nominal trajectory ``r_tilde``.
 
@@ -125,9 +109,11 @@ def run_closed_loop(
         theta_start: (8,) initial θ; the base starts at (0, 0).
         randomness: Per-trial draws (:func:`trial_randomness`).
         horizon_source: Horizon provider; nominal (:class:`NominalHorizon`) by default.
+        backend: What executes the commands; the exact kinematics by default.
     """
     planner = Planner(kinematics, config)
     source = horizon_source or NominalHorizon(r_tilde, config.horizon)
+    robot = backend or KinematicBackend(kinematics, config.dt_s)
     trials, n_points = randomness.disturbance.shape[:2]
     W = config.weights
     r = realized_reference(r_tilde, randomness.disturbance)  # (trials, T, 6)
@@ -137,6 +123,7 @@ def run_closed_loop(
     ee[:, 0] = kinematics.ee_pose(base, theta)
     thetas = np.empty((trials, n_points, theta.shape[1]))
     thetas[:, 0] = theta
+    robot.reset(base, theta)
     tracking = np.zeros((trials, n_points - 1))
     inputs = np.zeros_like(tracking)
     pose = np.zeros_like(tracking)
@@ -148,7 +135,7 @@ def run_closed_loop(
         plan_seconds[t] = time.perf_counter() - started
         delta = plan.theta_bar - theta
         pose[:, t] = W.kappa * np.einsum("ti,ti->t", delta, delta)
-        base, theta, u = integrate(kinematics, base, theta, plan.u, config.dt_s)
+        base, theta, u = robot.step(plan.u)
         inputs[:, t] = np.einsum("ti,ij,tj->t", u, W.R, u)
         ee[:, t + 1] = kinematics.ee_pose(base, theta)
         thetas[:, t + 1] = theta
