@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean system
 
 $(BIN)/.installed: pyproject.toml src/cotransport/_kernels.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -14,7 +14,10 @@ $(BIN)/.installed: pyproject.toml src/cotransport/_kernels.c
 demo: $(BIN)/.installed
 	$(BIN)/cotransport run --out results/demo
 
-test: $(BIN)/.installed
+system:
+	scripts/setup-system
+
+test: system $(BIN)/.installed
 	$(BIN)/python -m pytest
 
 lint: $(BIN)/.installed
