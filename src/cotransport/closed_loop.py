@@ -21,6 +21,7 @@ import numpy as np
 
 from cotransport.backends import Backend, KinematicBackend
 from cotransport.checks import FloatArray, positive_int
+from cotransport.dare import CostWeights
 from cotransport.disturbance import realized_reference, sample_disturbance
 from cotransport.kinematics import FetchKinematics
 from cotransport.planning import Planner, PlannerConfig
@@ -60,19 +61,30 @@ class TrialRandomness(NamedTuple):
     candidate_noise: FloatArray  # (trials, T−1, N−1, 8) uniform in [−1, 1]
 
 
+def human_generator(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``'s human disturbance (used by the sim too)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 0)))
+
+
+def sampler_generator(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``'s candidate samples (used by the planner too)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 1)))
+
+
+def candidate_noise(seed: int, trial: int, n_points: int, n_candidates: int) -> FloatArray:
+    """(T−1, N−1, 8) uniform draws in [−1, 1] for the candidate sets of one trial."""
+    sampler = sampler_generator(seed, trial)
+    return sampler.uniform(-1.0, 1.0, (n_points - 1, max(n_candidates - 1, 0), 8))
+
+
 def trial_randomness(
     seed: int, trials: range | list[int], Sigma: FloatArray, n_points: int, n_candidates: int
 ) -> TrialRandomness:
     """Draws for the given trial indices. Trial i's numbers depend on (seed, i) only, so a
     trial gives the same result whatever batch it runs in, and every algorithm faces the
     same human (common random numbers)."""
-    disturbance = []
-    noise = []
-    for i in trials:
-        human = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, 0)))
-        sampler = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, 1)))
-        disturbance.append(sample_disturbance(human, Sigma, n_points))
-        noise.append(sampler.uniform(-1.0, 1.0, (n_points - 1, max(n_candidates - 1, 0), 8)))
+    disturbance = [sample_disturbance(human_generator(seed, i), Sigma, n_points) for i in trials]
+    noise = [candidate_noise(seed, i, n_points, n_candidates) for i in trials]
     return TrialRandomness(np.stack(disturbance), np.stack(noise))
 
 
@@ -88,6 +100,25 @@ class ClosedLoopResult(NamedTuple):
     thetas: FloatArray  # (trials, T, 8) the poses θ(t)
     references: FloatArray  # (trials, T, 6) the realized reference r(t)
     plan_seconds: FloatArray  # (T−1,) wall time of each batched planning call
+
+
+def transition_costs(
+    weights: CostWeights,
+    ee_next: FloatArray,
+    r_next: FloatArray,
+    u: FloatArray,
+    theta_bar: FloatArray,
+    theta: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The terms of C_total for one transition t -> t+1, per trial (arrays (trials,)):
+    ‖e(t+1)‖²_Q, ‖u(t)‖²_R and κ‖θ̄(t) − θ(t)‖²."""
+    e = pose_error(ee_next, r_next)
+    delta = theta_bar - theta
+    return (
+        np.einsum("ti,ij,tj->t", e, weights.Q, e),
+        np.einsum("ti,ij,tj->t", u, weights.R, u),
+        weights.kappa * np.einsum("ti,ti->t", delta, delta),
+    )
 
 
 def run_closed_loop(
@@ -115,7 +146,7 @@ def run_closed_loop(
     source = horizon_source or NominalHorizon(r_tilde, config.horizon)
     robot = backend or KinematicBackend(kinematics, config.dt_s)
     trials, n_points = randomness.disturbance.shape[:2]
-    W = config.weights
+    W = config.weights  # the true cost uses Σ-independent terms only
     r = realized_reference(r_tilde, randomness.disturbance)  # (trials, T, 6)
     base: FloatArray = np.zeros((trials, 2))
     theta: FloatArray = np.tile(theta_start, (trials, 1))
@@ -133,14 +164,13 @@ def run_closed_loop(
         horizon = source.horizon(t, r[:, : t + 1])
         plan = planner.plan(base, theta, horizon, randomness.candidate_noise[:, t], t)
         plan_seconds[t] = time.perf_counter() - started
-        delta = plan.theta_bar - theta
-        pose[:, t] = W.kappa * np.einsum("ti,ti->t", delta, delta)
+        theta_before = theta
         base, theta, u = robot.step(plan.u)
-        inputs[:, t] = np.einsum("ti,ij,tj->t", u, W.R, u)
         ee[:, t + 1] = kinematics.ee_pose(base, theta)
         thetas[:, t + 1] = theta
-        e = pose_error(ee[:, t + 1], r[:, t + 1])
-        tracking[:, t] = np.einsum("ti,ij,tj->t", e, W.Q, e)
+        tracking[:, t], inputs[:, t], pose[:, t] = transition_costs(
+            W, ee[:, t + 1], r[:, t + 1], u, plan.theta_bar, theta_before
+        )
     step_cost = tracking + inputs + pose
     return ClosedLoopResult(
         cost_total=step_cost.sum(axis=1),

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -186,12 +186,67 @@ def score_candidates(
     return CandidateScores(cost, u0, pose, status.view(np.bool_))
 
 
-class Planner:
-    """Algorithm 1 on the Fetch model; stateless between steps."""
+class Selection(NamedTuple):
+    """What a scorer returns: every candidate's J* and the best one's u*(0)."""
 
-    def __init__(self, kinematics: FetchKinematics, config: PlannerConfig) -> None:
+    costs: FloatArray  # (trials, N); inf where refused
+    best: NDArray[np.intp]  # (trials,)
+    u0: FloatArray  # (trials, 9) u*(0) of the best candidate
+
+
+class Scorer(Protocol):
+    """Scores candidate sets: in process, or spread over pose workers."""
+
+    def __call__(
+        self,
+        weights: CostWeights,
+        candidates: FloatArray,
+        base_xy: FloatArray,
+        theta0: FloatArray,
+        r_horizon: FloatArray,
+        dt_s: float,
+        score_error: ScoreError,
+    ) -> Selection: ...
+
+
+class LocalScorer:
+    """:func:`score_candidates` in this process."""
+
+    def __init__(self, kinematics: FetchKinematics) -> None:
+        self.kinematics = kinematics
+
+    def __call__(
+        self,
+        weights: CostWeights,
+        candidates: FloatArray,
+        base_xy: FloatArray,
+        theta0: FloatArray,
+        r_horizon: FloatArray,
+        dt_s: float,
+        score_error: ScoreError,
+    ) -> Selection:
+        scores = score_candidates(
+            self.kinematics, weights, candidates, base_xy, theta0, r_horizon, dt_s, score_error
+        )
+        best = np.argmin(scores.cost, axis=1)
+        return Selection(scores.cost, best, scores.u0[np.arange(len(best)), best])
+
+
+class Planner:
+    """Algorithm 1 on the Fetch model; stateless between steps.
+
+    Args:
+        kinematics: The robot model.
+        config: Algorithm 1's settings.
+        scorer: Who evaluates the candidates; in this process by default.
+    """
+
+    def __init__(
+        self, kinematics: FetchKinematics, config: PlannerConfig, scorer: Scorer | None = None
+    ) -> None:
         self.kinematics = kinematics
         self.config = config
+        self.scorer = scorer or LocalScorer(kinematics)
 
     def candidate_set(self, theta0: FloatArray, noise: FloatArray | None) -> FloatArray:
         """Θ for each trial, (trials, N, 8): θ₀ first, then samples inside the joint limits.
@@ -243,20 +298,17 @@ class Planner:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
         """
         cfg = self.config
-        trials = theta0.shape[0]
         candidates = self.candidate_set(theta0, noise if cfg.optimizes_at(step) else None)
-        scores = score_candidates(
-            self.kinematics, cfg.scoring_weights, candidates, base_xy, theta0, r_horizon,
-            cfg.dt_s, cfg.score_error,
-        )  # fmt: skip
-        if scores.gimbal_locked[:, 0].any():
-            pitch = float(scores.ee_pose[:, 0, 4][scores.gimbal_locked[:, 0]][0])
-            raise GimbalLockError(pitch, GIMBAL_LOCK_MARGIN_RAD)
-        costs = scores.cost
-        best = np.argmin(costs, axis=1)
-        rows = np.arange(trials)
-        theta_bar = candidates[rows, best]
-        u = scores.u0[rows, best]
+        chosen = self.scorer(
+            cfg.scoring_weights, candidates, base_xy, theta0, r_horizon, cfg.dt_s, cfg.score_error
+        )
+        if not np.all(np.isfinite(chosen.costs[:, 0])):  # θ₀ itself refused
+            pitch = self.kinematics.evaluate(theta0, cfg.dt_s).ee_pose_xi[:, 4]
+            raise GimbalLockError(
+                float(pitch[~np.isfinite(chosen.costs[:, 0])][0]), GIMBAL_LOCK_MARGIN_RAD
+            )
+        theta_bar = candidates[np.arange(len(theta0)), chosen.best]
+        u = chosen.u0.copy()
         u[:, 1:] += (theta_bar - theta0) / cfg.dt_s
         u = self.kinematics.limits.clip_command(u, theta0, cfg.dt_s)
-        return Plan(u, theta_bar, candidates, costs, best)
+        return Plan(u, theta_bar, candidates, chosen.costs, chosen.best)

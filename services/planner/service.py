@@ -1,0 +1,124 @@
+"""Planner service: runs trials through the stack (sim or bridge, predictor, pose workers).
+
+``cotransport-planner run ...`` runs the trials of an experiment and prints each C_total
+(one JSON line per trial with ``--json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import uuid
+from collections.abc import Sequence
+
+import zenoh
+
+from cotransport import zenoh_config
+from cotransport.errors import CotransportError
+from cotransport.kinematics import FetchKinematics
+from cotransport.messages import Contract
+from cotransport.planning import LocalScorer, Variant
+
+from .runs import RunSpec, execute_run
+from .workers import WorkerPool
+
+log = logging.getLogger("cotransport.planner")
+
+
+def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
+    variants = [Variant.parse(v.strip()) for v in args.algorithms.split(",") if v.strip()]
+    contract = Contract()
+    kinematics = FetchKinematics()
+    with zenoh.open(zenoh_config.from_args(args)) as session:
+        pool = WorkerPool(session, contract, LocalScorer(kinematics), deadline_s=args.deadline)
+        if args.workers and not pool.wait_for(args.workers, args.setup_timeout):
+            log.warning(
+                "only %d of %d workers live; missing parts are scored locally",
+                len(pool.live()),
+                args.workers,
+            )
+        for variant in variants:
+            for trial in range(args.trials):
+                spec = RunSpec(
+                    robot=args.robot,
+                    run_id=f"{variant.value}-{trial}-{uuid.uuid4().hex[:8]}",
+                    trajectory=args.trajectory,
+                    mode=args.reference,
+                    Q=args.Q,
+                    q=args.q,
+                    sigma=args.sigma,
+                    seed=args.seed,
+                    trial=trial,
+                    variant=variant.value,
+                    horizon=args.horizon,
+                    n_candidates=args.candidates,
+                    backend=args.backend,
+                    clock=args.clock,
+                )
+                result = execute_run(
+                    session, contract, spec, pool, kinematics,
+                    setup_timeout_s=args.setup_timeout, cancel=cancel,
+                    sources=lambda: pool.last_sources,
+                )  # fmt: skip
+                remote = sum(
+                    len(ix)
+                    for r in result.records
+                    for w, ix in r["sources"].items()
+                    if w != "local"
+                )
+                total = sum(len(ix) for r in result.records for ix in r["sources"].values())
+                if args.json:
+                    line = {"variant": variant.value, "trial": trial, **result.summary()}
+                    line["deadline_misses"] = result.deadline_misses
+                    line["scored_by_workers"] = remote / max(total, 1)
+                    print(json.dumps(line), flush=True)
+                else:
+                    print(
+                        f"{variant.value:7s} trial {trial}: C_total = {result.cost_total:9.2f} "
+                        f"({result.steps} steps, {result.deadline_misses} deadline misses, "
+                        f"{100 * remote / max(total, 1):.0f} % of candidates scored by workers)",
+                        flush=True,
+                    )
+        pool.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cotransport-planner", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run trials through the stack and print C_total")
+    zenoh_config.add_arguments(run)
+    run.add_argument("--robot", default="fetch0")
+    run.add_argument("--trajectory", default="A", choices=["A", "B"])
+    run.add_argument("--reference", default="nominal", choices=["nominal", "predicted"])
+    run.add_argument("--algorithms", default="PO-HU,NPO-HU")
+    run.add_argument("--trials", type=int, default=1)
+    run.add_argument("--Q", type=float, default=1000.0)
+    run.add_argument("--q", type=float, default=0.4)
+    run.add_argument("--sigma", default="std", choices=["std", "literal"])
+    run.add_argument("--horizon", type=int, default=8)
+    run.add_argument("--candidates", type=int, default=12)
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--backend", default="kinematic", choices=["kinematic", "mujoco"])
+    run.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
+    run.add_argument("--workers", type=int, default=0, help="wait for this many pose workers")
+    run.add_argument("--deadline", type=float, default=0.03, help="pool deadline per step (s)")
+    run.add_argument("--setup-timeout", type=float, default=30.0)
+    run.add_argument("--json", action="store_true", help="one JSON line per trial")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
+    cancel = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: cancel.set())
+    try:
+        return run_trials(args, cancel)
+    except CotransportError as exc:
+        print(f"cotransport-planner: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,186 @@
+"""The pose-worker pool seen from the planner: discovery, partitioning, deadline, fallback.
+
+Zenoh has no load balancing among queryables, so the planner tracks the live workers by
+their liveliness tokens and splits each candidate set into one contiguous part per worker,
+queried concurrently. A part whose reply has not arrived by the deadline (a dead, slow or
+misbehaving worker) is scored in this process instead: no control step waits longer than
+the deadline for the pool.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from collections import Counter
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from cotransport import keys
+from cotransport.checks import FloatArray
+from cotransport.dare import CostWeights
+from cotransport.messages import BadMessage, Contract, pack_array, unpack_array
+from cotransport.planning import LocalScorer, ScoreError, Selection
+
+log = logging.getLogger("cotransport.planner.workers")
+
+LOCAL = "local"
+
+
+class WorkerPool:
+    """A :class:`~cotransport.planning.Scorer` that spreads candidates over pose workers.
+
+    Args:
+        session: An open Zenoh session.
+        contract: Message validation.
+        local: The in-process scorer used for parts no worker answered in time.
+        deadline_s: How long a step waits for the workers (s), well inside τ.
+        min_per_worker: Do not split below this many candidates per worker (tiny parts
+            cost more in messaging than they save).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        contract: Contract,
+        local: LocalScorer,
+        deadline_s: float = 0.03,
+        min_per_worker: int = 1,
+    ) -> None:
+        self.session = session
+        self.contract = contract
+        self.local = local
+        self.deadline_s = deadline_s
+        self.min_per_worker = min_per_worker
+        self._live: set[str] = set()
+        self._lock = threading.Lock()
+        self.fallbacks: Counter[str] = Counter()  # worker -> parts scored locally instead
+        self.last_sources: dict[str, list[int]] = {}
+        self.last_deadline_met = True
+        self._tokens = session.liveliness().declare_subscriber(
+            keys.WORKERS, self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        worker = keys.worker_id_of(str(sample.key_expr))
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._live.add(worker)
+            else:
+                self._live.discard(worker)
+        log.info(
+            "worker %s %s", worker, "joined" if sample.kind == zenoh.SampleKind.PUT else "left"
+        )
+
+    def live(self) -> list[str]:
+        with self._lock:
+            return sorted(self._live)
+
+    def wait_for(self, n: int, timeout_s: float) -> bool:
+        """Wait until at least n workers are live."""
+        end = time.monotonic() + timeout_s
+        while len(self.live()) < n:
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def close(self) -> None:
+        self._tokens.undeclare()
+
+    def __call__(
+        self,
+        weights: CostWeights,
+        candidates: FloatArray,
+        base_xy: FloatArray,
+        theta0: FloatArray,
+        r_horizon: FloatArray,
+        dt_s: float,
+        score_error: ScoreError,
+    ) -> Selection:
+        """Score one trial's candidates (trials = 1) on the pool."""
+        started = time.monotonic()
+        n = candidates.shape[1]
+        workers = self.live()[: max(1, n // self.min_per_worker)]
+        parts = [p for p in np.array_split(np.arange(n), max(1, len(workers))) if len(p)]
+        if not workers:
+            self.last_sources = {LOCAL: list(range(n))}
+            self.last_deadline_met = True
+            return self.local(weights, candidates, base_xy, theta0, r_horizon, dt_s, score_error)
+        problem = {
+            "Q": weights.Q.tolist(),
+            "R": weights.R.tolist(),
+            "Sigma": weights.Sigma.tolist(),
+            "kappa": weights.kappa,
+            "dt_s": dt_s,
+            "score_error": score_error.value,
+        }
+        common: dict[str, Any] = {
+            "problem": problem,
+            "base_xy": base_xy[0].tolist(),
+            "theta0": theta0[0].tolist(),
+            "r_horizon": r_horizon[0].tolist(),
+        }
+        pending = []
+        for worker, part in zip(workers, parts, strict=False):
+            request_id = uuid.uuid4().hex
+            payload = self.contract.encode(
+                "candidate_request",
+                {**common, "request_id": request_id, "candidates": pack_array(candidates[0, part])},
+            )
+            replies = self.session.get(
+                keys.worker_evaluate(worker), payload=payload, timeout=self.deadline_s
+            )
+            pending.append((worker, part, request_id, replies))
+
+        costs = np.empty(n)
+        best_u0: dict[int, FloatArray] = {}
+        sources: dict[str, list[int]] = {}
+        missed: list[tuple[str, np.ndarray]] = []
+        for worker, part, request_id, replies in pending:
+            answer = self._collect(worker, part, request_id, replies)
+            if answer is None:
+                missed.append((worker, part))
+                continue
+            part_costs, best, u0 = answer
+            costs[part] = part_costs
+            best_u0[int(part[best])] = u0
+            sources[worker] = part.tolist()
+        for worker, part in missed:  # late, dead or wrong: score here, this step still counts
+            self.fallbacks[worker] += 1
+            local = self.local(
+                weights, candidates[:, part], base_xy, theta0, r_horizon, dt_s, score_error
+            )
+            costs[part] = local.costs[0]
+            best_u0[int(part[local.best[0]])] = local.u0[0]
+            sources.setdefault(LOCAL, []).extend(part.tolist())
+        best = int(np.argmin(costs))
+        self.last_sources = sources
+        self.last_deadline_met = time.monotonic() - started <= self.deadline_s + 0.05
+        return Selection(costs[None], np.array([best]), best_u0[best][None])
+
+    def _collect(
+        self, worker: str, part: np.ndarray, request_id: str, replies: Any
+    ) -> tuple[FloatArray, int, FloatArray] | None:
+        """The reply of one worker, or None (no reply before the deadline, an error, a reply
+        that breaks the contract)."""
+        for reply in replies:  # ends at the worker's reply or at the deadline
+            if reply.ok is None:
+                log.warning("worker %s: %s", worker, reply.err.payload.to_bytes()[:200])
+                return None
+            try:
+                message = self.contract.decode("candidate_reply", reply.ok.payload.to_bytes())
+                part_costs = unpack_array(
+                    message["costs"], "candidate_reply", "costs", (len(part),), allow_inf=True
+                )
+                if message["request_id"] != request_id or message["best"] >= len(part):
+                    raise BadMessage("candidate_reply", "request_id", "does not match the request")
+            except BadMessage as exc:
+                log.warning("worker %s: %s", worker, exc)
+                return None
+            return part_costs, int(message["best"]), np.asarray(message["u0"], dtype=np.float64)
+        log.warning("worker %s: no reply within %.0f ms", worker, self.deadline_s * 1e3)
+        return None

@@ -1,0 +1,1 @@
+"""Predictor: streams the reference horizon r(t..t+H) from observed human poses."""

@@ -1,0 +1,148 @@
+"""Predictor service: for every human observation, the horizon the planner should track.
+
+Set up per run by a get on ``cotransport/<robot>/predictor/setup``. Listens to
+``cotransport/<robot>/human`` and publishes ``cotransport/<robot>/horizon`` for the same
+step: in ``nominal`` mode the known trajectory r̃ shifted by the observed offset, in
+``predicted`` mode the LSTM's prediction from the observed history (prediction.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from cotransport import keys, zenoh_config
+from cotransport.checks import FloatArray
+from cotransport.closed_loop import HorizonSource, NominalHorizon
+from cotransport.errors import CotransportError
+from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.messages import BadMessage, Contract
+from cotransport.trajectories import trajectory
+from cotransport.zenoh_config import control_publisher
+
+log = logging.getLogger("cotransport.predictor")
+
+SERVICE = "predictor"
+
+
+def horizon_source(setup: dict[str, Any], kinematics: FetchKinematics) -> HorizonSource:
+    """The run's horizon provider: nominal r̃, or the LSTM (loaded only when asked for)."""
+    if setup["mode"] == "predicted":
+        from cotransport.prediction import LstmPredictor
+
+        return LstmPredictor(horizon=setup["horizon"])
+    start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
+    return NominalHorizon(r_tilde, setup["horizon"])
+
+
+@dataclass
+class PredictorRun:
+    setup: dict[str, Any]
+    source: HorizonSource
+    observed: list[FloatArray] = field(default_factory=list)
+
+
+class Predictor:
+    """Horizon streams of every robot this process serves."""
+
+    def __init__(self, session: zenoh.Session, contract: Contract | None = None) -> None:
+        self.session = session
+        self.contract = contract or Contract()
+        self.kinematics = FetchKinematics()
+        self.runs: dict[str, PredictorRun] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
+        self._entities: list[zenoh.Queryable[None] | zenoh.Subscriber[None]] = [
+            session.declare_queryable(keys.predictor_setup("*"), self._on_setup),
+            session.declare_subscriber(keys.human("*"), self._on_human),
+        ]
+
+    def close(self) -> None:
+        for entity in self._entities:
+            entity.undeclare()
+
+    def _on_setup(self, query: zenoh.Query) -> None:
+        with query:
+            reply: dict[str, Any] = {"ok": False, "service": SERVICE}
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                setup = self.contract.decode("run_setup", payload)
+                robot = setup["robot"]
+                if str(query.key_expr) != keys.predictor_setup(robot):
+                    raise BadMessage("run_setup", "robot", "does not match the key")
+                run = PredictorRun(setup, horizon_source(setup, self.kinematics))
+                with self._lock:
+                    self.runs[robot] = run
+                    if robot not in self._publishers:
+                        self._publishers[robot] = control_publisher(
+                            self.session, keys.horizon(robot)
+                        )
+                reply = {"ok": True, "service": SERVICE}
+                log.info(
+                    "robot %s: run %s, %s horizon H = %d",
+                    robot,
+                    setup["run_id"],
+                    setup["mode"],
+                    setup["horizon"],
+                )
+            except CotransportError as exc:
+                log.warning("%s", exc)
+                reply["error"] = str(exc)
+            query.reply(query.key_expr, self.contract.encode("setup_reply", reply))
+
+    def _on_human(self, sample: zenoh.Sample) -> None:
+        try:
+            message = self.contract.decode("human_observation", sample.payload.to_bytes())
+            robot = message["robot"]
+            if str(sample.key_expr) != keys.human(robot):
+                raise BadMessage("human_observation", "robot", "does not match the key")
+            run = self.runs.get(robot)
+            if run is None or message["run_id"] != run.setup["run_id"]:
+                raise BadMessage("human_observation", "run_id", "no such run on this robot")
+            step = message["step"]
+            if step not in (len(run.observed), len(run.observed) - 1):
+                raise BadMessage("human_observation", "step", f"expected {len(run.observed)}")
+        except BadMessage as exc:
+            log.warning(
+                "%s (rejected so far: %d)", exc, self.contract.rejected["human_observation"]
+            )
+            return
+        if step == len(run.observed):
+            run.observed.append(np.asarray(message["pose"], dtype=np.float64))
+        # else the sim sent the last observation again: its horizon was lost, send it again
+        history = np.asarray(run.observed[: step + 1])[None]  # (1, t+1, 6)
+        poses = run.source.horizon(step, history)[0]
+        out = {
+            "robot": robot,
+            "run_id": message["run_id"],
+            "step": message["step"],
+            "stamp_ns": time.time_ns(),
+            "poses": poses.tolist(),
+        }
+        self._publishers[robot].put(self.contract.encode("reference_horizon", out))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cotransport-predictor", description=__doc__)
+    zenoh_config.add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    with zenoh.open(zenoh_config.from_args(args)) as session:
+        predictor = Predictor(session)
+        log.info("predictor ready")
+        stop.wait()
+        predictor.close()
+    return 0

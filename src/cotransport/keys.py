@@ -1,0 +1,63 @@
+"""Zenoh key expressions of the system (documented with rates and QoS in schemas/keys.md)."""
+
+from __future__ import annotations
+
+PREFIX = "cotransport"
+
+
+def state(robot: str) -> str:
+    """Robot state, sim/bridge -> planner."""
+    return f"{PREFIX}/{robot}/state"
+
+
+def human(robot: str) -> str:
+    """Observed human handle pose, sim/bridge -> predictor, planner."""
+    return f"{PREFIX}/{robot}/human"
+
+
+def command(robot: str) -> str:
+    """Whole-body command u, planner -> sim/bridge."""
+    return f"{PREFIX}/{robot}/command"
+
+
+def horizon(robot: str) -> str:
+    """Reference horizon r(t..t+H), predictor -> planner."""
+    return f"{PREFIX}/{robot}/horizon"
+
+
+def events(robot: str) -> str:
+    """Run events and step records, planner -> API, recorder."""
+    return f"{PREFIX}/{robot}/events"
+
+
+def robot_setup(robot: str) -> str:
+    """Queryable of sim or fetch_bridge: configure a run."""
+    return f"{PREFIX}/{robot}/robot/setup"
+
+
+def predictor_setup(robot: str) -> str:
+    """Queryable of the predictor: configure a run."""
+    return f"{PREFIX}/{robot}/predictor/setup"
+
+
+def estop(robot: str) -> str:
+    """E-stop (latching) of a robot."""
+    return f"{PREFIX}/{robot}/estop"
+
+
+#: Liveliness tokens of the pose workers: cotransport/workers/<id>.
+WORKERS = f"{PREFIX}/workers/*"
+
+
+def worker_token(worker_id: str) -> str:
+    return f"{PREFIX}/workers/{worker_id}"
+
+
+def worker_evaluate(worker_id: str) -> str:
+    """A worker's own queryable: Zenoh does not balance queries, the planner picks."""
+    return f"{PREFIX}/evaluate/{worker_id}"
+
+
+def worker_id_of(token_key: str) -> str:
+    """The worker id of a liveliness token key."""
+    return token_key.rsplit("/", 1)[-1]

@@ -1,0 +1,182 @@
+"""The wire contract: JSON messages validated against ``schemas/`` at every boundary.
+
+A message is UTF-8 JSON. Standard JSON has no NaN or infinity, and this module refuses the
+tokens Python's json would accept for them, as well as numbers that overflow to infinity,
+so a non-finite value never gets past a decoder. Bulk numeric arrays travel as
+``{"shape": [...], "base64": "<little-endian float64>"}`` (``float64_array`` in
+``schemas/common.json``).
+
+:class:`Contract` loads the schemas (references into ``common.json`` are inlined) and
+compiles them once; :meth:`Contract.decode` checks size, JSON, finiteness and schema, and
+raises :class:`BadMessage` naming the offending field.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from collections import Counter
+from collections.abc import Callable
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+import fastjsonschema
+import numpy as np
+
+from cotransport.checks import FloatArray
+from cotransport.errors import CotransportError
+
+#: Largest payload accepted on any key (bytes); bulk candidate batches are the big ones.
+MAX_PAYLOAD_BYTES = 4_000_000
+
+KINDS = (
+    "robot_state",
+    "human_observation",
+    "command",
+    "reference_horizon",
+    "candidate_request",
+    "candidate_reply",
+    "run_setup",
+    "setup_reply",
+    "run_event",
+)
+
+
+def schema_dir() -> Path:
+    """Where the schemas are: the installed copy, or the repository's ``schemas/``."""
+    installed = Path(str(files("cotransport") / "schemas"))
+    if installed.is_dir():
+        return installed
+    return Path(__file__).resolve().parents[2] / "schemas"
+
+
+class BadMessage(CotransportError):  # noqa: N818 (a message, not an error of ours)
+    """A message that breaks the contract; ``field`` is where (``"theta"``, ``"$"``)."""
+
+    def __init__(self, kind: str, field: str, reason: str) -> None:
+        self.kind = kind
+        self.field = field
+        self.reason = reason
+        super().__init__(f"bad {kind} message: {field}: {reason}")
+
+
+def _reject_constant(token: str) -> float:
+    raise ValueError(f"non-finite number {token}")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"number {text} overflows")
+    return value
+
+
+def parse_json(payload: bytes) -> Any:
+    """JSON with NaN, Infinity and overflowing numbers refused (ValueError)."""
+    return json.loads(payload, parse_constant=_reject_constant, parse_float=_finite_float)
+
+
+def _inline(node: Any, common: dict[str, Any], root: dict[str, Any]) -> Any:
+    """Replace ``{"$ref": "common.json#/definitions/x"}`` and ``#/definitions/x`` refs."""
+    if isinstance(node, list):
+        return [_inline(v, common, root) for v in node]
+    if not isinstance(node, dict):
+        return node
+    if "$ref" in node:
+        ref = node["$ref"]
+        target_doc, _, pointer = ref.partition("#")
+        doc = common if target_doc == "common.json" else root
+        target: Any = doc
+        for part in pointer.strip("/").split("/"):
+            target = target[part]
+        extra = {k: v for k, v in node.items() if k != "$ref"}
+        return {**_inline(target, common, doc), **extra}
+    return {k: _inline(v, common, root) for k, v in node.items()}
+
+
+def load_schemas(directory: Path | None = None) -> dict[str, dict[str, Any]]:
+    """Every message schema by kind, references inlined (plain draft-07 documents)."""
+    directory = directory or schema_dir()
+    common = json.loads((directory / "common.json").read_text())
+    out = {}
+    for kind in KINDS:
+        schema = json.loads((directory / f"{kind}.json").read_text())
+        out[kind] = _inline(schema, common, schema)
+    return out
+
+
+class Contract:
+    """Compiled validators of every message kind, and counts of what was rejected."""
+
+    def __init__(self, directory: Path | None = None) -> None:
+        self.schemas = load_schemas(directory)
+        self._validators: dict[str, Callable[[Any], Any]] = {
+            kind: fastjsonschema.compile(schema) for kind, schema in self.schemas.items()
+        }
+        self.rejected: Counter[str] = Counter()
+
+    def validate(self, kind: str, message: Any) -> dict[str, Any]:
+        """Check a decoded message against its schema; returns it."""
+        try:
+            self._validators[kind](message)
+        except fastjsonschema.JsonSchemaValueException as exc:
+            field = (exc.name or "data").removeprefix("data").lstrip(".") or "$"
+            raise BadMessage(kind, field, exc.message) from None
+        return message
+
+    def decode(self, kind: str, payload: bytes) -> dict[str, Any]:
+        """Size, JSON, finiteness, schema. Raises BadMessage (and counts it)."""
+        try:
+            if len(payload) > MAX_PAYLOAD_BYTES:
+                raise BadMessage(kind, "$", f"{len(payload)} bytes, over {MAX_PAYLOAD_BYTES}")
+            try:
+                message = parse_json(payload)
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise BadMessage(kind, "$", f"not JSON: {exc}") from None
+            return self.validate(kind, message)
+        except BadMessage:
+            self.rejected[kind] += 1
+            raise
+
+    def encode(self, kind: str, message: dict[str, Any]) -> bytes:
+        """Validate an outgoing message and serialize it (a bug here never hits the wire)."""
+        self.validate(kind, message)
+        try:
+            return json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+        except ValueError:
+            raise BadMessage(kind, "$", "non-finite number (refused on the way out)") from None
+
+
+def pack_array(array: FloatArray) -> dict[str, Any]:
+    """A float64 array as ``{"shape", "base64"}`` (little-endian)."""
+    data = np.ascontiguousarray(array, dtype="<f8")
+    return {"shape": list(data.shape), "base64": base64.b64encode(data.tobytes()).decode()}
+
+
+def unpack_array(
+    obj: dict[str, Any],
+    kind: str,
+    field: str,
+    shape: tuple[int | None, ...],
+    allow_inf: bool = False,
+) -> FloatArray:
+    """Decode a ``float64_array`` of the expected shape (None: any length); no NaN, and no
+    infinity unless ``allow_inf``."""
+    declared = tuple(obj["shape"])
+    if len(declared) != len(shape) or any(
+        n is not None and n != m for n, m in zip(shape, declared, strict=True)
+    ):
+        raise BadMessage(kind, field, f"shape {list(declared)}, expected {list(shape)}")
+    try:
+        raw = base64.b64decode(obj["base64"], validate=True)
+    except ValueError:
+        raise BadMessage(kind, field, "not base64") from None
+    if len(raw) != 8 * math.prod(declared):
+        raise BadMessage(kind, field, f"{len(raw)} bytes for shape {list(declared)}")
+    array = np.frombuffer(raw, dtype="<f8").reshape(declared).astype(np.float64)
+    bad = np.isnan(array) if allow_inf else ~np.isfinite(array)
+    if bad.any():
+        raise BadMessage(kind, field, "non-finite values")
+    return array

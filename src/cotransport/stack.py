@@ -1,0 +1,104 @@
+"""The embedded stack: router, sim, predictor and pose workers as local processes.
+
+Zenoh on loopback, no Docker. Every process is a real service started the way a deployment
+starts it (``python -m cotransport.services.<name>``); they die with this process (Linux
+parent-death signal) and are stopped on exit: SIGTERM, then SIGKILL after a grace period.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+_PR_SET_PDEATHSIG = 1
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@dataclass
+class Stack:
+    """A running local stack; use :func:`local_stack`."""
+
+    endpoint: str
+    log_dir: Path
+    processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+
+    def start(self, name: str, module: str, *args: str, connect: bool = True) -> None:
+        """Start ``python -m module args`` (connected to the router) as ``name``."""
+        argv = [sys.executable, "-m", module, *args]
+        if connect:
+            argv += ["--connect", self.endpoint]
+        log = (self.log_dir / f"{name}.log").open("wb")
+        self.processes[name] = subprocess.Popen(
+            argv, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
+        )
+        log.close()
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Signal one process (tests kill workers and routers on purpose)."""
+        self.processes[name].send_signal(sig)
+        self.processes[name].wait(10)
+
+    def alive(self) -> list[str]:
+        return [n for n, p in self.processes.items() if p.poll() is None]
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        for proc in self.processes.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        end = time.monotonic() + grace_s
+        for proc in self.processes.values():
+            try:
+                proc.wait(max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@contextlib.contextmanager
+def local_stack(
+    log_dir: Path,
+    workers: int = 2,
+    port: int | None = None,
+    services: Sequence[str] = ("sim", "predictor"),
+) -> Iterator[Stack]:
+    """Router on 127.0.0.1, the given services and ``workers`` pose workers."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{port or free_port()}"
+    stack = Stack(endpoint, log_dir)
+    try:
+        stack.start("router", "cotransport.router", "--listen", endpoint, connect=False)
+        for name in services:
+            stack.start(name, f"cotransport.services.{name}")
+        for i in range(workers):
+            stack.start(f"worker{i}", "cotransport.services.pose_worker", "--id", f"w{i}")
+        yield stack
+    finally:
+        stack.stop()
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True

@@ -1,0 +1,73 @@
+"""One Zenoh configuration helper for every service: ``--mode``, ``--connect``, ``--listen``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+
+import zenoh
+
+from cotransport.errors import ParameterError
+
+MODES = ("peer", "client", "router")
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every service takes to reach the Zenoh network."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--mode", default="client", choices=MODES, help="default client")
+    group.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, repeatable (default {DEFAULT_ROUTER} in client mode)",
+    )
+    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    group.add_argument(
+        "--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file to start from"
+    )
+
+
+def config(
+    mode: str = "client",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | None = None,
+) -> zenoh.Config:
+    """A Zenoh config: multicast scouting off (hermetic), clients wait for their router.
+
+    A client with ``connect/timeout_ms = -1`` keeps trying until the router is up, and
+    reconnects when it comes back, so start order does not matter.
+    """
+    if mode not in MODES:
+        raise ParameterError("mode", "one of " + ", ".join(MODES), mode)
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    endpoints = list(connect) or ([DEFAULT_ROUTER] if mode == "client" else [])
+    if endpoints:
+        conf.insert_json5("connect/endpoints", json.dumps(endpoints))
+    if mode == "client":
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
+def from_args(args: argparse.Namespace) -> zenoh.Config:
+    return config(args.mode, args.connect, args.listen, args.zenoh_config)
+
+
+def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for the control loop's keys (state, human, horizon, command): never
+    dropped (lockstep runs depend on every message), top priority, sent without batching."""
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.REAL_TIME,
+        express=True,
+    )

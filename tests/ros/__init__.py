@@ -1,0 +1,1 @@
+"""Fetch bridge tests against Debian's rosmaster and a fake Fetch node."""

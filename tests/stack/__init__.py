@@ -1,0 +1,1 @@
+"""Service tests against a real local stack (router, sim, predictor, pose workers)."""
