@@ -107,6 +107,49 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stack(args: argparse.Namespace) -> int:
+    """Start the whole stack locally, run trials through it, shut it down."""
+    import subprocess
+
+    from cotransport.stack import local_stack
+
+    if args.trials < 1:
+        raise ParameterError("--trials", "an integer >= 1", args.trials)
+    for name in _variants(args.algorithms):  # fail before anything starts
+        del name
+    log_dir = Path(args.out) / "logs"
+    started = time.perf_counter()
+    with local_stack(log_dir, workers=args.workers) as stack:
+        print(
+            f"stack up: router {stack.endpoint}, sim, predictor, {args.workers} pose "
+            f"worker(s) (logs in {log_dir})",
+            flush=True,
+        )
+        planner = [
+            sys.executable, "-m", "cotransport.services.planner", "run",
+            "--connect", stack.endpoint, "--workers", str(args.workers),
+            "--trajectory", args.trajectory, "--algorithms", args.algorithms,
+            "--trials", str(args.trials), "--Q", str(args.Q), "--q", str(args.q),
+            "--sigma", args.sigma, "--horizon", str(args.horizon),
+            "--candidates", str(args.candidates), "--seed", str(args.seed),
+            "--backend", args.backend,
+        ]  # fmt: skip
+        code = subprocess.run(planner, check=False).returncode
+        pids = [p.pid for p in stack.processes.values()]
+    left = [pid for pid in pids if _pid_alive(pid)]
+    print(
+        f"stack down after {time.perf_counter() - started:.1f} s; "
+        f"{len(pids)} processes stopped, {len(left)} left"
+    )
+    return code if not left else 1
+
+
+def _pid_alive(pid: int) -> bool:
+    from cotransport.stack import pid_alive
+
+    return pid_alive(pid)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cotransport.bench import run_benchmark
 
@@ -125,10 +168,25 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="results/run", help="output directory")
     run.set_defaults(func=cmd_run)
 
+    stack = sub.add_parser(
+        "stack", help="start the services locally, run trials through them, stop them"
+    )
+    add_problem_arguments(stack)
+    stack.add_argument("--algorithms", default="PO-HU,NPO-HU")
+    stack.add_argument("--trials", type=int, default=1)
+    stack.add_argument("--workers", type=int, default=2, help="pose workers (default 2)")
+    stack.add_argument("--backend", default="kinematic", choices=["kinematic", "mujoco"])
+    stack.add_argument("--out", default="results/stack", help="where the service logs go")
+    stack.set_defaults(func=cmd_stack)
+
     bench = sub.add_parser("bench", help="planning-step benchmark (prints figures, ratios)")
     bench.add_argument("--json", help="also write the headline figures to this file")
     bench.add_argument("--repeats", type=int, default=300, help="timed repetitions")
     bench.set_defaults(func=cmd_bench)
+
+    from cotransport.prediction import add_subcommands
+
+    add_subcommands(sub)
     return parser
 
 

@@ -1,0 +1,67 @@
+"""LSTM prediction of the human's future handle poses r̃ (paper, Experiments: A_P, B_P).
+
+:class:`LstmPredictor` is a :class:`~cotransport.closed_loop.HorizonSource`: each control
+step it maps the observed poses r(0..t) of all trials to r(t..t+H), H <= 10, with the
+paper's network (2 × LSTM(50) + dense) fed the last 2 s of poses in the current heading
+frame (:mod:`.network`). It is trained on seeded synthetic walks with the project's
+disturbance model (:mod:`.synthetic`, :mod:`.training`) and the weights ship as
+``assets/lstm_predictor.pt`` (seed 0, 1200 walks, 6 epochs, 41k parameters, 170 kB).
+
+Measured by ``cotransport lstm-eval --seed 0`` (:mod:`.evaluation`): position RMSE (m)
+over the horizon against the realized future, 20 disturbance draws per case.
+
+==================  =======  =============  ==========================
+data, H             LSTM     const. vel.    floor (conditional mean)
+==================  =======  =============  ==========================
+synthetic, H = 3    0.0292   0.0325         0.0286
+synthetic, H = 8    0.0452   0.0580         0.0427
+A, q = 0.4, H = 3   0.0299   0.0321         0.0296
+A, q = 0.4, H = 8   0.0457   0.0539         0.0446
+A, q = 0.7, H = 3   0.0389   0.0418         0.0386
+A, q = 0.7, H = 8   0.0591   0.0696         0.0579
+B, q = 0.4, H = 3   0.0296   0.0335         0.0291
+B, q = 0.4, H = 8   0.0452   0.0606         0.0434
+B, q = 0.7, H = 3   0.0394   0.0435         0.0390
+B, q = 0.7, H = 8   0.0599   0.0756         0.0584
+==================  =======  =============  ==========================
+
+Most of every figure is the floor: the disturbance increments still to come, which no
+predictor can know. Above it (excess = sqrt(RMSE² − floor²)), A and B pooled, the LSTM
+leaves 5.2 mm at H = 3 and 12 mm at H = 8, the constant-velocity extrapolation (velocity
+over the last 15 steps, its best window) 16 mm and 40 mm. One call takes 0.15-0.3 ms for
+one trial and 0.4-0.85 ms for 100 trials batched, on one thread of a 2-core machine
+(medians; the spread is the machine's load).
+"""
+
+from typing import Any
+
+from cotransport.prediction.commands import add_subcommands
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "ConstantVelocity",
+    "LstmPredictor",
+    "WeightsFileError",
+    "add_subcommands",
+    "evaluate",
+    "synthetic_walks",
+    "train",
+]
+
+_LAZY = {  # torch is imported only when one of these is used
+    "DEFAULT_WEIGHTS": "defaults",
+    "WeightsFileError": "network",
+    "ConstantVelocity": "predictor",
+    "LstmPredictor": "predictor",
+    "evaluate": "evaluation",
+    "synthetic_walks": "synthetic",
+    "train": "training",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from importlib import import_module
+
+    return getattr(import_module(f"{__name__}.{_LAZY[name]}"), name)
