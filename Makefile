@@ -12,7 +12,7 @@ $(BIN)/.installed: pyproject.toml src/cotransport/_kernels.c
 	touch $@
 
 demo: $(BIN)/.installed
-	$(BIN)/cotransport run --out results/demo
+	$(BIN)/cotransport demo --out results/demo
 
 system:
 	scripts/setup-system

@@ -109,16 +109,22 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_stack(args: argparse.Namespace) -> int:
     """Start the whole stack locally, run trials through it, shut it down."""
+    code, _ = run_through_stack(args)
+    return code
+
+
+def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, object]]]:
+    """Trials through a local stack; returns the exit status and one result per trial."""
     import subprocess
 
     from cotransport.stack import local_stack
 
     if args.trials < 1:
         raise ParameterError("--trials", "an integer >= 1", args.trials)
-    for name in _variants(args.algorithms):  # fail before anything starts
-        del name
+    _variants(args.algorithms)  # fail before anything starts
     log_dir = Path(args.out) / "logs"
     started = time.perf_counter()
+    results: list[dict[str, object]] = []
     with local_stack(log_dir, workers=args.workers) as stack:
         print(
             f"stack up: router {stack.endpoint}, sim, predictor, {args.workers} pose "
@@ -126,7 +132,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
             flush=True,
         )
         planner = [
-            sys.executable, "-m", "cotransport.services.planner", "run",
+            sys.executable, "-m", "cotransport.services.planner", "run", "--json",
             "--connect", stack.endpoint, "--workers", str(args.workers),
             "--trajectory", args.trajectory, "--algorithms", args.algorithms,
             "--trials", str(args.trials), "--Q", str(args.Q), "--q", str(args.q),
@@ -134,20 +140,96 @@ def cmd_stack(args: argparse.Namespace) -> int:
             "--candidates", str(args.candidates), "--seed", str(args.seed),
             "--backend", args.backend,
         ]  # fmt: skip
-        code = subprocess.run(planner, check=False).returncode
+        proc = subprocess.Popen(planner, stdout=subprocess.PIPE, text=True)
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            row = json.loads(line)
+            results.append(row)
+            print(
+                f"  {row['variant']:7s} trial {row['trial']}: C_total = {row['cost_total']:9.2f} "
+                f"({row['steps']} steps, {row['deadline_misses']} deadline misses, "
+                f"{100 * float(row['scored_by_workers']):.0f} % of candidates scored by workers)",
+                flush=True,
+            )
+        code = proc.wait()
         pids = [p.pid for p in stack.processes.values()]
     left = [pid for pid in pids if _pid_alive(pid)]
     print(
         f"stack down after {time.perf_counter() - started:.1f} s; "
         f"{len(pids)} processes stopped, {len(left)} left"
     )
-    return code if not left else 1
+    return (code if not left else 1), results
 
 
 def _pid_alive(pid: int) -> bool:
     from cotransport.stack import pid_alive
 
     return pid_alive(pid)
+
+
+def cmd_table1(args: argparse.Namespace) -> int:
+    """The paper's Table I: sweep (resumable), then table1.csv, table1.md and figures."""
+    from cotransport import report
+    from cotransport.experiments import SweepConfig, run_sweep, summarize
+
+    config = SweepConfig(
+        trials=args.trials,
+        seed=args.seed,
+        backend=args.backend,
+        sigma=args.sigma,
+        radius_rad=args.radius,
+        sampling=Sampling.parse(args.sampling).value,
+        chunk=min(args.chunk, args.trials) if args.trials >= 1 else args.chunk,
+        weights=args.lstm_weights or "",
+    )
+    out = Path(args.out)
+    started = time.perf_counter()
+    print(
+        f"Table I: {len(config.cells)} cells x {len(config.algorithms)} algorithms x "
+        f"{config.trials} trials, {config.backend} backend -> {out}",
+        flush=True,
+    )
+    units = run_sweep(out, config, jobs=args.jobs, progress=lambda s: print(s, flush=True))
+    seconds = time.perf_counter() - started
+    rows = summarize(config, units)
+    report.write_csv(out / "table1.csv", rows)
+    report.write_markdown(out / "table1.md", config, rows, seconds, units)
+    figures = [
+        report.figure_paths(out, config, units),
+        report.figure_accumulated_cost(out, config, units),
+        report.figure_step_time(out),
+    ]
+    print(f"sweep took {seconds:.1f} s; wrote {out / 'table1.csv'}, {out / 'table1.md'}")
+    for figure in figures:
+        print(f"wrote {figure}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The main job: a small Table I in process, then trials through the embedded stack."""
+    from cotransport.experiments import Cell, SweepConfig, unit_name
+
+    out = Path(args.out)
+    table = build_parser().parse_args(
+        ["table1", "--trials", str(args.trials), "--out", str(out / "table1")]
+    )
+    cmd_table1(table)
+    print("\nThe same trials through the distributed stack (trajectory A, nominal, H = 8):")
+    stack = build_parser().parse_args(["stack", "--trials", "1", "--out", str(out / "stack")])
+    code, results = run_through_stack(stack)
+    config = SweepConfig(trials=args.trials, chunk=min(25, args.trials))
+    cell = Cell("A", "N", 1000.0, 0.4)
+    for row in results:
+        chunk = config.chunks()[0]
+        unit = np.load(
+            out / "table1" / "units" / f"{unit_name(cell, str(row['variant']), chunk)}.npz"
+        )
+        expected = float(unit["cost_total"][0])
+        print(
+            f"  {row['variant']}: distributed {row['cost_total']:.6f}, in process {expected:.6f}"
+            f" (difference {abs(float(row['cost_total']) - expected):.1e})"
+        )
+    return code
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -168,6 +250,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="results/run", help="output directory")
     run.set_defaults(func=cmd_run)
 
+    demo = sub.add_parser("demo", help="the main job: a small Table I, then the stack")
+    demo.add_argument("--trials", type=int, default=3)
+    demo.add_argument("--out", default="results/demo")
+    demo.set_defaults(func=cmd_demo)
+
     stack = sub.add_parser(
         "stack", help="start the services locally, run trials through them, stop them"
     )
@@ -178,6 +265,19 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument("--backend", default="kinematic", choices=["kinematic", "mujoco"])
     stack.add_argument("--out", default="results/stack", help="where the service logs go")
     stack.set_defaults(func=cmd_stack)
+
+    table1 = sub.add_parser("table1", help="reproduce the paper's Table I and figures")
+    table1.add_argument("--trials", type=int, default=100, help="trials per entry (100)")
+    table1.add_argument("--backend", default="kinematic", help="kinematic or mujoco")
+    table1.add_argument("--out", default="results/table1")
+    table1.add_argument("--seed", type=int, default=0)
+    table1.add_argument("--sigma", default="std", choices=SIGMA_CONVENTIONS)
+    table1.add_argument("--radius", type=float, default=0.05, help="sampling radius (rad)")
+    table1.add_argument("--sampling", default="random", choices=[s.value for s in Sampling])
+    table1.add_argument("--chunk", type=int, default=25, help="trials per unit of work")
+    table1.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
+    table1.add_argument("--lstm-weights", help="LSTM weights for the P cells (default: shipped)")
+    table1.set_defaults(func=cmd_table1)
 
     bench = sub.add_parser("bench", help="planning-step benchmark (prints figures, ratios)")
     bench.add_argument("--json", help="also write the headline figures to this file")

@@ -1,0 +1,280 @@
+"""Table I report: ``table1.csv``, ``table1.md`` beside the paper, and Figures 3-5."""
+
+from __future__ import annotations
+
+import csv
+import time
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from cotransport.dare import CostWeights
+from cotransport.experiments import (
+    FIGURE_CELL,
+    Cell,
+    SweepConfig,
+    unit_name,
+)
+from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.planning import Planner, PlannerConfig, Variant
+from cotransport.trajectories import N_POINTS, trajectory
+
+COLUMNS = ("traj", "Q", "q", "algorithm", "mean", "std", "ci95", "n")
+
+
+def paper_table() -> dict[tuple[str, float, float], dict[str, float]]:
+    """The paper's Table I: (traj, Q, q) -> algorithm -> mean C_total over 100 trials."""
+    text = (files("cotransport") / "assets" / "paper_table1.csv").read_text()
+    table = {}
+    for row in csv.DictReader(text.splitlines()):
+        key = (row["traj"], float(row["Q"]), float(row["q"]))
+        table[key] = {a: float(row[a]) for a in ("PO-HU", "pPO-HU", "NPO-HU", "PO-NHU")}
+    return table
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(
+                {k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in row.items()}
+            )
+
+
+def lower_bound(Q: float, q: float, sigma: str) -> float:
+    """E[C_total] >= (T−1)·tr(Q_pos Σ): every step's fresh disturbance is unpredictable."""
+    weights = CostWeights.paper(Q, q, sigma=sigma)
+    return (N_POINTS - 1) * float(np.trace(weights.Q[:3, :3] @ weights.Sigma))
+
+
+def write_markdown(
+    path: Path,
+    config: SweepConfig,
+    rows: list[dict[str, Any]],
+    seconds: float,
+    units: dict[str, dict[str, Any]],
+) -> None:
+    paper = paper_table()
+    by_cell: dict[tuple[str, float, float], dict[str, dict[str, Any]]] = {}
+    for row in rows:
+        by_cell.setdefault((row["traj"], row["Q"], row["q"]), {})[row["algorithm"]] = row
+    algs = list(config.algorithms)
+    lines = [
+        "# Table I: C_total, ours beside the paper's",
+        "",
+        f"{config.trials} trials per entry, seed {config.seed}, {config.backend} backend, Σ read "
+        f"as `{config.sigma}`, sampling radius {config.radius_rad} rad ({config.sampling}); "
+        f"computed in {seconds:.0f} s. Ours: mean ± 95 % CI (paper's mean in brackets). "
+        "**Bold**: the best of the row.",
+        "",
+        "| cell | Q | q | " + " | ".join(algs) + " | best (ours) | best (paper) | bound |",
+        "|---|---|---|" + "---|" * len(algs) + "---|---|---|",
+    ]
+    not_po_hu = []
+    for (traj, Q, q), entries in by_cell.items():
+        best = min(entries, key=lambda a: entries[a]["mean"])
+        theirs = paper.get((traj, Q, q), {})
+        best_paper = min(theirs, key=theirs.__getitem__) if theirs else "-"
+        cells = []
+        for a in algs:
+            e = entries[a]
+            text = f"{e['mean']:.1f} ± {e['ci95']:.1f}"
+            if a == best:
+                text = f"**{text}**"
+            if a in theirs:
+                text += f" ({theirs[a]:.0f})"
+            cells.append(text)
+        bound = lower_bound(Q, q, config.sigma)
+        lines.append(
+            f"| {traj} | {Q:g} | {q:g} | " + " | ".join(cells) + f" | {best} | {best_paper} | "
+            f"{bound:.0f} |"
+        )
+        if "PO-HU" in entries and best != "PO-HU":
+            not_po_hu.append((traj, Q, q, best, entries))
+    lines += [
+        "",
+        "`bound`: the first-principles floor (T−1)·tr(Q_pos Σ) on the expected C_total: the",
+        "disturbance of the coming step cannot be anticipated, whatever the controller.",
+        "",
+        "## Paired differences",
+        "",
+        "Every algorithm meets the same humans (trial i draws from (seed, i)), so the",
+        "differences are paired: PO-HU minus each baseline, mean ± 95 % CI of the per-trial",
+        "difference; negative means PO-HU is better, `*` marks a CI that excludes 0.",
+        "",
+        "| cell | Q | q | " + " | ".join(f"PO-HU − {a}" for a in algs if a != "PO-HU") + " |",
+        "|---|---|---|" + "---|" * (len(algs) - 1),
+    ]
+    tails = []
+    for cell in config.cells:
+        costs = {a: _costs(config, units, cell, a) for a in algs}
+        if "PO-HU" in costs:
+            diffs = []
+            for a in algs:
+                if a == "PO-HU":
+                    continue
+                d = costs["PO-HU"] - costs[a]
+                ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
+                star = "*" if abs(d.mean()) > ci else ""
+                diffs.append(f"{d.mean():+.1f} ± {ci:.1f}{star}")
+            lines.append(f"| {cell.name} | {cell.Q:g} | {cell.q:g} | " + " | ".join(diffs) + " |")
+        for a, c in costs.items():
+            worst = int(np.argmax(c))
+            if c[worst] > 10 * np.median(c):
+                tails.append((cell, a, worst, c[worst], float(np.median(c))))
+    lines += ["", "## Where PO-HU is not the best", ""]
+    if not not_po_hu:
+        lines.append("PO-HU has the lowest mean C_total in every cell.")
+    for traj, Q, q, best, entries in not_po_hu:
+        po, win = entries["PO-HU"], entries[best]
+        lines.append(
+            f"- {traj}, Q = {Q:g}, q = {q:g}: {best} {win['mean']:.1f} against PO-HU "
+            f"{po['mean']:.1f}; joint-limit activity PO-HU "
+            f"{100 * po['joint_limit_fraction']:.1f} % "
+            f"of steps, {best} {100 * win['joint_limit_fraction']:.1f} %; pose-change cost "
+            f"PO-HU {po['pose_cost']:.2f}."
+        )
+    lines += [
+        "",
+        "## Heavy tails",
+        "",
+        "The disturbance is a random walk that is never pulled back: over 50 s it can carry",
+        "the human's handle out of the arm's reach (below the floor, at q = 0.7). Such a trial",
+        "costs tens of times the median and dominates a mean.",
+        "",
+    ]
+    if not tails:
+        lines.append("No trial cost more than 10 times its entry's median.")
+    for cell, a, worst, value, median in tails:
+        lines.append(
+            f"- {cell.name}, Q = {cell.Q:g}, q = {cell.q:g}, {a}: trial {worst} cost "
+            f"{value:.0f}, {value / median:.0f} times the median {median:.0f}."
+        )
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _costs(
+    config: SweepConfig, units: dict[str, dict[str, Any]], cell: Cell, algorithm: str
+) -> np.ndarray:
+    return _figure_units(config, units, cell, algorithm, "cost_total")
+
+
+def _figure_units(
+    config: SweepConfig, units: dict[str, dict[str, Any]], cell: Cell, algorithm: str, key: str
+) -> np.ndarray:
+    return np.concatenate(
+        [units[unit_name(cell, algorithm, t)][key] for t in config.chunks()], axis=0
+    )
+
+
+def figure_paths(out: Path, config: SweepConfig, units: dict[str, dict[str, Any]]) -> Path:
+    """Fig. 3: x-y and x-z dot clouds of the tracked paths (Q = 1000·I, q = 0.4)."""
+    names = [(t, r) for t in config.trajectories for r in config.references]
+    fig, axes = plt.subplots(2, len(names), figsize=(4.5 * len(names), 7), squeeze=False)
+    kin = FetchKinematics()
+    start = kin.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    for col, (traj, ref) in enumerate(names):
+        cell = Cell(traj, ref, FIGURE_CELL["Q"], FIGURE_CELL["q"])
+        nominal = trajectory(traj, start).poses
+        for algorithm in config.algorithms:
+            ee = _figure_units(config, units, cell, algorithm, "ee_positions")[:20]
+            for row, j in enumerate((1, 2)):
+                axes[row, col].scatter(
+                    ee[..., 0].ravel(), ee[..., j].ravel(), s=0.5, alpha=0.25, label=algorithm
+                )
+        for row, (j, label) in enumerate(((1, "y [m]"), (2, "z [m]"))):
+            ax = axes[row, col]
+            ax.plot(nominal[:, 0], nominal[:, j], "k--", lw=1, label="nominal r̃")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0, col].set_title(f"{cell.name}")
+    axes[0, 0].legend(markerscale=10, fontsize=7)
+    fig.suptitle("Tracked EE paths, Q = 1000·I, q = 0.4 (up to 20 trials per algorithm)")
+    fig.tight_layout()
+    path = out / "fig3_paths.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure_accumulated_cost(
+    out: Path, config: SweepConfig, units: dict[str, dict[str, Any]]
+) -> Path:
+    """Fig. 4: accumulated cost over time and per-step cost, A_N, Q = 1000·I, q = 0.4."""
+    cell = Cell("A", "N", FIGURE_CELL["Q"], FIGURE_CELL["q"])
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for algorithm in config.algorithms:
+        step_cost = _figure_units(config, units, cell, algorithm, "step_cost")
+        t = np.arange(1, step_cost.shape[1] + 1) * 0.1
+        top.plot(t, step_cost.cumsum(axis=1).mean(axis=0), label=algorithm)
+        bottom.plot(t, step_cost.mean(axis=0), lw=0.8, label=algorithm)
+    top.set_ylabel("accumulated cost")
+    bottom.set_ylabel("cost per step")
+    bottom.set_xlabel("t [s]")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+    top.legend()
+    top.set_title(f"A_N, Q = 1000·I, q = 0.4, mean over {config.trials} trials")
+    fig.tight_layout()
+    path = out / "fig4_accumulated_cost.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def step_times(
+    horizons: tuple[int, ...] = (1, 2, 3, 5, 8, 12), repeats: int = 200
+) -> dict[str, list[float]]:
+    """Median time of one planning step (one trial, 12 candidates) per algorithm and H (µs)."""
+    kin = FetchKinematics()
+    theta0 = np.array([CARRY_POSTURE])
+    start = kin.ee_pose(np.zeros(2), theta0[0])
+    poses = trajectory("A", start).poses
+    rng = np.random.default_rng(0)
+    out: dict[str, list[float]] = {}
+    for variant in Variant:
+        medians = []
+        for H in horizons:
+            planner = Planner(
+                kin, PlannerConfig(weights=CostWeights.paper(1000, 0.4), variant=variant, horizon=H)
+            )
+            r = poses[None, 100 : 100 + H + 1]
+            noise = rng.uniform(-1, 1, (repeats, 1, 11, 8))
+            times = []
+            for i in range(repeats):
+                t = time.perf_counter()
+                planner.plan(np.zeros((1, 2)), theta0, r, noise[i], i)
+                times.append(time.perf_counter() - t)
+            medians.append(float(np.median(times) * 1e6))
+        out[variant.value] = medians
+    out["H"] = [float(h) for h in horizons]
+    return out
+
+
+def figure_step_time(out: Path) -> Path:
+    """Fig. 5: execution time of one planning step against the horizon H, |Θ| = 12."""
+    times = step_times()
+    horizons = times.pop("H")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, values in times.items():
+        ax.plot(horizons, values, "o-", label=name)
+    ax.set_xlabel("horizon H")
+    ax.set_ylabel("time per planning step [µs] (median)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("One planning step, 12 candidates, one core (incl. Jacobians)")
+    fig.tight_layout()
+    path = out / "fig5_step_time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,98 @@
+"""The Table I engine: the command end to end on a small grid, resume, determinism, input."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cotransport.errors import CotransportError, ParameterError
+from cotransport.experiments import SweepConfig, run_sweep, summarize
+
+COMMAND = [sys.executable, "-m", "cotransport.cli", "table1"]
+
+
+def test_table1_command_writes_the_report(tmp_path: Path) -> None:
+    out = tmp_path / "t1"
+    proc = subprocess.run(
+        [*COMMAND, "--trials", "2", "--out", str(out)], capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "[64/64]" in proc.stdout  # progress, unit by unit
+    rows = list(csv.DictReader((out / "table1.csv").open()))
+    assert len(rows) == 16 * 4
+    assert list(rows[0]) == ["traj", "Q", "q", "algorithm", "mean", "std", "ci95", "n"]
+    assert {r["traj"] for r in rows} == {"A_P", "A_N", "B_P", "B_N"}
+    assert all(r["n"] == "2" and float(r["mean"]) > 0 for r in rows)
+    md = (out / "table1.md").read_text()
+    assert "(744)" in md  # the paper's A_P, Q = 1000, q = 0.4 PO-HU beside ours
+    assert "best (paper)" in md
+    for name in ("fig3_paths", "fig4_accumulated_cost", "fig5_step_time"):
+        assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+SMALL = {"trials": 3, "chunk": 1, "trajectories": ("A",), "algorithms": ("PO-HU", "NPO-HU")}
+
+
+def test_resume_redoes_only_missing_units(tmp_path: Path) -> None:
+    config = SweepConfig(**SMALL)  # type: ignore[arg-type]
+    first = summarize(config, run_sweep(tmp_path, config, jobs=2, progress=lambda s: None))
+    units = sorted((tmp_path / "units").glob("*.npz"))
+    assert len(units) == 8 * 2 * 3
+    units[5].unlink()
+    units[17].unlink()
+    messages: list[str] = []
+    again = summarize(config, run_sweep(tmp_path, config, jobs=2, progress=messages.append))
+    assert messages[0] == "resuming: 46 of 48 units already done"
+    assert len(messages) == 3  # the resume line and two units
+    assert again == first  # same seed, same numbers
+    fresh = tmp_path / "fresh"
+    assert summarize(config, run_sweep(fresh, config, jobs=1, progress=lambda s: None)) == first
+
+
+def test_a_resume_with_another_configuration_is_refused(tmp_path: Path) -> None:
+    run_sweep(tmp_path, SweepConfig(**SMALL), jobs=1, progress=lambda s: None)  # type: ignore[arg-type]
+    other = SweepConfig(**{**SMALL, "seed": 1})  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="same configuration"):
+        run_sweep(tmp_path, other, jobs=1, progress=lambda s: None)
+
+
+def test_seeds_give_different_humans(tmp_path: Path) -> None:
+    base = {**SMALL, "trials": 2, "algorithms": ("NPO-HU",), "references": ("N",)}
+    a = summarize(
+        SweepConfig(**base),
+        run_sweep(tmp_path / "a", SweepConfig(**base), jobs=1, progress=lambda s: None),
+    )  # type: ignore[arg-type]
+    b_config = SweepConfig(**{**base, "seed": 7})  # type: ignore[arg-type]
+    b = summarize(b_config, run_sweep(tmp_path / "b", b_config, jobs=1, progress=lambda s: None))
+    assert not np.isclose(a[0]["mean"], b[0]["mean"])
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (["--trials", "0"], "trials"),
+        (["--backend", "gazebo"], "backend"),
+        (["--out", "/proc/nope"], "--out"),
+    ],
+)
+def test_bad_input_fails_before_work(tmp_path: Path, args: list[str], name: str) -> None:
+    out = [] if "--out" in args else ["--out", str(tmp_path / "x")]
+    proc = subprocess.run([*COMMAND, *args, *out], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert name in proc.stderr
+    assert "[1/" not in proc.stdout
+
+
+def test_missing_or_corrupt_weights(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a weights file")
+    for weights in (bad, tmp_path / "missing.pt"):
+        config = SweepConfig(**{**SMALL, "weights": str(weights)})  # type: ignore[arg-type]
+        with pytest.raises(CotransportError, match=weights.name):
+            run_sweep(tmp_path / "out", config, jobs=1, progress=lambda s: None)
+        assert not list((tmp_path / "out" / "units").glob("*.npz"))
