@@ -21,9 +21,9 @@ from cotransport.messages import (
 
 HEAD = {"robot": "fetch0", "run_id": "run-1", "step": 3, "stamp_ns": 1_700_000_000_000_000_000}
 PROBLEM = {
-    "Q": np.eye(6).tolist(),
-    "R": np.eye(9).tolist(),
-    "Sigma": (0.4 * np.diag([0.015, 0.025, 0.015]) ** 2).tolist(),
+    "Q": pack_array(np.eye(6)),
+    "R": pack_array(np.eye(9)),
+    "Sigma": pack_array(0.4 * np.diag([0.015, 0.025, 0.015]) ** 2),
     "kappa": 1.0,
     "dt_s": 0.1,
     "score_error": "candidate",
@@ -42,9 +42,9 @@ EXAMPLES: dict[str, dict[str, Any]] = {
     "candidate_request": {
         "request_id": "r1",
         "problem": PROBLEM,
-        "base_xy": [0.0, 0.0],
-        "theta0": [0.0] * 8,
-        "r_horizon": [[0.9, 0.0, 0.9, 0.0, 0.0, 0.0]] * 4,
+        "base_xy": pack_array(np.zeros(2)),
+        "theta0": pack_array(np.zeros(8)),
+        "r_horizon": pack_array(np.tile([0.9, 0.0, 0.9, 0.0, 0.0, 0.0], (4, 1))),
         "candidates": pack_array(np.zeros((6, 8))),
     },
     "candidate_reply": {
@@ -86,6 +86,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
             "deadline_met": True,
         },
     },
+    "estop": {"robot": "fetch0", "engaged": True, "stamp_ns": 1, "reason": "operator"},
 }
 
 

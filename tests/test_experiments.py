@@ -62,14 +62,15 @@ def test_a_resume_with_another_configuration_is_refused(tmp_path: Path) -> None:
 
 
 def test_seeds_give_different_humans(tmp_path: Path) -> None:
-    base = {**SMALL, "trials": 2, "algorithms": ("NPO-HU",), "references": ("N",)}
-    a = summarize(
-        SweepConfig(**base),
-        run_sweep(tmp_path / "a", SweepConfig(**base), jobs=1, progress=lambda s: None),
-    )  # type: ignore[arg-type]
-    b_config = SweepConfig(**{**base, "seed": 7})  # type: ignore[arg-type]
-    b = summarize(b_config, run_sweep(tmp_path / "b", b_config, jobs=1, progress=lambda s: None))
-    assert not np.isclose(a[0]["mean"], b[0]["mean"])
+    means = []
+    for seed in (0, 7):
+        config = SweepConfig(
+            trials=2, chunk=1, seed=seed, trajectories=("A",), references=("N",),
+            algorithms=("NPO-HU",),
+        )  # fmt: skip
+        rows = summarize(config, run_sweep(tmp_path / str(seed), config, jobs=1, progress=print))
+        means.append(rows[0]["mean"])
+    assert not np.isclose(means[0], means[1])
 
 
 @pytest.mark.parametrize(

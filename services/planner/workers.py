@@ -40,6 +40,7 @@ class WorkerPool:
         deadline_s: How long a step waits for the workers (s), well inside τ.
         min_per_worker: Do not split below this many candidates per worker (tiny parts
             cost more in messaging than they save).
+        max_workers: Use at most this many of the live workers (None: all).
     """
 
     def __init__(
@@ -49,13 +50,17 @@ class WorkerPool:
         local: LocalScorer,
         deadline_s: float = 0.03,
         min_per_worker: int = 1,
+        max_workers: int | None = None,
     ) -> None:
         self.session = session
         self.contract = contract
         self.local = local
         self.deadline_s = deadline_s
         self.min_per_worker = min_per_worker
+        self.max_workers = max_workers
         self._live: set[str] = set()
+        self._queriers: dict[str, zenoh.Querier] = {}
+        self._problem_cache: tuple[object, object, dict[str, Any]] = (None, None, {})
         self._lock = threading.Lock()
         self.fallbacks: Counter[str] = Counter()  # worker -> parts scored locally instead
         self.last_sources: dict[str, list[int]] = {}
@@ -71,9 +76,38 @@ class WorkerPool:
                 self._live.add(worker)
             else:
                 self._live.discard(worker)
+                self._queriers.pop(worker, None)
         log.info(
             "worker %s %s", worker, "joined" if sample.kind == zenoh.SampleKind.PUT else "left"
         )
+
+    def _problem(
+        self, weights: CostWeights, dt_s: float, score_error: ScoreError
+    ) -> dict[str, Any]:
+        """The request's ``problem``, built once per run (the weights do not change)."""
+        key = (dt_s, score_error)
+        cached_weights, cached_key, _ = self._problem_cache
+        if cached_weights is not weights or cached_key != key:
+            problem = {
+                "Q": pack_array(weights.Q),
+                "R": pack_array(weights.R),
+                "Sigma": pack_array(weights.Sigma),
+                "kappa": weights.kappa,
+                "dt_s": dt_s,
+                "score_error": score_error.value,
+            }
+            self._problem_cache = (weights, key, problem)
+        return self._problem_cache[2]
+
+    def _querier(self, worker: str) -> zenoh.Querier:
+        """A querier per worker: the key and the deadline are resolved once, not per step."""
+        querier = self._queriers.get(worker)
+        if querier is None:
+            querier = self.session.declare_querier(
+                keys.worker_evaluate(worker), timeout=self.deadline_s
+            )
+            self._queriers[worker] = querier
+        return querier
 
     def live(self) -> list[str]:
         with self._lock:
@@ -90,6 +124,9 @@ class WorkerPool:
 
     def close(self) -> None:
         self._tokens.undeclare()
+        for querier in self._queriers.values():
+            querier.undeclare()
+        self._queriers.clear()
 
     def __call__(
         self,
@@ -104,25 +141,17 @@ class WorkerPool:
         """Score one trial's candidates (trials = 1) on the pool."""
         started = time.monotonic()
         n = candidates.shape[1]
-        workers = self.live()[: max(1, n // self.min_per_worker)]
+        workers = self.live()[: max(1, n // self.min_per_worker)][: self.max_workers]
         parts = [p for p in np.array_split(np.arange(n), max(1, len(workers))) if len(p)]
         if not workers:
             self.last_sources = {LOCAL: list(range(n))}
             self.last_deadline_met = True
             return self.local(weights, candidates, base_xy, theta0, r_horizon, dt_s, score_error)
-        problem = {
-            "Q": weights.Q.tolist(),
-            "R": weights.R.tolist(),
-            "Sigma": weights.Sigma.tolist(),
-            "kappa": weights.kappa,
-            "dt_s": dt_s,
-            "score_error": score_error.value,
-        }
         common: dict[str, Any] = {
-            "problem": problem,
-            "base_xy": base_xy[0].tolist(),
-            "theta0": theta0[0].tolist(),
-            "r_horizon": r_horizon[0].tolist(),
+            "problem": self._problem(weights, dt_s, score_error),
+            "base_xy": pack_array(base_xy[0]),
+            "theta0": pack_array(theta0[0]),
+            "r_horizon": pack_array(r_horizon[0]),
         }
         pending = []
         for worker, part in zip(workers, parts, strict=False):
@@ -130,10 +159,9 @@ class WorkerPool:
             payload = self.contract.encode(
                 "candidate_request",
                 {**common, "request_id": request_id, "candidates": pack_array(candidates[0, part])},
+                check=False,
             )
-            replies = self.session.get(
-                keys.worker_evaluate(worker), payload=payload, timeout=self.deadline_s
-            )
+            replies = self._querier(worker).get(payload=payload)
             pending.append((worker, part, request_id, replies))
 
         costs = np.empty(n)

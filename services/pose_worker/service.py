@@ -43,15 +43,20 @@ class PoseWorker:
         self.served = 0
 
     def _problem(self, problem: dict[str, Any]) -> CostWeights:
+        """The run's weights, validated (PSD, PD) once per distinct problem."""
+        kind = "candidate_request"
         key = json.dumps(problem, sort_keys=True)
         weights = self._weights.get(key)
         if weights is None:
             try:
                 weights = CostWeights(
-                    Q=problem["Q"], R=problem["R"], Sigma=problem["Sigma"], kappa=problem["kappa"]
+                    Q=unpack_array(problem["Q"], kind, "problem.Q", (6, 6)),
+                    R=unpack_array(problem["R"], kind, "problem.R", (9, 9)),
+                    Sigma=unpack_array(problem["Sigma"], kind, "problem.Sigma", (3, 3)),
+                    kappa=problem["kappa"],
                 )
             except ParameterError as exc:
-                raise BadMessage("candidate_request", f"problem.{exc.name}", exc.expected) from None
+                raise BadMessage(kind, f"problem.{exc.name}", exc.expected) from None
             if len(self._weights) > 64:
                 self._weights.clear()
             self._weights[key] = weights
@@ -66,13 +71,15 @@ class PoseWorker:
         candidates = unpack_array(request["candidates"], kind, "candidates", (None, 8))
         if candidates.shape[0] == 0:
             raise BadMessage(kind, "candidates", "empty batch")
-        r_horizon = np.asarray(request["r_horizon"], dtype=np.float64)
+        r_horizon = unpack_array(request["r_horizon"], kind, "r_horizon", (None, 6))
+        if not 2 <= len(r_horizon) <= 101:
+            raise BadMessage(kind, "r_horizon", f"{len(r_horizon)} poses, expected 2 to 101")
         scores = score_candidates(
             self.kinematics,
             weights,
             candidates[None],
-            np.asarray([request["base_xy"]], dtype=np.float64),
-            np.asarray([request["theta0"]], dtype=np.float64),
+            unpack_array(request["base_xy"], kind, "base_xy", (2,))[None],
+            unpack_array(request["theta0"], kind, "theta0", (8,))[None],
             r_horizon[None],
             request["problem"]["dt_s"],
             ScoreError(request["problem"]["score_error"]),
@@ -89,6 +96,7 @@ class PoseWorker:
                 "u0": scores.u0[0, best].tolist(),
                 "elapsed_us": (time.perf_counter() - started) * 1e6,
             },
+            check=False,
         )
 
     def on_query(self, query: zenoh.Query) -> None:

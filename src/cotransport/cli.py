@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -113,7 +114,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     return code
 
 
-def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, object]]]:
+def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, Any]]]:
     """Trials through a local stack; returns the exit status and one result per trial."""
     import subprocess
 
@@ -124,7 +125,7 @@ def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, obj
     _variants(args.algorithms)  # fail before anything starts
     log_dir = Path(args.out) / "logs"
     started = time.perf_counter()
-    results: list[dict[str, object]] = []
+    results: list[dict[str, Any]] = []
     with local_stack(log_dir, workers=args.workers) as stack:
         print(
             f"stack up: router {stack.endpoint}, sim, predictor, {args.workers} pose "
@@ -232,6 +233,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_bench_distributed(args: argparse.Namespace) -> int:
+    from cotransport.services.planner.bench import run
+
+    run(Path(args.json) if args.json else None, repeats=args.repeats)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cotransport.bench import run_benchmark
 
@@ -283,6 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", help="also write the headline figures to this file")
     bench.add_argument("--repeats", type=int, default=300, help="timed repetitions")
     bench.set_defaults(func=cmd_bench)
+
+    distributed = sub.add_parser(
+        "bench-distributed", help="planning step over Zenoh with 1 and 2 pose workers"
+    )
+    distributed.add_argument("--json", help="also write the figures to this file")
+    distributed.add_argument("--repeats", type=int, default=400)
+    distributed.set_defaults(func=cmd_bench_distributed)
 
     from cotransport.prediction import add_subcommands
 

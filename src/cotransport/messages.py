@@ -41,6 +41,7 @@ KINDS = (
     "run_setup",
     "setup_reply",
     "run_event",
+    "estop",
 )
 
 
@@ -140,9 +141,12 @@ class Contract:
             self.rejected[kind] += 1
             raise
 
-    def encode(self, kind: str, message: dict[str, Any]) -> bytes:
-        """Validate an outgoing message and serialize it (a bug here never hits the wire)."""
-        self.validate(kind, message)
+    def encode(self, kind: str, message: dict[str, Any], check: bool = True) -> bytes:
+        """Serialize a message, validated first unless ``check`` is False (the per-step
+        worker traffic, built from arrays already checked; receivers validate anyway).
+        Non-finite numbers are refused either way."""
+        if check:
+            self.validate(kind, message)
         try:
             return json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
         except ValueError:
