@@ -1,28 +1,37 @@
-"""Fixtures that run a real ROS 1 graph: Debian's rosmaster and the fake Fetch node.
+"""Fixtures that run a real ROS 1 graph: Debian's rosmaster, the fake Fetch node, the bridge.
 
 pytest runs in the project's virtual environment, which has no rospy, so nothing here imports
 ROS. Every ROS process (rosmaster, ``fake_fetch.py``, ``fetch_probe.py``) runs under Debian's
 ``/usr/bin/python3`` with a clean environment; the tests read what the probe prints. That
 keeps the tests independent of how the venv was made, and the ROS side on the interpreter
-Debian built it for.
+Debian built it for. The bridge is the one process that holds both: it runs from the venv
+(``python -m cotransport.services.fetch_bridge``, next to a local Zenoh stack) and reaches
+Debian's rospy itself (``services/fetch_bridge/ros_env.py``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
 import time
 import xmlrpc.client
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import pytest
+
+from cotransport.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M
+from cotransport.stack import Stack, local_stack
+
+from .bridge_helpers import BRIDGE_MODULE, ROBOT
 
 HERE = Path(__file__).resolve().parent
 REPO_ROOT = HERE.parents[1]
@@ -157,6 +166,7 @@ class RosGraph:
     master_uri: str
     env: dict[str, str]
     log_dir: Path
+    background: list[BackgroundProbe] = field(default_factory=list)
 
     def published_topics(self) -> set[str]:
         """Topics that have at least one publisher, as the master sees them."""
@@ -164,6 +174,27 @@ class RosGraph:
         state: Any = master.getSystemState("/pytest")
         code, _, (publishers, _, _) = state
         return {topic for topic, nodes in publishers if nodes} if code == 1 else set()
+
+    def start_probe(self, *args: str) -> BackgroundProbe:
+        """Start ``fetch_probe.py args`` and return at once (``listen`` runs beside a test)."""
+        proc = subprocess.Popen(
+            [str(DEBIAN_PYTHON), str(FETCH_PROBE), *args],
+            env=self.env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            preexec_fn=_die_with_parent,
+        )
+        probe = BackgroundProbe(proc, " ".join(args))
+        self.background.append(probe)
+        return probe
+
+    def stop_background(self) -> None:
+        for probe in self.background:
+            _stop(probe.proc)
+            for pipe in (probe.proc.stdout, probe.proc.stderr):
+                if pipe is not None:
+                    pipe.close()
 
     def probe(self, *args: str, timeout_s: float = 60.0) -> dict[str, Any]:
         """Run ``fetch_probe.py`` with ``args`` under Debian's python3; return its JSON report."""
@@ -181,6 +212,36 @@ class RosGraph:
                 pytrace=False,
             )
         report: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+        return report
+
+
+@dataclass
+class BackgroundProbe:
+    """A ``fetch_probe.py`` running beside the test: wait for it to be ready, then read it."""
+
+    proc: subprocess.Popen[bytes]
+    what: str
+
+    def wait_ready(self, timeout_s: float = STARTUP_TIMEOUT_S) -> None:
+        """Block until the probe prints its ``{"ready": true}`` line."""
+        assert self.proc.stdout is not None
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
+        line = self.proc.stdout.readline() if ready else b""
+        if not line.strip() or not json.loads(line).get("ready"):
+            self.proc.kill()
+            _, err = self.proc.communicate(timeout=10)
+            pytest.fail(f"fetch_probe {self.what} never got ready:\n{err.decode()}", pytrace=False)
+
+    def report(self, timeout_s: float = 60.0) -> dict[str, Any]:
+        """Wait for the probe to end; its JSON report."""
+        out, err = self.proc.communicate(timeout=timeout_s)
+        lines = out.decode().strip().splitlines()
+        if self.proc.returncode != 0 or not lines:
+            pytest.fail(
+                f"fetch_probe {self.what} exited {self.proc.returncode}:\n{err.decode()}",
+                pytrace=False,
+            )
+        report: dict[str, Any] = json.loads(lines[-1])
         return report
 
 
@@ -222,12 +283,20 @@ def ros_gen_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out_dir
 
 
-@pytest.fixture
-def fake_fetch(tmp_path: Path, ros_gen_dir: Path) -> Iterator[RosGraph]:
-    """A fresh rosmaster on a free loopback port with the fake Fetch registered on it."""
-    # ros_gen_dir has already failed the test if Debian's ROS 1 is missing.
+@contextlib.contextmanager
+def running_graph(
+    log_dir: Path, ros_gen_dir: Path, fake_args: Sequence[str] = ()
+) -> Iterator[RosGraph]:
+    """A fresh rosmaster on a free loopback port with the fake Fetch registered on it.
+
+    Args:
+        log_dir: where the processes' logs and ROS's files go.
+        ros_gen_dir: the generated control_msgs (on the ROS processes' PYTHONPATH).
+        fake_args: extra arguments of ``fake_fetch.py`` (``_param:=value`` remappings).
+    """
     procs: list[subprocess.Popen[bytes]] = []
     port = 0
+    graph: RosGraph | None = None
     try:
         for _attempt in range(3):
             # Another process may take the free port before rosmaster binds it; retry then.
@@ -239,12 +308,12 @@ def fake_fetch(tmp_path: Path, ros_gen_dir: Path) -> Iterator[RosGraph]:
                     ROS_MASTER_URI=master_uri,
                     # Loopback only: rospy then binds and advertises 127.0.0.1.
                     ROS_IP="127.0.0.1",
-                    ROS_HOME=str(tmp_path / "ros_home"),
-                    ROS_LOG_DIR=str(tmp_path / "ros_log"),
+                    ROS_HOME=str(log_dir / "ros_home"),
+                    ROS_LOG_DIR=str(log_dir / "ros_log"),
                     PYTHONPATH=str(ros_gen_dir),
                     PYTHONUNBUFFERED="1",
                 ),
-                log_dir=tmp_path,
+                log_dir=log_dir,
             )
             master = _spawn([str(ROSMASTER), "--core", "-p", str(port)], graph, "rosmaster")
             deadline = time.monotonic() + STARTUP_TIMEOUT_S
@@ -256,22 +325,51 @@ def fake_fetch(tmp_path: Path, ros_gen_dir: Path) -> Iterator[RosGraph]:
                 procs.append(master)
                 break
         else:
-            pytest.fail(f"rosmaster did not start; logs in {tmp_path}")
-        _wait_until(lambda: isinstance(graph.published_topics(), set), procs, "rosmaster", tmp_path)
-        procs.append(_spawn([str(DEBIAN_PYTHON), str(FAKE_FETCH)], graph, "fake_fetch"))
+            pytest.fail(f"rosmaster did not start; logs in {log_dir}")
+        assert graph is not None
+        ready_graph = graph
         _wait_until(
-            lambda: set(FAKE_FETCH_TOPICS) <= graph.published_topics(),
+            lambda: isinstance(ready_graph.published_topics(), set), procs, "rosmaster", log_dir
+        )
+        procs.append(_spawn([str(DEBIAN_PYTHON), str(FAKE_FETCH), *fake_args], graph, "fake_fetch"))
+        _wait_until(
+            lambda: set(FAKE_FETCH_TOPICS) <= ready_graph.published_topics(),
             procs,
             "fake_fetch",
-            tmp_path,
+            log_dir,
         )
         yield graph
     finally:
+        if graph is not None:
+            graph.stop_background()
         for proc in reversed(procs):
             _stop(proc)
     leftovers = [p.args for p in procs if p.poll() is None]
     assert not leftovers, f"processes survived teardown: {leftovers}"
     assert not _port_open(port), f"something still listens on the master port {port}"
+
+
+@pytest.fixture
+def fake_fetch(tmp_path: Path, ros_gen_dir: Path) -> Iterator[RosGraph]:
+    """A fresh rosmaster on a free loopback port with the fake Fetch registered on it."""
+    # ros_gen_dir has already failed the test if Debian's ROS 1 is missing.
+    with running_graph(tmp_path, ros_gen_dir) as graph:
+        yield graph
+
+
+#: The fake Fetch as a run starts on the real one: torso at the model's height, arm at the
+#: carry posture (the sim's start).
+CARRY_ARGS = (
+    f"_torso_lift_m:={DEFAULT_TORSO_HEIGHT_M}",
+    f"_arm_positions:={list(CARRY_POSTURE[1:])}",
+)
+
+
+@pytest.fixture
+def carrying_fetch(tmp_path: Path, ros_gen_dir: Path) -> Iterator[RosGraph]:
+    """The fake Fetch at the carry posture, ready for a run."""
+    with running_graph(tmp_path, ros_gen_dir, CARRY_ARGS) as graph:
+        yield graph
 
 
 def _spawn(command: list[str], graph: RosGraph, name: str) -> subprocess.Popen[bytes]:
@@ -284,4 +382,72 @@ def _spawn(command: list[str], graph: RosGraph, name: str) -> subprocess.Popen[b
             stdout=log,
             stderr=subprocess.STDOUT,
             preexec_fn=_die_with_parent,  # the only way to set a parent-death signal
+        )
+
+
+def ros_client_env(graph: RosGraph) -> dict[str, str]:
+    """The ROS variables a bridge (a venv process) needs to join ``graph``."""
+    return {k: graph.env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOME", "ROS_LOG_DIR")}
+
+
+@dataclass
+class BridgeStack:
+    """A local Zenoh stack with the bridge process, in front of the fake Fetch.
+
+    Attributes:
+        expected_status: the bridge's exit status that teardown accepts (0: a clean stop).
+    """
+
+    stack: Stack
+    graph: RosGraph
+    expected_status: int = 0
+
+    @property
+    def endpoint(self) -> str:
+        return self.stack.endpoint
+
+    def log(self, name: str = "bridge") -> str:
+        return (self.stack.log_dir / f"{name}.log").read_text(errors="replace")
+
+
+BridgeStarter = Callable[..., BridgeStack]
+
+
+@pytest.fixture
+def start_bridge(
+    carrying_fetch: RosGraph, ros_gen_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> Iterator[BridgeStarter]:
+    """Starts a router, the given services and pose workers, and the bridge process.
+
+    ``start(*bridge_args, workers=0, services=())``; everything stops at teardown, the
+    bridge first (before the fake Fetch and its master), and it must exit cleanly.
+    """
+    started: list[BridgeStack] = []
+    with contextlib.ExitStack() as exits:
+
+        def start(*bridge_args: str, workers: int = 0, services: Sequence[str] = ()) -> BridgeStack:
+            for name, value in ros_client_env(carrying_fetch).items():
+                monkeypatch.setenv(name, value)  # the bridge process inherits them
+            stack = exits.enter_context(
+                local_stack(tmp_path / "stack", workers=workers, services=services)
+            )
+            stack.start(
+                "bridge",
+                BRIDGE_MODULE,
+                "--robot",
+                ROBOT,
+                "--ros-gen",
+                str(ros_gen_dir),
+                *bridge_args,
+            )
+            started.append(BridgeStack(stack, carrying_fetch))
+            return started[-1]
+
+        yield start
+    for bridge_stack in started:
+        stack = bridge_stack.stack
+        assert not stack.alive(), f"processes survived teardown: {stack.alive()}"
+        status = stack.processes["bridge"].returncode
+        assert status == bridge_stack.expected_status, (
+            f"the bridge exited with {status}; see {stack.log_dir / 'bridge.log'}"
         )

@@ -2,7 +2,7 @@
 """Drive a Fetch (the fake one in tests) over ROS 1 and print what came back as one JSON line.
 
 The tests run under the project's virtual environment, which has no rospy; they run this
-script with Debian's interpreter instead and judge the JSON it prints. Two commands:
+script with Debian's interpreter instead and judge the JSON it prints. Three commands:
 
 ``base``: publish /cmd_vel at 20 Hz for ``--drive-s`` seconds, then nothing for
 ``--silence-s``; report every /odom sample and the wheel angles from /joint_states.
@@ -12,7 +12,12 @@ script with Debian's interpreter instead and judge the JSON it prints. Two comma
 the default, arm joints a goal leaves out keep their current position), wait for all of them
 to end, and report each goal's final state and the arm's /joint_states trace.
 
-All times are seconds of ROS time since the first command went out.
+``listen``: watch what another node (the bridge) sends the robot: every /cmd_vel Twist,
+every goal and cancel on the arm's action, and the arm's /joint_states. Once both command
+topics are connected it prints ``{"ready": true}``; after ``--duration-s`` it prints the
+report. Its times are Unix seconds of arrival, comparable with the test's own clock.
+
+All other times are seconds of ROS time since the first command went out.
 """
 
 from __future__ import annotations
@@ -21,14 +26,16 @@ import argparse
 import json
 import sys
 import threading
+import time
 from typing import Any
 
 # Debian's ROS 1 packages ship no type information.
 import actionlib  # type: ignore[import-not-found]
 import rospy  # type: ignore[import-not-found]
-from actionlib_msgs.msg import GoalStatus  # type: ignore[import-not-found]
+from actionlib_msgs.msg import GoalID, GoalStatus  # type: ignore[import-not-found]
 from control_msgs.msg import (  # type: ignore[import-not-found]
     FollowJointTrajectoryAction,
+    FollowJointTrajectoryActionGoal,
     FollowJointTrajectoryGoal,
 )
 from geometry_msgs.msg import Twist  # type: ignore[import-not-found]
@@ -49,6 +56,7 @@ TRACE_JOINTS = ("torso_lift_joint", *ARM_JOINTS)
 ARM_ACTION = "arm_controller/follow_joint_trajectory"
 CMD_RATE_HZ = 20.0
 CONNECT_TIMEOUT_S = 15.0
+LISTEN_GRACE_S = 0.3
 STATUS_NAMES = {
     value: name
     for name, value in vars(GoalStatus).items()
@@ -202,6 +210,86 @@ def run_arm(args: argparse.Namespace, recorder: Recorder) -> dict[str, Any]:
     }
 
 
+class Listener:
+    """Records what is sent to the robot: /cmd_vel, arm goals and cancels, arm positions."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.cmd_vel: list[list[float]] = []
+        self.goals: list[dict[str, Any]] = []
+        self.cancels: list[float] = []
+        self.joints: list[list[float]] = []
+        self._subscribers = [
+            rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=1000),
+            rospy.Subscriber(
+                f"{ARM_ACTION}/goal",
+                FollowJointTrajectoryActionGoal,
+                self._on_goal,
+                queue_size=1000,
+            ),
+            rospy.Subscriber(f"{ARM_ACTION}/cancel", GoalID, self._on_cancel, queue_size=1000),
+        ]
+        rospy.Subscriber("joint_states", JointState, self._on_joints, queue_size=1000)
+
+    def wait_connected(self) -> None:
+        """Block until someone publishes /cmd_vel and the arm goals (the bridge is up)."""
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        while any(s.get_num_connections() == 0 for s in self._subscribers[:2]):
+            if time.monotonic() > deadline:
+                raise SystemExit("fetch_probe: nobody publishes /cmd_vel and arm goals")
+            time.sleep(0.01)
+        # The subscriber counts a connection before the publisher's side has added it, and a
+        # message sent in between would be lost; give the publisher that moment.
+        time.sleep(LISTEN_GRACE_S)
+
+    def _on_cmd_vel(self, msg: Twist) -> None:
+        with self._lock:
+            self.cmd_vel.append([time.time(), msg.linear.x, msg.angular.z])
+
+    def _on_goal(self, msg: FollowJointTrajectoryActionGoal) -> None:
+        trajectory = msg.goal.trajectory
+        order = [list(trajectory.joint_names).index(j) for j in ARM_JOINTS]
+        points = [
+            {
+                "t_s": p.time_from_start.to_sec(),
+                "positions": [p.positions[i] for i in order],
+                "velocities": [p.velocities[i] for i in order] if p.velocities else [],
+            }
+            for p in trajectory.points
+        ]
+        stamp = trajectory.header.stamp.to_sec()
+        with self._lock:
+            self.goals.append({"t": time.time(), "stamp": stamp, "points": points})
+
+    def _on_cancel(self, msg: GoalID) -> None:
+        with self._lock:
+            self.cancels.append(time.time())
+
+    def _on_joints(self, msg: JointState) -> None:
+        position = dict(zip(msg.name, msg.position, strict=True))
+        with self._lock:
+            self.joints.append([time.time(), *(position[j] for j in ARM_JOINTS)])
+
+    def report(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "cmd_vel": list(self.cmd_vel),
+                "goals": list(self.goals),
+                "cancels": list(self.cancels),
+                "joints": list(self.joints),
+            }
+
+
+def run_listen(args: argparse.Namespace) -> dict[str, Any]:
+    """Record for ``--duration-s`` after announcing readiness."""
+    listener = Listener()
+    listener.wait_connected()
+    sys.stdout.write(json.dumps({"ready": True}) + "\n")
+    sys.stdout.flush()
+    time.sleep(args.duration_s)
+    return listener.report()
+
+
 def main(argv: list[str] | None = None) -> None:
     """Parse the command, run it, print the JSON report."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -215,9 +303,17 @@ def main(argv: list[str] | None = None) -> None:
     arm.add_argument("--goals", required=True, help="JSON list of goal specs")
     arm.add_argument("--timeout-s", type=float, default=10.0)
     arm.add_argument("--settle-s", type=float, default=0.2)
+    listen = commands.add_parser("listen")
+    listen.add_argument("--duration-s", type=float, default=2.0)
     args = parser.parse_args(argv)
 
     rospy.init_node("fetch_probe", anonymous=True, disable_signals=True)
+    if args.command == "listen":
+        report = run_listen(args)
+        sys.stdout.write(json.dumps(report) + "\n")
+        sys.stdout.flush()
+        rospy.signal_shutdown("probe done")
+        return
     recorder = Recorder()
     recorder.wait_for_data()
     report = run_base(args, recorder) if args.command == "base" else run_arm(args, recorder)

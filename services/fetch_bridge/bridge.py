@@ -1,0 +1,633 @@
+"""The bridge's control logic: runs, steps and safety between the wire contract and a robot.
+
+:class:`Bridge` speaks the sim's protocol (``services/sim/service.py``) for one robot: a run
+setup answers with ``setup_reply`` and publishes state and human observation 0; a command
+for step t is executed for one period τ and answered with state t + 1 (lockstep), or a
+10 Hz clock publishes the state every period (realtime); a repeated command for step t − 1
+publishes the current state again. It drives anything that implements :class:`Robot` (the
+ROS 1 Fetch in ``ros_robot.py``, an in-memory robot in the tests) and publishes through a
+callback, so it holds no Zenoh and no ROS itself.
+
+Frames: the run's world frame is the base's odometry pose when the run was set up, so a
+run starts at base (0, 0) with φ = 0 exactly as in the sim; φ is the base yaw since then,
+unwrapped (it is not limited to (−π, π]).
+
+The human: a real handle tracker would publish ``cotransport/<robot>/human`` itself. Until
+one exists the bridge simulates the human exactly as the sim does, from the run setup's
+trajectory, seed and trial (:func:`human_path`), so the planner, the predictor and the
+costs work unchanged against the real robot.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import re
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+from cotransport import keys
+from cotransport.checks import FloatArray
+from cotransport.closed_loop import human_generator
+from cotransport.dare import sigma_from_q
+from cotransport.disturbance import realized_reference, sample_disturbance
+from cotransport.errors import CotransportError, ParameterError
+from cotransport.kinematics import ARM_JOINTS, CARRY_POSTURE, FetchKinematics
+from cotransport.messages import BadMessage, Contract
+from cotransport.trajectories import trajectory
+
+from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
+
+log = logging.getLogger("cotransport.fetch_bridge")
+
+SERVICE = "fetch_bridge"
+DT_S = 0.1
+#: Duration of the goal that holds the arm where it is (s).
+HOLD_S = 0.1
+#: How often the watchdog looks (s); it fires at most this late.
+WATCHDOG_POLL_S = 0.005
+#: How long to wait for measurements taken after a period ended (s; the Fetch publishes
+#: /joint_states and /odom at 100 Hz), and how often to look for them.
+SETTLE_S = 0.03
+SETTLE_POLL_S = 0.002
+#: Robot names allowed in the keys (schemas/common.json).
+ROBOT_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+class RobotDataError(CotransportError):
+    """The robot's measurements are stale or not finite; nothing is published from them."""
+
+
+class SetupRefusedError(CotransportError):
+    """A run cannot start from the robot's present configuration."""
+
+
+class RobotReading(NamedTuple):
+    """The robot's latest measurements, in its own odometry frame."""
+
+    odom_xy: FloatArray  # (2,) base position (m)
+    odom_yaw_rad: float
+    arm_rad: FloatArray  # (7,) arm joint positions, ARM_JOINTS order
+    torso_m: float
+    age_s: float  # time since the oldest of the measurements above arrived
+
+
+class Robot(Protocol):
+    """What the bridge needs of a robot."""
+
+    def read(self) -> RobotReading:
+        """The latest measurements (never blocks)."""
+        ...
+
+    def drive(self, v_mps: float, eta_radps: float) -> None:
+        """Command the base's forward speed and yaw rate."""
+        ...
+
+    def arm_goal(self, positions: FloatArray, velocities: FloatArray, duration_s: float) -> None:
+        """Send the arm a goal: reach ``positions`` (7,) with ``velocities`` (7,) after
+        ``duration_s`` from now, starting from where it is."""
+        ...
+
+    def cancel_arm(self) -> None:
+        """Cancel the arm's goals (its controller then holds where it is)."""
+        ...
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Settings of one bridge.
+
+    Attributes:
+        robot: the robot's name in the keys (``cotransport/<robot>/...``).
+        watchdog_s: stop the robot when no valid command came for this long.
+        speed_scale: factor in (0, 1] on every speed limit.
+        arm_only: never move the base.
+        posture_tolerance_rad: how far each arm joint may be from the carry posture when a
+            run is set up (the run's trajectory starts at the carry posture's EE pose).
+        torso_tolerance_m: how far the torso may be from the model's height.
+        stale_s: measurements older than this stop the robot and are not published.
+    """
+
+    robot: str
+    watchdog_s: float = 0.25
+    speed_scale: float = 1.0
+    arm_only: bool = False
+    posture_tolerance_rad: float = 0.05
+    torso_tolerance_m: float = 0.01
+    stale_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not ROBOT_NAME.fullmatch(self.robot):
+            raise ParameterError("robot", f"a name matching {ROBOT_NAME.pattern}", self.robot)
+        for name in ("watchdog_s", "posture_tolerance_rad", "torso_tolerance_m", "stale_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ParameterError(name, "a positive number", value)
+
+
+def human_path(setup: dict[str, Any], kinematics: FetchKinematics) -> FloatArray:
+    """The run's realized human path r (T, 6), drawn exactly as the sim draws it."""
+    start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
+    Sigma = sigma_from_q(setup["q"], setup["sigma"])
+    disturbance = sample_disturbance(
+        human_generator(setup["seed"], setup["trial"]), Sigma, len(r_tilde)
+    )
+    return realized_reference(r_tilde, disturbance)
+
+
+class RunFrame:
+    """The run's world frame: the base's odometry pose at setup, φ unwrapped since then."""
+
+    def __init__(self, reading: RobotReading) -> None:
+        self.origin_xy = np.array(reading.odom_xy, dtype=np.float64)
+        self.origin_yaw_rad = float(reading.odom_yaw_rad)
+        self._last_yaw_rad = self.origin_yaw_rad
+        self._phi_rad = 0.0
+
+    def express(self, reading: RobotReading) -> tuple[FloatArray, FloatArray]:
+        """Base position (2,) and θ (8,) of ``reading`` in the run frame.
+
+        Readings must come in time order and less than π of yaw apart (0.1 s at the base's
+        4.5 rad/s is 0.45 rad), which is how φ is unwrapped.
+        """
+        self._phi_rad += math.remainder(reading.odom_yaw_rad - self._last_yaw_rad, 2.0 * math.pi)
+        self._last_yaw_rad = reading.odom_yaw_rad
+        c, s = math.cos(self.origin_yaw_rad), math.sin(self.origin_yaw_rad)
+        dx, dy = np.asarray(reading.odom_xy, dtype=np.float64) - self.origin_xy
+        base_xy = np.array([c * dx + s * dy, -s * dx + c * dy])
+        theta = np.concatenate([[self._phi_rad], reading.arm_rad])
+        return base_xy, theta
+
+
+@dataclass
+class BridgeRun:
+    """One run: the human's path, the frame, the step, what is being executed."""
+
+    setup: dict[str, Any]
+    human_path: FloatArray  # (T, 6)
+    frame: RunFrame
+    base_xy: FloatArray  # (2,) at `step`
+    theta: FloatArray  # (8,) at `step`
+    step: int = 0
+    u_executed: FloatArray = field(default_factory=lambda: np.zeros(9))
+    busy: bool = False  # a command for `step` is queued or executing
+    sent: FloatArray | None = None  # realtime: the command sent during this period
+    missed: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def finished(self) -> bool:
+        return self.step >= len(self.human_path) - 1
+
+    @property
+    def realtime(self) -> bool:
+        return bool(self.setup["clock"] == "realtime")
+
+
+class Bridge:
+    """One robot behind the wire contract, with the robot-side safety.
+
+    Args:
+        robot: the robot driven.
+        config: the bridge's settings.
+        publish: ``publish(key, payload)`` puts a message on the wire.
+        contract: the message validators (one is made if not given).
+        kinematics: the Fetch model (EE pose, limits).
+        clock: monotonic seconds (tests may pass their own).
+
+    Lock order: a run's ``lock`` before ``_motion_lock``; everything that moves or stops
+    the robot holds ``_motion_lock``, which is where the e-stop and the watchdog are
+    checked, so no command is ever sent after an e-stop or past an expired watchdog.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        config: BridgeConfig,
+        publish: Callable[[str, bytes], None],
+        contract: Contract | None = None,
+        kinematics: FetchKinematics | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.robot = robot
+        self.config = config
+        self.contract = contract or Contract()
+        self.kinematics = kinematics or FetchKinematics()
+        self.guard = CommandGuard(self.kinematics.limits, DT_S, config.speed_scale, config.arm_only)
+        self.watchdog = Watchdog(config.watchdog_s)
+        self.estop = EStopLatch()
+        self.counts: Counter[str] = Counter()
+        self._publish_raw = publish
+        self._clock = clock
+        self._run: BridgeRun | None = None
+        self._runs_lock = threading.Lock()
+        self._motion_lock = threading.Lock()
+        self._moving = False
+        self._queue: queue.Queue[tuple[BridgeRun, int, FloatArray] | None] = queue.Queue()
+        self._closing = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._control_loop, name="bridge-control", daemon=True),
+            threading.Thread(target=self._watchdog_loop, name="bridge-watchdog", daemon=True),
+        ]
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        for thread in self._threads:
+            thread.start()
+
+    def close(self) -> None:
+        """End every run, stop the robot, end the threads."""
+        with self._runs_lock:
+            run, self._run = self._run, None
+        if run is not None:
+            with run.lock:
+                run.step = len(run.human_path)
+        self.stop("bridge shutting down", force=True)
+        self._closing.set()
+        self._queue.put(None)
+        for thread in self._threads:
+            if thread.is_alive():
+                thread.join(2.0)
+
+    @property
+    def run(self) -> BridgeRun | None:
+        return self._run
+
+    # ------------------------------------------------------------------ motion and stops
+
+    def stop(self, why: str, force: bool = False) -> None:
+        """Zero base speed and hold the arm where it is (if moving, or always if ``force``)."""
+        with self._motion_lock:
+            self._stop_locked(why, force)
+
+    def _stop_locked(self, why: str, force: bool) -> None:
+        if not (self._moving or force):
+            return
+        # Each part on its own: a base that cannot be told must not keep the arm moving.
+        try:
+            self.robot.drive(0.0, 0.0)
+        except Exception:
+            log.exception("robot %s: zero Twist failed", self.config.robot)
+        try:
+            hold = np.asarray(self.robot.read().arm_rad, dtype=np.float64)
+            if hold.shape == (len(ARM_JOINTS),) and np.all(np.isfinite(hold)):
+                self.robot.arm_goal(hold, np.zeros(len(ARM_JOINTS)), HOLD_S)
+            else:  # no finite place to hold at: let the controller stop where it is
+                self.robot.cancel_arm()
+        except Exception:
+            log.exception("robot %s: holding the arm failed", self.config.robot)
+        was_moving, self._moving = self._moving, False
+        self.watchdog.disarm()
+        self.counts["stops"] += 1
+        log.warning(
+            "robot %s: stopped (%s)%s", self.config.robot, why, "" if was_moving else ", at rest"
+        )
+
+    def _send(self, u: FloatArray, arm_target: FloatArray) -> bool:
+        """Send a guarded command; False (nothing sent) while the e-stop is engaged."""
+        with self._motion_lock:
+            if self.estop.engaged:
+                return False
+            self.robot.drive(float(u[0]), float(u[1]))
+            self.robot.arm_goal(arm_target, u[2:], DT_S)
+            self._moving = True
+            self.watchdog.feed(self._clock())
+            return True
+
+    def _watchdog_loop(self) -> None:
+        while not self._closing.wait(WATCHDOG_POLL_S):
+            with self._motion_lock:
+                now = self._clock()
+                if self.watchdog.expired(now):
+                    self.counts["watchdog"] += 1
+                    silence = self.watchdog.silence_s(now)
+                    self._stop_locked(f"watchdog: no valid command for {silence:.3f} s", False)
+
+    def _reading(self, measured_after_s: float | None = None) -> RobotReading:
+        """The latest measurements, refused if stale or not finite.
+
+        Args:
+            measured_after_s: wait (up to :data:`SETTLE_S`) for measurements that arrived
+                after this time on the bridge's clock: the state at the end of a period
+                must not be one measured before it ended.
+        """
+        reading = self.robot.read()
+        if measured_after_s is not None:
+            give_up = self._clock() + SETTLE_S
+            while self._clock() - reading.age_s < measured_after_s and self._clock() < give_up:
+                self._closing.wait(SETTLE_POLL_S)
+                reading = self.robot.read()
+        if not reading.age_s <= self.config.stale_s:
+            raise RobotDataError(
+                f"robot data {reading.age_s:.3f} s old (limit {self.config.stale_s} s): "
+                "are /joint_states and /odom still coming?"
+            )
+        values = [*reading.odom_xy, reading.odom_yaw_rad, *reading.arm_rad, reading.torso_m]
+        if not all(math.isfinite(v) for v in values):
+            raise RobotDataError(f"non-finite robot data {values}")
+        return reading
+
+    # ------------------------------------------------------------------ setup
+
+    def handle_setup(self, payload: bytes) -> bytes:
+        """Answer a run setup (``run_setup`` → ``setup_reply``); never raises."""
+        reply: dict[str, Any] = {"ok": False, "service": SERVICE}
+        try:
+            setup = self.contract.decode("run_setup", payload)
+            if setup["robot"] != self.config.robot:
+                raise BadMessage("run_setup", "robot", f"this bridge drives {self.config.robot}")
+            run = self._start(setup)
+            reply = {"ok": True, "service": SERVICE, "n_points": len(run.human_path)}
+        except CotransportError as exc:
+            log.warning("%s", exc)
+            reply["error"] = str(exc)[:2000]
+        return self.contract.encode("setup_reply", reply)
+
+    def _check_posture(self, reading: RobotReading) -> None:
+        torso_off = reading.torso_m - self.kinematics.torso_height_m
+        if abs(torso_off) > self.config.torso_tolerance_m:
+            raise SetupRefusedError(
+                f"torso at {reading.torso_m:.3f} m, the model has "
+                f"{self.kinematics.torso_height_m:.3f} m (tolerance "
+                f"{self.config.torso_tolerance_m} m): raise or lower the torso first"
+            )
+        off = np.asarray(reading.arm_rad) - np.asarray(CARRY_POSTURE[1:])
+        worst = int(np.argmax(np.abs(off)))
+        if abs(off[worst]) > self.config.posture_tolerance_rad:
+            raise SetupRefusedError(
+                f"arm not at the carry posture: {ARM_JOINTS[worst]} is {off[worst]:+.3f} rad "
+                f"off (tolerance {self.config.posture_tolerance_rad} rad); move it there "
+                "first (--go-to-carry)"
+            )
+
+    def _start(self, setup: dict[str, Any]) -> BridgeRun:
+        reading = self._reading()
+        self._check_posture(reading)
+        frame = RunFrame(reading)
+        base_xy, theta = frame.express(reading)
+        run = BridgeRun(setup, human_path(setup, self.kinematics), frame, base_xy, theta)
+        with self._runs_lock:
+            old, self._run = self._run, run
+        if old is not None:
+            with old.lock:
+                old.step = len(old.human_path)  # ends the old run (and its clock)
+        self.stop(f"run {setup['run_id']} set up")
+        if self.estop.engaged:
+            log.warning(
+                "robot %s: run %s set up with the e-stop engaged; commands are refused "
+                "until it is released",
+                self.config.robot,
+                setup["run_id"],
+            )
+        log.info(
+            "robot %s: run %s (%s, %d points, %s clock; odometry origin %s, yaw %.3f)",
+            self.config.robot,
+            setup["run_id"],
+            setup["trajectory"],
+            len(run.human_path),
+            setup["clock"],
+            np.round(frame.origin_xy, 3).tolist(),
+            frame.origin_yaw_rad,
+        )
+        with run.lock:
+            self._publish(run)
+        if run.realtime:
+            threading.Thread(target=self._clock_loop, args=(run,), daemon=True).start()
+        return run
+
+    # ------------------------------------------------------------------ commands
+
+    def handle_command(self, payload: bytes) -> None:
+        """Take a ``command`` message; never raises."""
+        try:
+            message = self.contract.decode("command", payload)
+            if message["robot"] != self.config.robot:
+                raise BadMessage("command", "robot", "does not match the key")
+            run = self._run
+            if run is None or message["run_id"] != run.setup["run_id"]:
+                raise BadMessage("command", "run_id", "no such run on this robot")
+        except BadMessage as exc:
+            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["command"])
+            return
+        step = int(message["step"])
+        with run.lock:
+            if step == run.step - 1:  # a planner that missed our state asks again
+                self._publish(run)
+                return
+            if step != run.step or run.finished:
+                log.warning(
+                    "robot %s: command for step %d at step %d", self.config.robot, step, run.step
+                )
+                return
+            if run.busy or run.sent is not None:
+                return  # the same command again while it is being executed
+            run.busy = True
+        self._queue.put((run, step, np.asarray(message["u"], dtype=np.float64)))
+
+    def _control_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            run, step, u = item
+            try:
+                self._execute(run, step, u)
+            except Exception:  # a bug here must stop the robot, not the bridge
+                log.exception("robot %s: step %d failed", self.config.robot, step)
+                self.stop("internal error", force=True)
+                with run.lock:
+                    run.busy = False
+
+    def _execute(self, run: BridgeRun, step: int, u_asked: FloatArray) -> None:
+        """Execute the command of ``step``; in lockstep, then publish state ``step + 1``."""
+        with run.lock:
+            if self._run is not run or run.step != step:
+                run.busy = False
+                return
+            try:
+                reading = self._reading()
+                guarded = self.guard.check(u_asked, run.frame.express(reading)[1])
+            except (RobotDataError, CommandRefusedError) as exc:
+                self.counts["refused"] += 1
+                log.error("robot %s: step %d: %s", self.config.robot, step, exc)
+                run.busy = False
+                self.stop(str(exc))
+                return
+            if guarded.changes:
+                self.counts["clipped"] += 1
+                log.warning(
+                    "robot %s: step %d: command clipped to the limits: %s",
+                    self.config.robot,
+                    step,
+                    ", ".join(guarded.changes),
+                )
+            sent_at = self._clock()
+            if not self._send(guarded.u, guarded.arm_target):
+                self.counts["refused"] += 1
+                log.warning(
+                    "robot %s: step %d: command refused, e-stop engaged (%s)",
+                    self.config.robot,
+                    step,
+                    self.estop.reason,
+                )
+                run.busy = False
+                return
+            if run.realtime:  # the clock publishes the state at the end of the period
+                run.sent = guarded.u
+                run.busy = False
+                return
+        # Lockstep: the command runs for one period, then the state it reached is published.
+        self._closing.wait(max(0.0, sent_at + DT_S - self._clock()))
+        with run.lock:
+            run.busy = False
+            if self._run is not run or run.step != step:
+                return
+            try:
+                reading = self._reading(measured_after_s=sent_at + DT_S)
+            except RobotDataError as exc:
+                log.error("robot %s: after step %d: %s", self.config.robot, step, exc)
+                self.stop(str(exc))
+                return
+            run.base_xy, run.theta = run.frame.express(reading)
+            run.u_executed = guarded.u
+            run.step += 1
+            self._publish(run)
+            finished = run.finished
+        if finished:
+            self.stop(f"run {run.setup['run_id']} finished")
+
+    def _clock_loop(self, run: BridgeRun) -> None:
+        """Realtime: publish the state every period; a period without a command stops."""
+        tick = self._clock()
+        while not self._closing.is_set():
+            tick += DT_S
+            self._closing.wait(max(0.0, tick - self._clock()))
+            with run.lock:
+                if self._run is not run or run.finished:
+                    return
+                u, run.sent = run.sent, None
+                if u is None:
+                    run.missed += 1
+                    self.stop(f"realtime: no command for step {run.step}")
+                    u = np.zeros(9)
+                try:
+                    reading = self._reading()
+                except RobotDataError as exc:
+                    log.error("robot %s: at step %d: %s", self.config.robot, run.step, exc)
+                    self.stop(str(exc))
+                    continue
+                run.base_xy, run.theta = run.frame.express(reading)
+                run.u_executed = u
+                run.step += 1
+                self._publish(run)
+                finished = run.finished
+            if finished:
+                self.stop(f"run {run.setup['run_id']} finished")
+                return
+
+    # ------------------------------------------------------------------ e-stop
+
+    def handle_estop(self, payload: bytes) -> None:
+        """Take an ``estop`` message: engage (stop now, latch) or release; never raises."""
+        try:
+            message = self.contract.decode("estop", payload)
+            if message["robot"] != self.config.robot:
+                raise BadMessage("estop", "robot", "does not match the key")
+        except BadMessage as exc:
+            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["estop"])
+            return
+        reason = message.get("reason", "")
+        with self._motion_lock:
+            if message["engaged"]:
+                self.estop.engage(message["stamp_ns"], reason)
+                self.counts["estop"] += 1
+                self._stop_locked(f"E-STOP engaged: {reason or 'no reason given'}", True)
+                log.error(
+                    "robot %s: E-STOP engaged (%s); every command is refused until released",
+                    self.config.robot,
+                    reason or "no reason given",
+                )
+            elif self.estop.release(message["stamp_ns"]):
+                log.warning(
+                    "robot %s: e-stop released (%s); commands are accepted again",
+                    self.config.robot,
+                    reason or "no reason given",
+                )
+            else:
+                log.error(
+                    "robot %s: e-stop release stamped %d ignored: older than the engagement "
+                    "(%d); the e-stop stays engaged",
+                    self.config.robot,
+                    message["stamp_ns"],
+                    self.estop.stamp_ns,
+                )
+
+    # ------------------------------------------------------------------ posture
+
+    def move_arm_to(self, positions: FloatArray, max_speed_radps: float) -> float:
+        """Send the arm to ``positions`` (7,) slowly, within the joint limits, from rest.
+
+        Used before a run (the carry posture); the watchdog does not stop this motion, the
+        e-stop does. Returns the goal's duration (s).
+
+        Raises:
+            CommandRefusedError: the e-stop is engaged, or the target is not finite.
+            RobotDataError: the robot's measurements are stale.
+        """
+        target = np.asarray(positions, dtype=np.float64)
+        if target.shape != (len(ARM_JOINTS),) or not np.all(np.isfinite(target)):
+            raise CommandRefusedError(f"arm target {target.tolist()}")
+        limits = self.kinematics.limits
+        target = np.clip(target, limits.theta_lower[1:], limits.theta_upper[1:])
+        distance = float(np.max(np.abs(target - self._reading().arm_rad)))
+        speed = min(max_speed_radps, float(np.min(self.guard.limits.u_max[2:])))
+        duration_s = max(1.0, distance / speed)
+        with self._motion_lock:
+            if self.estop.engaged:
+                raise CommandRefusedError(f"e-stop engaged ({self.estop.reason})")
+            self.robot.drive(0.0, 0.0)
+            self.robot.arm_goal(target, np.zeros(len(ARM_JOINTS)), duration_s)
+        log.info(
+            "robot %s: arm to %s in %.1f s", self.config.robot, np.round(target, 3), duration_s
+        )
+        return duration_s
+
+    # ------------------------------------------------------------------ publishing
+
+    def _publish(self, run: BridgeRun) -> None:
+        """State and human observation of ``run.step`` (the caller holds ``run.lock``)."""
+        robot = self.config.robot
+        ee = self.kinematics.ee_pose(run.base_xy[None], run.theta[None])[0]
+        numbers = np.concatenate([run.base_xy, run.theta, ee, run.u_executed])
+        if not np.all(np.isfinite(numbers)):
+            self.counts["unpublished"] += 1
+            log.error("robot %s: non-finite state at step %d not published", robot, run.step)
+            return
+        head = {"robot": robot, "run_id": run.setup["run_id"], "step": run.step}
+        head["stamp_ns"] = time.time_ns()
+        state = {
+            **head,
+            "base_xy": run.base_xy.tolist(),
+            "theta": run.theta.tolist(),
+            "ee_pose": ee.tolist(),
+            "u_executed": run.u_executed.tolist(),
+        }
+        human = {**head, "pose": run.human_path[run.step].tolist()}
+        try:
+            human_payload = self.contract.encode("human_observation", human)
+            state_payload = self.contract.encode("robot_state", state)
+        except BadMessage as exc:
+            self.counts["unpublished"] += 1
+            log.error("robot %s: step %d not published: %s", robot, run.step, exc)
+            return
+        self._publish_raw(keys.human(robot), human_payload)
+        self._publish_raw(keys.state(robot), state_payload)

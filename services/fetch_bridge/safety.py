@@ -1,0 +1,181 @@
+"""Robot-side safety of the bridge: command limits, the command watchdog, the latching e-stop.
+
+Everything here holds whatever the planner does: a command is checked and clipped before it
+can reach ROS, the robot is stopped when commands stop, and an e-stop stays engaged until it
+is explicitly released. No ROS and no Zenoh in this module, so the rules are tested alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from cotransport.checks import FloatArray
+from cotransport.errors import CotransportError, ParameterError
+from cotransport.kinematics import ARM_JOINTS, N_INPUT, N_THETA, Limits
+
+#: Names of the entries of u, for logs: v (m/s), η (rad/s), then the arm joint rates.
+U_NAMES = ("v", "eta", *ARM_JOINTS)
+
+#: Entries of u within this of their limited value count as unchanged (float noise).
+CLIP_TOLERANCE = 1e-12
+
+
+class CommandRefusedError(CotransportError):
+    """A command that must not reach the robot (wrong shape, non-finite, e-stop engaged).
+
+    Attributes:
+        reason: why, in words.
+    """
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"command refused: {reason}")
+
+
+class GuardedCommand(NamedTuple):
+    """A command as it may be sent, and what clipping changed."""
+
+    u: FloatArray  # (9,) within the (scaled) limits
+    arm_target: FloatArray  # (7,) arm positions at the end of the period, within limits
+    changes: list[str]  # "name asked -> sent" for every clipped entry; empty if none
+
+
+class CommandGuard:
+    """Checks and clips commands to the Fetch's limits before they reach the robot.
+
+    Args:
+        limits: the Fetch's position and speed limits (``FetchKinematics().limits``).
+        dt_s: the control period τ over which a command is executed.
+        speed_scale: factor in (0, 1] on every speed limit (a first test on a real robot
+            runs slow).
+        arm_only: never move the base (v = η = 0), whatever the planner asks for.
+
+    Raises:
+        ParameterError: a speed scale outside (0, 1] or a non-positive period.
+    """
+
+    def __init__(
+        self, limits: Limits, dt_s: float, speed_scale: float = 1.0, arm_only: bool = False
+    ) -> None:
+        if not (math.isfinite(speed_scale) and 0.0 < speed_scale <= 1.0):
+            raise ParameterError("speed_scale", "a factor in (0, 1]", speed_scale)
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ParameterError("dt_s", "a positive period", dt_s)
+        self.limits = Limits(
+            theta_lower=limits.theta_lower,
+            theta_upper=limits.theta_upper,
+            u_max=limits.u_max * speed_scale,
+        )
+        self.dt_s = dt_s
+        self.speed_scale = speed_scale
+        self.arm_only = arm_only
+
+    def check(self, u: FloatArray, theta: FloatArray) -> GuardedCommand:
+        """Refuse what cannot be sent, clip the rest.
+
+        Args:
+            u: (9,) the command as received.
+            theta: (8,) the robot's measured θ, from which the command is executed.
+
+        Raises:
+            CommandRefusedError: u is not 9 numbers, or u or θ holds NaN or infinity (the
+                JSON decoder already refuses those; this is checked again so that nothing
+                non-finite can ever reach ROS).
+        """
+        u = np.asarray(u, dtype=np.float64)
+        theta = np.asarray(theta, dtype=np.float64)
+        if u.shape != (N_INPUT,):
+            raise CommandRefusedError(f"u has shape {u.shape}, expected ({N_INPUT},)")
+        if theta.shape != (N_THETA,):
+            raise CommandRefusedError(f"theta has shape {theta.shape}, expected ({N_THETA},)")
+        if not np.all(np.isfinite(u)):
+            bad = [U_NAMES[i] for i in np.flatnonzero(~np.isfinite(u))]
+            raise CommandRefusedError(f"non-finite {', '.join(bad)}")
+        if not np.all(np.isfinite(theta)):
+            raise CommandRefusedError("the measured robot state is not finite")
+        sent = self.limits.clip_command(u, theta, self.dt_s)
+        changed = np.abs(sent - u) > CLIP_TOLERANCE * np.maximum(1.0, np.abs(u))
+        if self.arm_only:  # the operator's choice, so not reported as clipping
+            sent[:2] = 0.0
+            changed[:2] = False
+        changes = [f"{U_NAMES[i]} {u[i]:+.4g} -> {sent[i]:+.4g}" for i in np.flatnonzero(changed)]
+        # clip_command keeps θ + τ·ω inside the limits; clip_theta again so that float
+        # rounding (or a joint measured just past its limit) never yields a goal outside.
+        target = self.limits.clip_theta(theta + self.dt_s * sent[1:])[1:]
+        return GuardedCommand(sent, target, changes)
+
+
+@dataclass
+class Watchdog:
+    """Expires when no valid command was fed for ``timeout_s`` while the robot moves.
+
+    Not a thread: the bridge polls :meth:`expired` under the same lock that sends commands,
+    so a command that arrives just as the watchdog fires can never be stopped by it.
+
+    Attributes:
+        timeout_s: the allowed silence (the Fetch base controller's own is 0.25 s).
+    """
+
+    timeout_s: float
+    _last_s: float = -math.inf
+    _armed: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.timeout_s) and self.timeout_s > 0.0):
+            raise ParameterError("watchdog_s", "a positive time (s)", self.timeout_s)
+
+    def feed(self, now_s: float) -> None:
+        """A valid command went to the robot at ``now_s``."""
+        self._last_s = now_s
+        self._armed = True
+
+    def disarm(self) -> None:
+        """The robot was stopped; nothing to watch until the next command."""
+        self._armed = False
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
+
+    def silence_s(self, now_s: float) -> float:
+        """Time since the last command."""
+        return now_s - self._last_s
+
+    def expired(self, now_s: float) -> bool:
+        """Armed and silent for longer than the timeout."""
+        return self._armed and now_s - self._last_s > self.timeout_s
+
+
+@dataclass
+class EStopLatch:
+    """The e-stop: once engaged, it stays engaged until a release stamped no earlier.
+
+    A release older than the engagement it would clear is ignored, so a delayed or replayed
+    release can never undo a newer e-stop.
+
+    Attributes:
+        engaged: whether commands are refused.
+        stamp_ns: the stamp of the message that engaged it (0 when never engaged).
+        reason: what the engaging message said.
+    """
+
+    engaged: bool = False
+    stamp_ns: int = 0
+    reason: str = ""
+
+    def engage(self, stamp_ns: int, reason: str) -> None:
+        """Engage (again); the newest engagement's stamp is the one a release must reach."""
+        self.engaged = True
+        self.stamp_ns = max(self.stamp_ns, stamp_ns)
+        self.reason = reason
+
+    def release(self, stamp_ns: int) -> bool:
+        """Release if ``stamp_ns`` is not older than the engagement; returns whether it was."""
+        if stamp_ns < self.stamp_ns:
+            return False
+        self.engaged = False
+        return True

@@ -1,0 +1,232 @@
+"""Fetch bridge service: one real Fetch over ROS 1, on exactly the sim's Zenoh keys.
+
+For the robot ``--robot NAME`` it answers run setups on ``cotransport/<robot>/robot/setup``,
+publishes ``cotransport/<robot>/state`` and ``cotransport/<robot>/human``, executes
+``cotransport/<robot>/command`` on the robot (lockstep: one period τ = 0.1 s per command;
+realtime: a 10 Hz clock) and obeys the latching e-stop on ``cotransport/<robot>/estop``.
+Every command is clipped to the Fetch's limits (``--speed-scale`` lowers them), and a
+watchdog stops the robot when valid commands stop for ``--watchdog-s``.
+
+ROS comes from Debian's ``/usr/lib/python3/dist-packages``, appended to this interpreter's
+path at start-up (after the venv's), and the control_msgs classes are generated with
+Debian's python3 into a cache folder on first start (services/fetch_bridge/README.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from cotransport import keys, zenoh_config
+from cotransport.errors import ParameterError
+from cotransport.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
+
+from . import ros_env
+from .bridge import Bridge, BridgeConfig, RobotDataError
+from .safety import CommandRefusedError
+
+log = logging.getLogger("cotransport.fetch_bridge")
+
+#: Exit statuses: bad options, ROS not usable (install or set up), robot not reachable or
+#: not ready (or ROS shut the node down).
+EXIT_USAGE = 1
+EXIT_NO_ROS = 2
+EXIT_NO_ROBOT = 3
+
+#: Arm speed of --go-to-carry (rad/s, before --speed-scale).
+CARRY_SPEED_RADPS = 0.3
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"{text} is not a positive number")
+    return value
+
+
+def _scale(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text} is not in (0, 1]")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cotransport-fetch-bridge", description=__doc__)
+    parser.add_argument("--robot", required=True, help="robot name in the keys")
+    safety = parser.add_argument_group("safety")
+    safety.add_argument(
+        "--watchdog-s",
+        type=_positive,
+        default=0.25,
+        help="stop the robot after this long without a valid command (default 0.25)",
+    )
+    safety.add_argument(
+        "--speed-scale",
+        type=_scale,
+        default=1.0,
+        help="factor in (0, 1] on every speed limit (default 1; 0.2 for a first test)",
+    )
+    safety.add_argument("--arm-only", action="store_true", help="never move the base")
+    safety.add_argument(
+        "--posture-tolerance-rad",
+        type=_positive,
+        default=0.05,
+        help="how far the arm may be from the carry posture at setup (default 0.05)",
+    )
+    safety.add_argument(
+        "--go-to-carry",
+        action="store_true",
+        help="move the arm slowly to the carry posture before serving",
+    )
+    ros = parser.add_argument_group("ROS 1")
+    ros.add_argument(
+        "--ros-dist-packages",
+        type=Path,
+        help="Debian's Python folder with rospy (default /usr/lib/python3/dist-packages, "
+        "or $COTRANSPORT_ROS_DIST_PACKAGES)",
+    )
+    ros.add_argument(
+        "--ros-python",
+        type=Path,
+        help="Debian's python3, which generates control_msgs (default /usr/bin/python3)",
+    )
+    ros.add_argument(
+        "--ros-gen",
+        type=Path,
+        help="folder of the generated control_msgs, generated there if missing "
+        "(default ~/.cache/cotransport/ros_gen-<hash>)",
+    )
+    ros.add_argument("--arm-action", default="arm_controller/follow_joint_trajectory")
+    ros.add_argument(
+        "--torso-m",
+        type=float,
+        default=DEFAULT_TORSO_HEIGHT_M,
+        help="torso height of the model, which must be the planner's too (default "
+        f"{DEFAULT_TORSO_HEIGHT_M} m); a run is refused unless the torso is there",
+    )
+    ros.add_argument(
+        "--ros-timeout-s",
+        type=_positive,
+        default=30.0,
+        help="how long to wait for the robot's topics and action server (default 30)",
+    )
+    ros.add_argument(
+        "--check-ros",
+        action="store_true",
+        help="only check that ROS 1 and control_msgs are usable, then exit",
+    )
+    zenoh_config.add_arguments(parser)
+    return parser
+
+
+def _fail(status: int, message: str) -> int:
+    print(f"cotransport-fetch-bridge: {message}", file=sys.stderr, flush=True)
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    try:
+        config = BridgeConfig(
+            robot=args.robot,
+            watchdog_s=args.watchdog_s,
+            speed_scale=args.speed_scale,
+            arm_only=args.arm_only,
+            posture_tolerance_rad=args.posture_tolerance_rad,
+        )
+        kinematics = FetchKinematics(torso_height_m=args.torso_m)
+    except ParameterError as exc:
+        return _fail(EXIT_USAGE, str(exc))
+    try:
+        env = ros_env.prepare(args.ros_dist_packages, args.ros_python, args.ros_gen)
+    except ros_env.RosUnavailableError as exc:
+        return _fail(EXIT_NO_ROS, str(exc))
+    how = "generated into" if env.generated else "found in"
+    log.info("ROS 1 from %s; control_msgs %s %s", env.dist_packages, how, env.ros_gen)
+    if args.check_ros:
+        print(f"ROS 1 usable: rospy from {env.dist_packages}, control_msgs {how} {env.ros_gen}")
+        return 0
+
+    import zenoh
+
+    from .ros_robot import RosFetch  # rospy is importable only now
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    console = logging.getLogger().handlers[:]
+    try:
+        robot = RosFetch(args.arm_action)
+        # rospy points the root logger at its own log file; the console keeps ours too.
+        root = logging.getLogger()
+        for handler in console:
+            if handler not in root.handlers:
+                root.addHandler(handler)
+        robot.wait_ready(args.ros_timeout_s)
+    except (ros_env.RosUnavailableError, RobotDataError) as exc:
+        return _fail(EXIT_NO_ROBOT, str(exc))
+    status = 0
+    with zenoh.open(zenoh_config.from_args(args)) as session:
+        publishers = {
+            key: zenoh_config.control_publisher(session, key)
+            for key in (keys.state(args.robot), keys.human(args.robot))
+        }
+        bridge = Bridge(
+            robot,
+            config,
+            lambda key, payload: publishers[key].put(payload),
+            kinematics=kinematics,
+        )
+        bridge.start()
+
+        def on_setup(query: zenoh.Query) -> None:
+            with query:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                query.reply(query.key_expr, bridge.handle_setup(payload))
+
+        # The e-stop first: it must work before anything can move the robot.
+        entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
+            session.declare_subscriber(
+                keys.estop(args.robot), lambda s: bridge.handle_estop(s.payload.to_bytes())
+            ),
+            session.declare_subscriber(
+                keys.command(args.robot), lambda s: bridge.handle_command(s.payload.to_bytes())
+            ),
+        ]
+        if args.go_to_carry:
+            try:
+                duration_s = bridge.move_arm_to(
+                    np.array(CARRY_POSTURE[1:]), CARRY_SPEED_RADPS * args.speed_scale
+                )
+                stop.wait(duration_s + 0.5)
+            except (CommandRefusedError, RobotDataError) as exc:
+                log.error("robot %s: not moved to the carry posture: %s", args.robot, exc)
+        entities.append(session.declare_queryable(keys.robot_setup(args.robot), on_setup))
+        log.info(
+            "fetch bridge ready: robot %s, watchdog %.3f s, speed scale %.2f%s",
+            args.robot,
+            config.watchdog_s,
+            config.speed_scale,
+            ", arm only" if config.arm_only else "",
+        )
+        while not stop.wait(0.1):
+            if not robot.ok():
+                log.error("robot %s: ROS shut this node down; stopping", args.robot)
+                status = EXIT_NO_ROBOT
+                break
+        for entity in entities:
+            entity.undeclare()
+        bridge.close()
+        time.sleep(0.1)  # let the last zero Twist and hold goal leave before ROS goes down
+    robot.shutdown("cotransport fetch bridge exits")
+    return status

@@ -1,0 +1,551 @@
+"""The bridge's logic and safety rules against an in-memory robot (no ROS, no Zenoh).
+
+The same :class:`Bridge` runs in the bridge process in front of ROS; here it drives a robot
+that records every call, so clipping, refusal, the watchdog's timing, the e-stop latch,
+the run frame and the repeat protocol are checked call by call. test_bridge.py checks the
+same rules through the real process, rosmaster and the fake Fetch.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from cotransport.services.fetch_bridge.bridge import (
+    Bridge,
+    BridgeConfig,
+    RobotReading,
+    RunFrame,
+)
+from cotransport.services.fetch_bridge.safety import (
+    CommandGuard,
+    CommandRefusedError,
+    EStopLatch,
+    Watchdog,
+)
+from cotransport.services.sim.service import Simulator
+
+from cotransport import keys, zenoh_config
+from cotransport.checks import FloatArray
+from cotransport.errors import ParameterError
+from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.messages import Contract
+
+KIN = FetchKinematics()
+ROBOT = "fetch0"
+U_MAX = KIN.limits.u_max
+CARRY_ARM = np.array(CARRY_POSTURE[1:])
+# Scheduling slack of the bridge's threads on a busy machine (s).
+SLACK_S = 0.05
+
+
+class MemoryRobot:
+    """A robot in memory: the arm is where its last goal ends, the base integrates /cmd_vel.
+
+    Every call is recorded with its time.monotonic() stamp.
+    """
+
+    def __init__(
+        self,
+        arm: FloatArray = CARRY_ARM,
+        torso_m: float = 0.2,
+        odom_xy: tuple[float, float] = (0.0, 0.0),
+        yaw_rad: float = 0.0,
+    ) -> None:
+        self.lock = threading.Lock()
+        self.arm = np.array(arm, dtype=np.float64)
+        self.torso_m = torso_m
+        self.xy = np.array(odom_xy, dtype=np.float64)
+        self.yaw_rad = yaw_rad
+        self.age_s = 0.0
+        self.v = self.eta = 0.0
+        self._since = time.monotonic()
+        self.calls: list[tuple[float, str, tuple[Any, ...]]] = []
+
+    def _integrate(self, now: float) -> None:
+        dt, self._since = now - self._since, now
+        heading = self.yaw_rad + 0.5 * self.eta * dt
+        self.xy += self.v * dt * np.array([math.cos(heading), math.sin(heading)])
+        self.yaw_rad = math.remainder(self.yaw_rad + self.eta * dt, 2.0 * math.pi)
+
+    def read(self) -> RobotReading:
+        with self.lock:
+            self._integrate(time.monotonic())
+            return RobotReading(
+                self.xy.copy(), self.yaw_rad, self.arm.copy(), self.torso_m, self.age_s
+            )
+
+    def drive(self, v_mps: float, eta_radps: float) -> None:
+        with self.lock:
+            now = time.monotonic()
+            self._integrate(now)
+            self.v, self.eta = v_mps, eta_radps
+            self.calls.append((now, "drive", (v_mps, eta_radps)))
+
+    def arm_goal(self, positions: FloatArray, velocities: FloatArray, duration_s: float) -> None:
+        with self.lock:
+            self.arm = np.array(positions, dtype=np.float64)
+            self.calls.append(
+                (time.monotonic(), "goal", (np.array(positions), np.array(velocities), duration_s))
+            )
+
+    def cancel_arm(self) -> None:
+        with self.lock:
+            self.calls.append((time.monotonic(), "cancel", ()))
+
+    def of(self, kind: str) -> list[tuple[float, tuple[Any, ...]]]:
+        with self.lock:
+            return [(t, args) for t, k, args in self.calls if k == kind]
+
+
+class Outbox:
+    """What the bridge published, decoded, by key."""
+
+    def __init__(self) -> None:
+        self.contract = Contract()
+        self.cond = threading.Condition()
+        self.states: list[dict[str, Any]] = []
+        self.humans: list[dict[str, Any]] = []
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        with self.cond:
+            if key == keys.state(ROBOT):
+                self.states.append(self.contract.decode("robot_state", payload))
+            else:
+                assert key == keys.human(ROBOT)
+                self.humans.append(self.contract.decode("human_observation", payload))
+            self.cond.notify_all()
+
+    def state(self, step: int, timeout_s: float = 2.0, count: int = 1) -> dict[str, Any] | None:
+        """The ``count``-th state message of ``step`` within ``timeout_s``, else None."""
+        with self.cond:
+            self.cond.wait_for(
+                lambda: sum(s["step"] == step for s in self.states) >= count, timeout_s
+            )
+            matching = [s for s in self.states if s["step"] == step]
+            return matching[count - 1] if len(matching) >= count else None
+
+
+class Harness:
+    """A started bridge, its robot and what it published; messages in, as bytes."""
+
+    def __init__(self, robot: MemoryRobot, **config: Any) -> None:
+        self.robot = robot
+        self.out = Outbox()
+        self.contract = Contract()
+        self.bridge = Bridge(robot, BridgeConfig(ROBOT, **config), self.out, kinematics=KIN)
+        self.bridge.start()
+        self.run_id = ""
+
+    def setup(self, **fields: Any) -> dict[str, Any]:
+        self.run_id = fields.pop("run_id", f"run-{time.monotonic_ns()}")
+        setup = {
+            "robot": ROBOT,
+            "run_id": self.run_id,
+            "trajectory": "A",
+            "mode": "nominal",
+            "q": 0.4,
+            "sigma": "std",
+            "seed": 0,
+            "trial": 0,
+            "horizon": 8,
+            "backend": "kinematic",
+            "clock": "lockstep",
+            "n_points": 30,
+            **fields,
+        }
+        reply = self.bridge.handle_setup(self.contract.encode("run_setup", setup))
+        return self.contract.decode("setup_reply", reply)
+
+    def command(self, step: int, u: list[float] | FloatArray) -> float:
+        message = {
+            "robot": ROBOT,
+            "run_id": self.run_id,
+            "step": step,
+            "stamp_ns": time.time_ns(),
+            "u": [float(x) for x in u],
+        }
+        sent = time.monotonic()
+        self.bridge.handle_command(self.contract.encode("command", message))
+        return sent
+
+    def estop(self, engaged: bool, stamp_ns: int | None = None) -> float:
+        message = {
+            "robot": ROBOT,
+            "engaged": engaged,
+            "stamp_ns": time.time_ns() if stamp_ns is None else stamp_ns,
+            "reason": "test",
+        }
+        sent = time.monotonic()
+        self.bridge.handle_estop(self.contract.encode("estop", message))
+        return sent
+
+
+@pytest.fixture
+def make() -> Iterator[Any]:
+    harnesses: list[Harness] = []
+
+    def factory(robot: MemoryRobot | None = None, **config: Any) -> Harness:
+        harness = Harness(robot or MemoryRobot(), **config)
+        harnesses.append(harness)
+        return harness
+
+    yield factory
+    for harness in harnesses:
+        harness.bridge.close()
+
+
+def u_of(v: float = 0.0, eta: float = 0.0, **rates: float) -> list[float]:
+    """A command from named arm rates (``pan``, ``lift``, ``roll``, ``elbow``, ...)."""
+    names = ("pan", "lift", "upperarm", "elbow", "forearm", "wrist_flex", "wrist_roll")
+    return [v, eta, *(rates.get(n, 0.0) for n in names)]
+
+
+# ---------------------------------------------------------------------- clipping
+
+
+def test_command_is_clipped_to_the_speed_limits_and_logged(
+    make: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    h = make()
+    assert h.setup()["ok"]
+    with caplog.at_level(logging.WARNING, logger="cotransport.fetch_bridge"):
+        h.command(0, u_of(v=3.0, eta=-10.0, pan=5.0, wrist_roll=-9.0, elbow=0.1))
+        state = h.out.state(1)
+    assert state is not None
+    expected = u_of(v=U_MAX[0], eta=-U_MAX[1], pan=U_MAX[2], wrist_roll=-U_MAX[8], elbow=0.1)
+    assert state["u_executed"] == pytest.approx(expected, abs=1e-12)
+    (_, (v, eta)), *_ = h.robot.of("drive")
+    assert (v, eta) == pytest.approx((U_MAX[0], -U_MAX[1]))
+    (_, (target, rates, duration_s)), *_ = h.robot.of("goal")
+    assert rates == pytest.approx(expected[2:])
+    assert target == pytest.approx(CARRY_ARM + 0.1 * np.array(expected[2:]))
+    assert duration_s == pytest.approx(0.1)
+    clipped = [r.getMessage() for r in caplog.records if "clipped" in r.getMessage()]
+    assert len(clipped) == 1
+    for part in ("v +3 -> +1", "eta -10 -> -4.5", "shoulder_pan_joint +5 -> +1.256"):
+        assert part in clipped[0]
+    assert "elbow" not in clipped[0]  # within its limit, not reported
+    assert h.bridge.counts["clipped"] == 1
+
+
+def test_command_is_clipped_to_the_position_limits(make: Any) -> None:
+    arm = CARRY_ARM.copy()
+    arm[0] = 1.58  # shoulder pan, 0.0256 rad below its upper limit 1.6056
+    arm[3] = -2.251  # elbow flex at its lower limit
+    h = make(MemoryRobot(arm=arm), posture_tolerance_rad=10.0)
+    assert h.setup()["ok"]
+    h.command(0, u_of(pan=1.0, elbow=-1.0, lift=0.2))
+    state = h.out.state(1)
+    assert state is not None
+    executed = state["u_executed"]
+    assert executed[2] == pytest.approx((1.6056 - 1.58) / 0.1)  # just reaches the limit
+    assert executed[5] == 0.0  # already at the limit: no motion past it
+    assert executed[3] == pytest.approx(0.2)
+    (_, (target, _, _)), *_ = h.robot.of("goal")
+    lower, upper = KIN.limits.theta_lower[1:], KIN.limits.theta_upper[1:]
+    assert np.all(target >= lower)
+    assert np.all(target <= upper)
+    assert target[0] == pytest.approx(1.6056)
+
+
+def test_speed_scale_lowers_every_limit(make: Any) -> None:
+    h = make(speed_scale=0.2)
+    assert h.setup()["ok"]
+    h.command(0, u_of(v=1.0, eta=-0.5, pan=1.0, lift=0.1))
+    state = h.out.state(1)
+    assert state is not None
+    assert state["u_executed"] == pytest.approx(
+        u_of(v=0.2 * U_MAX[0], eta=-0.5, pan=0.2 * U_MAX[2], lift=0.1)
+    )
+
+
+def test_arm_only_never_moves_the_base(make: Any, caplog: pytest.LogCaptureFixture) -> None:
+    h = make(arm_only=True)
+    assert h.setup()["ok"]
+    with caplog.at_level(logging.WARNING, logger="cotransport.fetch_bridge"):
+        h.command(0, u_of(v=0.5, eta=0.3, pan=0.2))
+        state = h.out.state(1)
+    assert state is not None
+    assert state["u_executed"] == pytest.approx(u_of(pan=0.2))
+    assert all(args == (0.0, 0.0) for _, args in h.robot.of("drive"))
+    assert not [r for r in caplog.records if "clipped" in r.getMessage()]
+
+
+def test_guard_settings_are_checked() -> None:
+    with pytest.raises(ParameterError, match="speed_scale"):
+        CommandGuard(KIN.limits, 0.1, speed_scale=0.0)
+    with pytest.raises(ParameterError, match="speed_scale"):
+        CommandGuard(KIN.limits, 0.1, speed_scale=1.5)
+    with pytest.raises(ParameterError, match="watchdog_s"):
+        Watchdog(0.0)
+
+
+# ---------------------------------------------------------------------- refusal
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_guard_refuses_non_finite_commands(bad: float) -> None:
+    guard = CommandGuard(KIN.limits, 0.1)
+    u = np.array(u_of(pan=bad))
+    with pytest.raises(CommandRefusedError, match="shoulder_pan_joint"):
+        guard.check(u, np.array(CARRY_POSTURE))
+    with pytest.raises(CommandRefusedError, match="shape"):
+        guard.check(np.zeros(8), np.array(CARRY_POSTURE))
+    theta = np.array(CARRY_POSTURE)
+    theta[3] = bad
+    with pytest.raises(CommandRefusedError, match="not finite"):
+        guard.check(np.zeros(9), theta)
+
+
+def test_non_finite_command_never_reaches_the_robot(
+    make: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    h = make()
+    assert h.setup()["ok"]
+    # The JSON decoder refuses NaN, Infinity and overflowing numbers ...
+    message = {"robot": ROBOT, "run_id": h.run_id, "step": 0, "stamp_ns": 1, "u": [0.0] * 9}
+    text = json.dumps(message)
+    for token in ("NaN", "Infinity", "-Infinity", "1e999"):
+        h.bridge.handle_command(text.replace("0.0]", f"{token}]").encode())
+    assert h.bridge.contract.rejected["command"] == 4
+    # ... and should one get past it, the guard refuses it before the robot sees it.
+    real_decode = h.bridge.contract.decode
+
+    def leaky_decode(kind: str, payload: bytes) -> dict[str, Any]:
+        decoded = real_decode(kind, payload)
+        if kind == "command":
+            decoded["u"] = u_of(v=math.nan, pan=0.1)
+        return decoded
+
+    monkeypatch.setattr(h.bridge.contract, "decode", leaky_decode)
+    h.command(0, u_of(v=0.1))
+    assert h.out.state(1, timeout_s=0.5) is None
+    drives = [args for _, args in h.robot.of("drive")]
+    assert all(math.isfinite(x) for args in drives for x in args)
+    assert not h.robot.of("goal") or all(
+        np.all(np.isfinite(a[0])) and np.all(np.isfinite(a[1])) for _, a in h.robot.of("goal")
+    )
+    assert h.bridge.counts["refused"] == 1
+
+
+def test_non_finite_measurements_are_not_published(make: Any) -> None:
+    robot = MemoryRobot()
+    h = make(robot)
+    assert h.setup()["ok"]
+    h.command(0, u_of(v=0.1))
+    assert h.out.state(1) is not None
+    with robot.lock:
+        robot.arm[2] = math.nan  # a broken encoder
+    h.command(1, u_of(v=0.1))
+    assert h.out.state(2, timeout_s=0.5) is None
+    assert [s["step"] for s in h.out.states] == [0, 1]
+    # The robot was stopped: zero speed, and the arm cancelled (no finite place to hold).
+    assert h.robot.of("drive")[-1][1] == (0.0, 0.0)
+    assert h.robot.of("cancel")
+
+
+def test_stale_measurements_refuse_setup(make: Any) -> None:
+    robot = MemoryRobot()
+    robot.age_s = 2.0
+    reply = make(robot).setup()
+    assert not reply["ok"]
+    assert "old" in reply["error"]
+
+
+@pytest.mark.parametrize(
+    ("robot", "needle"),
+    [
+        (MemoryRobot(torso_m=0.05), "torso"),
+        (MemoryRobot(arm=CARRY_ARM + np.array([0, 0, 0, 0.3, 0, 0, 0])), "elbow_flex_joint"),
+    ],
+)
+def test_setup_refused_away_from_the_carry_posture(
+    make: Any, robot: MemoryRobot, needle: str
+) -> None:
+    reply = make(robot).setup()
+    assert not reply["ok"]
+    assert needle in reply["error"]
+
+
+# ---------------------------------------------------------------------- watchdog
+
+
+@pytest.mark.parametrize("watchdog_s", [0.25, 0.6])
+def test_watchdog_stops_the_base_and_holds_the_arm(make: Any, watchdog_s: float) -> None:
+    h = make(watchdog_s=watchdog_s)
+    assert h.setup()["ok"]
+    sent = h.command(0, u_of(v=0.3, eta=0.2, pan=0.4))
+    assert h.out.state(1) is not None
+    time.sleep(watchdog_s + 0.3)
+    drives = h.robot.of("drive")
+    goals = h.robot.of("goal")
+    assert [args for _, args in drives] == [(0.3, 0.2), (0.0, 0.0)]
+    t_stop = drives[1][0]
+    assert watchdog_s <= t_stop - drives[0][0] <= watchdog_s + SLACK_S
+    assert t_stop - sent >= watchdog_s
+    # The hold: a goal at the arm's current positions, at rest, sent with the zero Twist.
+    assert len(goals) == 2
+    t_hold, (hold, rates, _) = goals[1]
+    assert abs(t_hold - t_stop) < SLACK_S
+    assert hold == pytest.approx(CARRY_ARM + 0.1 * np.array(u_of(pan=0.4)[2:]))
+    assert rates == pytest.approx(np.zeros(7))
+    assert h.bridge.counts["watchdog"] == 1
+
+
+def test_watchdog_is_quiet_while_commands_flow(make: Any) -> None:
+    h = make()
+    assert h.setup(n_points=21)["ok"]
+    for t in range(20):
+        h.command(t, u_of(v=0.2, pan=0.05))
+        assert h.out.state(t + 1) is not None
+        time.sleep(0.02)  # a planner taking its time, well inside the watchdog
+    assert h.bridge.counts["watchdog"] == 0
+    # The run's end stops the robot at once, not the watchdog.
+    drives = [args for _, args in h.robot.of("drive")]
+    assert drives == [(0.2, 0.0)] * 20 + [(0.0, 0.0)]
+
+
+def test_watchdog_unit() -> None:
+    dog = Watchdog(0.25)
+    assert not dog.expired(100.0)  # never fed: nothing moves
+    dog.feed(10.0)
+    assert not dog.expired(10.25)
+    assert dog.expired(10.2501)
+    dog.disarm()
+    assert not dog.expired(20.0)
+
+
+# ---------------------------------------------------------------------- e-stop
+
+
+def test_estop_latches_until_released(make: Any) -> None:
+    h = make()
+    assert h.setup()["ok"]
+    h.command(0, u_of(v=0.3, pan=0.2))
+    assert h.out.state(1) is not None
+    engaged_at = time.time_ns()
+    t_engage = h.estop(True, engaged_at)
+    # Stopped at once: zero Twist and a hold goal, in the e-stop's own call.
+    (t_zero, zero), *_ = [(t, a) for t, a in h.robot.of("drive") if t >= t_engage]
+    assert zero == (0.0, 0.0)
+    assert t_zero - t_engage < SLACK_S
+    assert any(t >= t_engage and not np.any(a[1]) for t, a in h.robot.of("goal"))
+    moves_before = len(h.robot.of("drive"))
+
+    h.command(1, u_of(v=0.3))
+    assert h.out.state(2, timeout_s=0.4) is None  # refused
+    h.estop(False, engaged_at - 1)  # a release older than the engagement
+    h.command(1, u_of(v=0.3))
+    assert h.out.state(2, timeout_s=0.4) is None  # still refused
+    assert len(h.robot.of("drive")) == moves_before, "nothing moved while engaged"
+    assert h.bridge.estop.engaged
+
+    h.estop(False, engaged_at)
+    h.command(1, u_of(v=0.3))
+    state = h.out.state(2)
+    assert state is not None
+    assert state["u_executed"][0] == pytest.approx(0.3)
+    assert h.bridge.counts["refused"] == 2
+
+
+def test_estop_in_a_realtime_run_stops_every_period(make: Any) -> None:
+    h = make()
+    assert h.setup(clock="realtime", n_points=40)["ok"]
+    assert h.out.state(0) is not None
+    h.estop(True)
+    for t in range(1, 6):
+        if h.out.state(t - 1) is not None:
+            h.command(t - 1, u_of(v=0.3))
+    state = h.out.state(5)
+    assert state is not None  # the clock goes on ...
+    assert all(s["u_executed"] == [0.0] * 9 for s in h.out.states)  # ... the robot does not
+    assert all(args == (0.0, 0.0) for _, args in h.robot.of("drive"))
+
+
+def test_estop_latch_unit() -> None:
+    latch = EStopLatch()
+    latch.engage(100, "a")
+    latch.engage(50, "b")  # an older message does not lower the bar
+    assert not latch.release(99)
+    assert latch.engaged
+    assert latch.release(100)
+    assert not latch.engaged
+
+
+# ---------------------------------------------------------------------- protocol and frame
+
+
+def test_repeated_command_republishes_the_current_state(make: Any) -> None:
+    h = make()
+    assert h.setup()["ok"]
+    h.command(0, u_of(v=0.2))
+    first = h.out.state(1)
+    h.command(0, u_of(v=0.2))  # the planner missed state 1 and asks again
+    again = h.out.state(1, count=2)
+    assert first is not None
+    assert again is not None
+    assert (again["theta"], again["base_xy"]) == (first["theta"], first["base_xy"])
+    assert len(h.robot.of("drive")) == 1, "a repeat must not move the robot again"
+    assert [s["step"] for s in h.out.humans] == [0, 1, 1]
+
+
+def test_run_frame_starts_at_the_origin_and_unwraps_yaw() -> None:
+    def reading(x: float, y: float, yaw: float) -> RobotReading:
+        return RobotReading(np.array([x, y]), yaw, CARRY_ARM, 0.2, 0.0)
+
+    frame = RunFrame(reading(2.0, 1.0, 3.0))
+    base, theta = frame.express(reading(2.0, 1.0, 3.0))
+    assert base == pytest.approx([0.0, 0.0])
+    assert theta[0] == 0.0
+    # One metre along the start heading is one metre ahead in the run frame.
+    base, _ = frame.express(reading(2.0 + math.cos(3.0), 1.0 + math.sin(3.0), 3.0))
+    assert base == pytest.approx([1.0, 0.0])
+    # Turning left through +π: odometry wraps to -π, φ keeps growing.
+    phis = [frame.express(reading(2.0, 1.0, math.remainder(3.0 + k * 0.2, 2 * math.pi)))[1][0]
+            for k in range(1, 6)]  # fmt: skip
+    assert phis == pytest.approx([0.2 * k for k in range(1, 6)])
+
+
+def test_state_zero_matches_the_sim_from_any_odometry_pose(make: Any) -> None:
+    h = make(MemoryRobot(odom_xy=(5.0, -3.0), yaw_rad=-2.5))
+    assert h.setup()["ok"]
+    state = h.out.state(0)
+    assert state is not None
+    assert state["base_xy"] == [0.0, 0.0]
+    assert state["theta"] == list(CARRY_POSTURE)
+    start = KIN.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    assert state["ee_pose"] == pytest.approx(start.tolist(), abs=1e-12)
+
+
+def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
+    setup = {"trajectory": "B", "q": 0.7, "seed": 4, "trial": 9, "n_points": 60}
+    h = make()
+    assert h.setup(**setup)["ok"]
+    bridge_path = h.bridge.run.human_path if h.bridge.run is not None else None
+    # The sim, in a Zenoh session of its own that reaches nobody.
+    conf = zenoh_config.config("peer")
+    with zenoh.open(conf) as session:
+        sim = Simulator(session)
+        message = {
+            "robot": ROBOT,
+            "run_id": "x",
+            "mode": "nominal",
+            "sigma": "std",
+            "horizon": 8,
+            "backend": "kinematic",
+            "clock": "lockstep",
+            **setup,
+        }
+        sim_run = sim._start(message)
+        sim.close()
+    assert bridge_path is not None
+    np.testing.assert_array_equal(bridge_path, sim_run.human_path)
