@@ -1,7 +1,9 @@
 """Planner service: runs trials through the stack (sim or bridge, predictor, pose workers).
 
 ``cotransport-planner run ...`` runs the trials of an experiment and prints each C_total
-(one JSON line per trial with ``--json``).
+(one JSON line per trial with ``--json``). ``cotransport-planner serve`` hosts the HTTP API
+(FastAPI on uvicorn, ``services/planner/API.md``) that runs experiments on request;
+``cotransport-planner bench-api`` measures it under load beside a running experiment.
 """
 
 from __future__ import annotations
@@ -23,10 +25,15 @@ from cotransport.kinematics import FetchKinematics
 from cotransport.messages import Contract
 from cotransport.planning import LocalScorer, Variant
 
+from .bench_api import add_arguments as add_bench_arguments
+from .bench_api import run_benchmark
 from .runs import RunSpec, execute_run
 from .workers import WorkerPool
 
 log = logging.getLogger("cotransport.planner")
+
+#: On SIGTERM the API waits this long for open requests (event streams) before closing them.
+GRACEFUL_SHUTDOWN_S = 3
 
 
 def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
@@ -87,6 +94,41 @@ def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
     return 0
 
 
+def serve_api(args: argparse.Namespace) -> int:
+    """Host the API until SIGTERM or SIGINT (uvicorn stops it, finishing the run in progress
+    as ``interrupted``)."""
+    import uvicorn
+    from pydantic import ValidationError
+
+    from .api import create_app
+    from .settings import ApiSettings
+
+    overrides = {
+        name: value
+        for name, value in (("host", args.host), ("port", args.port), ("data_dir", args.data_dir))
+        if value is not None
+    }
+    try:
+        settings = ApiSettings(**overrides)
+    except ValidationError as exc:
+        reasons = "; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())
+        print(f"cotransport-planner serve: refusing to start: {reasons}", file=sys.stderr)
+        return 2
+    app = create_app(settings, zenoh_config.from_args(args))
+    # uvicorn stops gracefully on SIGTERM/SIGINT, then raises the signal again with the
+    # handlers found at start: with these, a requested stop ends with status 0
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: None)
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,  # event streams do not end by themselves
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotransport-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -109,12 +151,34 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--deadline", type=float, default=0.03, help="pool deadline per step (s)")
     run.add_argument("--setup-timeout", type=float, default=30.0)
     run.add_argument("--json", action="store_true", help="one JSON line per trial")
+
+    serve = sub.add_parser("serve", help="host the HTTP API (FastAPI on uvicorn)")
+    zenoh_config.add_arguments(serve)
+    serve.add_argument(
+        "--host", help="address to bind (default COTRANSPORT_HOST or 127.0.0.1; any other "
+        "than loopback needs COTRANSPORT_API_TOKEN)",
+    )  # fmt: skip
+    serve.add_argument("--port", type=int, help="TCP port (default COTRANSPORT_PORT or 8000)")
+    serve.add_argument(
+        "--data-dir", help="database and artifacts (default COTRANSPORT_DATA_DIR, results/api)"
+    )
+    serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
+
+    bench = sub.add_parser(
+        "bench-api", help="50 clients poll the API while an experiment runs: latency, deadlines"
+    )
+    add_bench_arguments(bench)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
+    if args.command == "serve":
+        logging.getLogger("cotransport").setLevel(logging.INFO)
+        return serve_api(args)
+    if args.command == "bench-api":
+        return run_benchmark(args)
     cancel = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: cancel.set())
     try:

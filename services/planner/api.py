@@ -1,0 +1,502 @@
+"""The planner's HTTP API (FastAPI): submit runs and experiments, follow them, fetch results.
+
+Routers per resource (runs, workers, health); the app holds one Zenoh session, the
+pose-worker pool, the SQLite store and the executor for its lifetime. The JSON handlers run
+on the event loop: what they read is in memory or a SQLite lookup of well under a
+millisecond, cheaper than a hop to the thread pool; downloads run in the pool. Errors of the
+executor are turned into HTTP answers here and nowhere else: unknown run 404, a request
+the run's state forbids 409, a full queue 429; pydantic answers 422 naming the field.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import secrets
+import time
+from collections import OrderedDict
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Annotated, Any
+
+import zenoh
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from cotransport import __version__ as cotransport_version
+from cotransport.kinematics import FetchKinematics
+from cotransport.messages import Contract
+from cotransport.planning import LocalScorer
+
+from . import artifacts
+from .executor import (
+    QueueFullError,
+    RunConflictError,
+    RunExecutor,
+    UnknownRunError,
+)
+from .models import (
+    MEDIA_TYPES,
+    ArtifactName,
+    ArtifactPublic,
+    ArtifactsPublic,
+    ErrorPublic,
+    Health,
+    Progress,
+    RunCreate,
+    RunPublic,
+    RunsPublic,
+    RunState,
+    TrialPublic,
+    WorkerPublic,
+    WorkersPublic,
+)
+from .settings import ApiSettings
+from .store import RunRow, RunStore
+from .workers import WorkerPool
+
+#: How often an event stream looks for progress (s): at most 10 events a second per client.
+EVENT_POLL_S = 0.1
+#: An event stream sends a comment this often when nothing changes (keeps proxies open).
+KEEPALIVE_S = 15.0
+
+RunId = Annotated[str, Path(description="The run's id.", min_length=1, max_length=64)]
+
+
+@dataclass
+class Services:
+    """What the app holds while it runs."""
+
+    settings: ApiSettings
+    session: zenoh.Session
+    pool: WorkerPool
+    store: RunStore
+    executor: RunExecutor
+    views: RunViews
+
+
+async def services(request: Request) -> Services:
+    held: Services = request.app.state.services
+    return held
+
+
+Held = Annotated[Services, Depends(services)]
+
+bearer = HTTPBearer(
+    auto_error=False,
+    description="COTRANSPORT_API_TOKEN; required by every endpoint but /healthz when set.",
+)
+
+
+async def require_token(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+) -> None:
+    expected = request.app.state.settings.token()
+    if expected is None:
+        return
+    given = credentials.credentials if credentials is not None else ""
+    if not secrets.compare_digest(given.encode(), expected.encode()):
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "missing or wrong bearer token",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+
+
+#: Errors are JSON on every route, also where the route's own answer is not (events, files).
+ERROR_JSON = {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorPublic"}}}
+NOT_FOUND_JSON: dict[int | str, dict[str, Any]] = {
+    404: {"description": "No run with this id.", "content": ERROR_JSON}
+}
+UNAUTHORIZED: dict[int | str, dict[str, Any]] = {
+    401: {"description": "A token is set and the request lacks it.", "content": ERROR_JSON}
+}
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorPublic, "description": "No run with this id."}
+}
+
+
+def _time(ns: int) -> datetime:
+    return datetime.fromtimestamp(ns / 1e9, UTC)
+
+
+def _maybe_time(ns: int | None) -> datetime | None:
+    return _time(ns) if ns is not None else None
+
+
+def run_public(held: Services, row: RunRow) -> RunPublic:
+    """A run as the API shows it: the stored row, with the live step count while it runs."""
+    trials = held.store.trials(row.id)
+    live = held.executor.live(row.id) if not row.state.terminal else None
+    config = row.config
+    running = live is not None and row.state is RunState.RUNNING
+    progress = Progress(
+        steps_done=max(row.steps_done, live.steps_done if live is not None else 0),
+        steps_total=config.steps_total(),
+        trials_done=len(trials),
+        trials_total=len(config.algorithms) * config.trials,
+        algorithm=live.algorithm if running and live is not None else None,
+        trial=live.trial if running and live is not None else None,
+    )
+    return RunPublic(
+        id=row.id,
+        state=row.state,
+        created_at=_time(row.created_ns),
+        started_at=_maybe_time(row.started_ns),
+        finished_at=_maybe_time(row.finished_ns),
+        config=config,
+        robot=row.robot,
+        progress=progress,
+        results=artifacts.algorithm_results(config, trials),
+        trials=[TrialPublic.model_validate(t, from_attributes=True) for t in trials],
+        error=row.error,
+    )
+
+
+class RunViews:
+    """The JSON of ``GET /runs/{id}`` of recent runs, remade only when a run has changed: a
+    queued or running run changes with its live version, an ended one never again."""
+
+    def __init__(self, size: int = 1024) -> None:
+        self.size = size
+        self._views: OrderedDict[str, tuple[object, bytes]] = OrderedDict()
+
+    def get(self, held: Services, run_id: str) -> bytes:
+        live = held.executor.live(run_id)
+        key: object = ("live", live.version) if live is not None else "ended"
+        cached = self._views.get(run_id)
+        if cached is not None and cached[0] == key:
+            self._views.move_to_end(run_id)
+            return cached[1]
+        row = _row(held, run_id)
+        if live is None and not row.state.terminal:
+            key = None  # between two states: do not keep
+        view = run_public(held, row).model_dump_json().encode()
+        self._views[run_id] = (key, view)
+        self._views.move_to_end(run_id)
+        while len(self._views) > self.size:
+            self._views.popitem(last=False)
+        return view
+
+
+def _row(held: Services, run_id: str) -> RunRow:
+    row = held.store.get(run_id)
+    if row is None:
+        raise UnknownRunError(run_id)
+    return row
+
+
+# ---------------------------------------------------------------------- health
+
+health_router = APIRouter(tags=["health"])
+
+
+@health_router.get("/healthz", summary="Liveness (no token needed)")
+async def healthz(held: Held) -> Health:
+    return Health(status="ok", queued=held.executor.queued_count(), running=held.executor.running)
+
+
+# ---------------------------------------------------------------------- runs
+
+runs_router = APIRouter(
+    prefix="/runs", tags=["runs"], dependencies=[Depends(require_token)], responses=UNAUTHORIZED
+)
+
+
+@runs_router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Submit a run or experiment",
+    responses={
+        202: {"description": "Queued; Location names the run."},
+        400: {"model": ErrorPublic, "description": "The body is not UTF-8 (or UTF-16/32) JSON."},
+        429: {"model": ErrorPublic, "description": "Too many runs queued."},
+    },
+)
+async def create_run(config: RunCreate, held: Held, response: Response) -> RunPublic:
+    run_id = held.executor.submit(config)
+    response.headers["Location"] = f"/runs/{run_id}"
+    return run_public(held, _row(held, run_id))
+
+
+@runs_router.get("", summary="List runs, newest first")
+async def list_runs(
+    held: Held,
+    limit: Annotated[int, Query(ge=1, le=1000, description="Runs per page.")] = 100,
+    offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip.")] = 0,
+    state: Annotated[RunState | None, Query(description="Only runs in this state.")] = None,
+) -> RunsPublic:
+    rows = held.store.page(limit, offset, state)
+    return RunsPublic(runs=[run_public(held, r) for r in rows], count=len(rows))
+
+
+@runs_router.get(
+    "/{run_id}",
+    summary="A run: state, progress, results",
+    response_model=RunPublic,
+    responses=NOT_FOUND,
+)
+async def get_run(run_id: RunId, held: Held) -> Response:
+    """Clients poll this one: its JSON is made once per change of the run, not per request."""
+    return Response(held.views.get(held, run_id), media_type="application/json")
+
+
+@runs_router.post(
+    "/{run_id}/cancel",
+    summary="Cancel a queued or running run",
+    status_code=status.HTTP_202_ACCEPTED,
+    responses={
+        **NOT_FOUND,
+        409: {"model": ErrorPublic, "description": "The run has ended already."},
+    },
+)
+async def cancel_run(run_id: RunId, held: Held) -> RunPublic:
+    """A queued run is cancelled at once; a running one at its next control step (its
+    state reads ``running`` until then)."""
+    held.executor.cancel(run_id)
+    return run_public(held, _row(held, run_id))
+
+
+class EventStreamResponse(StreamingResponse):
+    media_type = "text/event-stream"
+
+
+def _sse(event: str, data: dict[str, Any], event_id: int | None = None) -> str:
+    head = f"id: {event_id}\n" if event_id is not None else ""
+    return f"{head}event: {event}\ndata: {json.dumps(data, separators=(',', ':'))}\n\n"
+
+
+@runs_router.get(
+    "/{run_id}/events",
+    summary="Progress as server-sent events",
+    response_class=EventStreamResponse,
+    responses={
+        200: {
+            "description": "`event: progress` with the run's state and progress whenever it "
+            "changes (at most 10 a second), then one `event: end` with the whole run.",
+            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+        },
+        **NOT_FOUND_JSON,
+    },
+)
+async def run_events(
+    run_id: RunId,
+    held: Held,
+    timeout_s: Annotated[
+        float, Query(gt=0, le=86400, description="Close the stream after this long (s).")
+    ] = 3600.0,
+) -> EventStreamResponse:
+    row = _row(held, run_id)
+
+    async def stream() -> AsyncIterator[str]:
+        end = time.monotonic() + timeout_s
+        last_version = -1
+        last_sent = time.monotonic()
+        while time.monotonic() < end:
+            live = held.executor.live(run_id)
+            if live is None:  # neither queued nor running (any more)
+                final = _row(held, run_id)
+                if final.state.terminal:
+                    yield _sse("end", run_public(held, final).model_dump(mode="json"))
+                    return
+            elif live.version != last_version:
+                last_version = live.version
+                last_sent = time.monotonic()
+                progress = {
+                    "state": live.state.value,
+                    "steps_done": live.steps_done,
+                    "steps_total": row.config.steps_total(),
+                    "trials_done": live.trials_done,
+                    "algorithm": live.algorithm.value if live.algorithm else None,
+                    "trial": live.trial,
+                }
+                yield _sse("progress", progress, live.version)
+            elif time.monotonic() - last_sent > KEEPALIVE_S:
+                last_sent = time.monotonic()
+                yield ": keepalive\n\n"
+            await asyncio.sleep(EVENT_POLL_S)
+
+    return EventStreamResponse(stream(), headers={"Cache-Control": "no-cache"})
+
+
+@runs_router.get("/{run_id}/artifacts", summary="What can be downloaded", responses=NOT_FOUND)
+async def list_artifacts(run_id: RunId, held: Held) -> ArtifactsPublic:
+    _row(held, run_id)
+    found = []
+    for name in ArtifactName:
+        size = _artifact_size(held, run_id, name)
+        if size is not None:
+            found.append(
+                ArtifactPublic(
+                    name=name,
+                    media_type=MEDIA_TYPES[name],
+                    size_bytes=size,
+                    url=f"/runs/{run_id}/artifacts/{name.value}",
+                )
+            )
+    return ArtifactsPublic(artifacts=found)
+
+
+def _artifact_size(held: Services, run_id: str, name: ArtifactName) -> int | None:
+    if name in (ArtifactName.RESULTS, ArtifactName.TRIALS):
+        return len(_table(held, run_id, name).encode())
+    row = held.store.get(run_id)
+    if name is ArtifactName.RECORDING and row is not None and not row.state.terminal:
+        return None  # still being written
+    path = held.executor.run_dir(run_id) / name.value
+    return path.stat().st_size if path.is_file() else None
+
+
+def _table(held: Services, run_id: str, name: ArtifactName) -> str:
+    row = _row(held, run_id)
+    trials = held.store.trials(run_id)
+    if name is ArtifactName.RESULTS:
+        return artifacts.results_csv(row.config, trials)
+    return artifacts.trials_csv(trials)
+
+
+@runs_router.get(
+    "/{run_id}/artifacts/{name}",
+    summary="Download an artifact",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "results.csv / trials.csv / steps.csv (text/csv), paths.png / "
+            "cost.png (image/png), recording.mcap (MCAP, opens in Foxglove).",
+            "content": {"text/csv": {}, "image/png": {}, "application/octet-stream": {}},
+        },
+        404: {"description": "No such run, or not (yet) this artifact.", "content": ERROR_JSON},
+    },
+)
+def get_artifact(
+    run_id: RunId,
+    name: Annotated[ArtifactName, Path(description="The artifact's file name.")],
+    held: Held,
+) -> Response:
+    disposition = {"Content-Disposition": f'attachment; filename="{run_id}-{name.value}"'}
+    if name in (ArtifactName.RESULTS, ArtifactName.TRIALS):
+        return Response(_table(held, run_id, name), media_type="text/csv", headers=disposition)
+    _row(held, run_id)
+    if _artifact_size(held, run_id, name) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run_id} has no {name.value}")
+    return FileResponse(
+        held.executor.run_dir(run_id) / name.value,
+        media_type=MEDIA_TYPES[name],
+        headers=disposition,
+    )
+
+
+# ---------------------------------------------------------------------- workers
+
+workers_router = APIRouter(
+    prefix="/workers",
+    tags=["workers"],
+    dependencies=[Depends(require_token)],
+    responses=UNAUTHORIZED,
+)
+
+
+@workers_router.get("", summary="The live pose-worker pool")
+async def list_workers(held: Held) -> WorkersPublic:
+    live = held.pool.live()
+    workers = [WorkerPublic(id=w, fallbacks=held.pool.fallbacks[w]) for w in live]
+    return WorkersPublic(
+        workers=workers, count=len(workers), deadline_ms=held.pool.deadline_s * 1e3
+    )
+
+
+# ---------------------------------------------------------------------- docs
+
+docs_router = APIRouter(dependencies=[Depends(require_token)], include_in_schema=False)
+
+
+@docs_router.get("/openapi.json")
+def openapi_document(request: Request) -> JSONResponse:
+    return JSONResponse(request.app.openapi())
+
+
+@docs_router.get("/docs")
+def swagger_ui() -> HTMLResponse:
+    return get_swagger_ui_html(openapi_url="/openapi.json", title="cotransport API")
+
+
+# ---------------------------------------------------------------------- the app
+
+
+def _open(settings: ApiSettings, conf: zenoh.Config) -> Services:
+    contract = Contract()
+    kinematics = FetchKinematics()
+    session = zenoh.open(conf)
+    pool = WorkerPool(
+        session, contract, LocalScorer(kinematics), deadline_s=settings.worker_deadline_s
+    )
+    store = RunStore(settings.db_path)
+    executor = RunExecutor(session, contract, pool, kinematics, store, settings)
+    executor.start()
+    return Services(settings, session, pool, store, executor, RunViews())
+
+
+def _close(held: Services) -> None:
+    held.executor.stop(timeout_s=held.settings.setup_timeout_s + 10.0)
+    held.pool.close()
+    held.session.close()
+    held.store.close()
+
+
+def create_app(settings: ApiSettings, conf: zenoh.Config) -> FastAPI:
+    """The API app; it opens its Zenoh session (``conf``) and database when it starts."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        held = await run_in_threadpool(_open, settings, conf)
+        app.state.services = held
+        try:
+            yield
+        finally:
+            await run_in_threadpool(_close, held)
+
+    app = FastAPI(
+        title="cotransport planner API",
+        version=cotransport_version,
+        description="Runs and experiments of the disturbance-aware MPC with pose "
+        "optimization, executed through the stack (sim or the Fetch bridge, predictor, "
+        "pose workers). SI units, radians.",
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
+    )
+    app.state.settings = settings
+    app.include_router(health_router)
+    app.include_router(runs_router)
+    app.include_router(workers_router)
+    app.include_router(docs_router)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # where and why only: the offending input may be huge, or NaN (not JSON)
+        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
+        return JSONResponse({"detail": errors}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+    @app.exception_handler(UnknownRunError)
+    async def not_found(request: Request, exc: UnknownRunError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_404_NOT_FOUND)
+
+    @app.exception_handler(RunConflictError)
+    async def conflict(request: Request, exc: RunConflictError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(QueueFullError)
+    async def queue_full(request: Request, exc: QueueFullError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": str(exc)}, status.HTTP_429_TOO_MANY_REQUESTS, headers={"Retry-After": "10"}
+        )
+
+    return app

@@ -1,0 +1,86 @@
+"""Settings of the planner's HTTP API, from the environment (``COTRANSPORT_*``); fail fast.
+
+Binding anything but a loopback address exposes the API (and through it, the robot) to the
+network, so :class:`ApiSettings` refuses such a host unless ``COTRANSPORT_API_TOKEN`` is
+set; with a token set every endpoint but ``/healthz`` asks for it, whatever the host.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from cotransport.errors import CotransportError
+
+RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class SettingsError(CotransportError):
+    """The API's settings are inconsistent (the service refuses to start)."""
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address (127.0.0.0/8, ::1) or ``localhost``."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+class ApiSettings(BaseSettings):
+    """Where the API listens, who may use it, where runs are kept, how runs are driven."""
+
+    model_config = SettingsConfigDict(env_prefix="COTRANSPORT_", extra="ignore", frozen=True)
+
+    host: str = Field("127.0.0.1", description="Address to bind; loopback unless a token is set.")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port (0: any free port).")
+    api_token: SecretStr | None = Field(
+        None,
+        min_length=16,
+        description="Bearer token (COTRANSPORT_API_TOKEN); required off loopback.",
+    )
+    data_dir: Path = Field(
+        Path("results/api"), description="SQLite database and the runs' artifacts go here."
+    )
+    sim_robot: RobotName = Field("fetch0", description="Robot namespace of target=sim runs.")
+    fetch_robot: RobotName = Field(
+        "fetch", description="Robot namespace the Fetch bridge serves (target=fetch)."
+    )
+    worker_deadline_s: float = Field(
+        0.03, gt=0, lt=0.1, description="Pose-worker deadline per control step (s), inside τ."
+    )
+    setup_timeout_s: float = Field(
+        30.0, gt=0, le=600, description="How long a run waits for sim/bridge and predictor (s)."
+    )
+    message_timeout_s: float = Field(
+        10.0, gt=0, le=600, description="How long a run waits for one step's message (s)."
+    )
+    max_queued_runs: int = Field(
+        32, ge=1, le=10_000, description="POST /runs answers 429 beyond this many queued runs."
+    )
+
+    @model_validator(mode="after")
+    def _token_off_loopback(self) -> ApiSettings:
+        if not is_loopback(self.host) and self.api_token is None:
+            raise ValueError(
+                f"host {self.host!r} is not a loopback address: set COTRANSPORT_API_TOKEN "
+                "(at least 16 characters) to serve the API there"
+            )
+        return self
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "runs.sqlite3"
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return self.data_dir / "runs"
+
+    def token(self) -> str | None:
+        return self.api_token.get_secret_value() if self.api_token is not None else None

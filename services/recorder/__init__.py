@@ -1,0 +1,1 @@
+"""Recorder: writes every key of a robot (state, human, horizon, command, events) to MCAP."""

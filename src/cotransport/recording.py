@@ -1,0 +1,542 @@
+"""MCAP recordings of a robot's keys: typed JSON channels, with Foxglove poses beside them.
+
+Every Zenoh key of a run (``cotransport/<robot>/state``, ``human``, ``horizon``, ``command``,
+``events``, and ``estop`` when one is sent) becomes one MCAP channel of message encoding
+``json`` whose schema (encoding ``jsonschema``) is the project's own schema of that message,
+references inlined. Poses are written a second time on channels with Foxglove's well-known
+schemas, so Foxglove's 3D panel draws them without a converter:
+
+* ``cotransport/<robot>/state/ee_pose``: ``foxglove.PoseInFrame``, the EE pose s in ``world``;
+* ``cotransport/<robot>/state/tf``: ``foxglove.FrameTransforms``, ``world`` to
+  ``<robot>/base_link`` (base position and heading φ);
+* ``cotransport/<robot>/human/pose``: ``foxglove.PoseInFrame``, the human's handle r(t);
+* ``cotransport/<robot>/horizon/poses``: ``foxglove.PosesInFrame``, the reference r(t..t+H)
+  the planner tracks.
+
+Log times are Unix-epoch nanoseconds of reception; publish times are the sender's
+``stamp_ns``. The file is written in chunks of ``chunk_size`` bytes, and the chunk in
+progress is closed and flushed to the OS at least every ``flush_interval_s``: a recorder
+killed with SIGKILL leaves a file without summary or footer whose chunks up to the last
+flush :func:`recover_messages` reads back (and :func:`repair` rewrites as a valid file).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import struct
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import IO, Any, NamedTuple
+
+import zenoh
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from cotransport.messages import BadMessage, Contract, parse_json
+
+log = logging.getLogger("cotransport.recording")
+
+#: The last segment of a robot's key -> the message kind (schema) it carries.
+KIND_OF_KEY = {
+    "state": "robot_state",
+    "human": "human_observation",
+    "horizon": "reference_horizon",
+    "command": "command",
+    "events": "run_event",
+    "estop": "estop",
+}
+
+#: Chunks close at this size (bytes, uncompressed): small enough that a killed recorder
+#: loses little, large enough that compression and indexes stay worth it.
+DEFAULT_CHUNK_BYTES = 64 * 1024
+#: The chunk in progress is closed and flushed at least this often (s).
+DEFAULT_FLUSH_INTERVAL_S = 0.5
+
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+}
+_VECTOR3 = {
+    "title": "foxglove.Vector3",
+    "type": "object",
+    "properties": {axis: {"type": "number"} for axis in "xyz"},
+    "required": ["x", "y", "z"],
+}
+_QUATERNION = {
+    "title": "foxglove.Quaternion",
+    "type": "object",
+    "properties": {axis: {"type": "number"} for axis in "xyzw"},
+    "required": ["x", "y", "z", "w"],
+}
+_POSE = {
+    "title": "foxglove.Pose",
+    "type": "object",
+    "properties": {"position": _VECTOR3, "orientation": _QUATERNION},
+    "required": ["position", "orientation"],
+}
+_FRAME_TRANSFORM = {
+    "title": "foxglove.FrameTransform",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _VECTOR3,
+        "rotation": _QUATERNION,
+    },
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+
+#: Foxglove's well-known message schemas (JSON Schema form), by their exact names.
+FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.PoseInFrame": {
+        "title": "foxglove.PoseInFrame",
+        "description": "A timestamped pose for an object or reference frame in 3D space",
+        "type": "object",
+        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
+        "required": ["timestamp", "frame_id", "pose"],
+    },
+    "foxglove.PosesInFrame": {
+        "title": "foxglove.PosesInFrame",
+        "description": "An array of timestamped poses for an object or reference frame in 3D space",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "poses": {"type": "array", "items": _POSE},
+        },
+        "required": ["timestamp", "frame_id", "poses"],
+    },
+    "foxglove.FrameTransforms": {
+        "title": "foxglove.FrameTransforms",
+        "description": "An array of FrameTransform messages",
+        "type": "object",
+        "properties": {"transforms": {"type": "array", "items": _FRAME_TRANSFORM}},
+        "required": ["transforms"],
+    },
+}
+
+WORLD_FRAME = "world"
+
+
+def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> dict[str, float]:
+    """The unit quaternion (x, y, z, w) of Z-Y-X Euler angles: R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return {
+        "x": sr * cp * cy - cr * sp * sy,
+        "y": cr * sp * cy + sr * cp * sy,
+        "z": cr * cp * sy - sr * sp * cy,
+        "w": cr * cp * cy + sr * sp * sy,
+    }
+
+
+def foxglove_time(stamp_ns: int) -> dict[str, int]:
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def foxglove_pose(pose: Sequence[float]) -> dict[str, Any]:
+    """``[x, y, z, roll, pitch, yaw]`` (m, rad) as a ``foxglove.Pose``."""
+    x, y, z, roll, pitch, yaw = (float(v) for v in pose)
+    return {
+        "position": {"x": x, "y": y, "z": z},
+        "orientation": quaternion_from_rpy(roll, pitch, yaw),
+    }
+
+
+def foxglove_views(kind: str, message: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
+    """The Foxglove messages drawn from one project message: (topic suffix, schema, data)."""
+    stamp = foxglove_time(message["stamp_ns"])
+    if kind == "robot_state":
+        x, y = message["base_xy"]
+        heading = float(message["theta"][0])
+        transform = {
+            "timestamp": stamp,
+            "parent_frame_id": WORLD_FRAME,
+            "child_frame_id": f"{message['robot']}/base_link",
+            "translation": {"x": float(x), "y": float(y), "z": 0.0},
+            "rotation": quaternion_from_rpy(0.0, 0.0, heading),
+        }
+        ee = {
+            "timestamp": stamp,
+            "frame_id": WORLD_FRAME,
+            "pose": foxglove_pose(message["ee_pose"]),
+        }
+        return [
+            ("ee_pose", "foxglove.PoseInFrame", ee),
+            ("tf", "foxglove.FrameTransforms", {"transforms": [transform]}),
+        ]
+    if kind == "human_observation":
+        handle = {
+            "timestamp": stamp,
+            "frame_id": WORLD_FRAME,
+            "pose": foxglove_pose(message["pose"]),
+        }
+        return [("pose", "foxglove.PoseInFrame", handle)]
+    if kind == "reference_horizon":
+        poses = [foxglove_pose(p) for p in message["poses"]]
+        return [
+            (
+                "poses",
+                "foxglove.PosesInFrame",
+                {"timestamp": stamp, "frame_id": WORLD_FRAME, "poses": poses},
+            )
+        ]
+    return []
+
+
+def kind_of_key(key: str) -> str | None:
+    """The message kind carried on a robot key (``cotransport/<robot>/<name>``), or None."""
+    parts = key.split("/")
+    if len(parts) == 3 and parts[0] == "cotransport":
+        return KIND_OF_KEY.get(parts[2])
+    return None
+
+
+class McapRecorder:
+    """Writes the messages of cotransport keys to one MCAP file. Thread-safe.
+
+    Args:
+        path: The file to write (created or truncated).
+        contract: Validates what is written; a message that breaks its schema is counted
+            in ``rejected`` and left out (a typed channel holds only what its schema says).
+        chunk_size: Chunks close at this many bytes (uncompressed).
+        flush_interval_s: The chunk in progress is closed and flushed to the OS at least
+            this often, by :meth:`write` or :meth:`flush_if_due`.
+        foxglove: Also write the Foxglove pose channels (module docstring).
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        contract: Contract | None = None,
+        *,
+        chunk_size: int = DEFAULT_CHUNK_BYTES,
+        flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+        foxglove: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.contract = contract or Contract()
+        self.flush_interval_s = flush_interval_s
+        self.foxglove = foxglove
+        self.counts: Counter[str] = Counter()  # topic -> messages written
+        self.rejected: Counter[str] = Counter()  # key -> messages left out
+        self._lock = threading.Lock()
+        self._stream: IO[bytes] = self.path.open("wb")
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="cotransport")
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._last_flush = time.monotonic()
+        self._closed = False
+
+    # ------------------------------------------------------------------ channels
+
+    def _schema(self, name: str) -> int:
+        if name not in self._schema_ids:
+            if name in FOXGLOVE_SCHEMAS:
+                document = FOXGLOVE_SCHEMAS[name]
+            else:
+                document = self.contract.schemas[name]
+            data = json.dumps(document, separators=(",", ":")).encode()
+            self._schema_ids[name] = self._writer.register_schema(
+                name=name, encoding=SchemaEncoding.JSONSchema, data=data
+            )
+        return self._schema_ids[name]
+
+    def _channel(self, topic: str, schema: str | None) -> int:
+        if topic not in self._channel_ids:
+            schema_id = self._schema(schema) if schema is not None else 0
+            self._channel_ids[topic] = self._writer.register_channel(
+                topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
+            )
+        return self._channel_ids[topic]
+
+    # ------------------------------------------------------------------ writing
+
+    def write(self, key: str, payload: bytes, log_time_ns: int | None = None) -> bool:
+        """Record one message received on ``key``; False if it was left out.
+
+        Known kinds are validated against their schema; other keys (an e-stop, a key of a
+        later version) are recorded on a schema-less JSON channel if they are a JSON object.
+        """
+        log_time_ns = time.time_ns() if log_time_ns is None else log_time_ns
+        kind = kind_of_key(key)
+        try:
+            if kind is not None:
+                message = self.contract.decode(kind, payload)
+            else:
+                message = parse_json(payload)
+                if not isinstance(message, dict):
+                    raise BadMessage("json", "$", "not an object")
+        except (BadMessage, ValueError, UnicodeDecodeError) as exc:
+            self.rejected[key] += 1
+            log.warning("%s: left out of the recording: %s", key, exc)
+            return False
+        stamp = message.get("stamp_ns")
+        publish_ns = stamp if isinstance(stamp, int) and stamp >= 0 else log_time_ns
+        views = foxglove_views(kind, message) if self.foxglove and kind is not None else []
+        with self._lock:
+            if self._closed:
+                return False
+            self._add(key, kind, payload, log_time_ns, publish_ns)
+            for suffix, schema, data in views:
+                encoded = json.dumps(data, separators=(",", ":")).encode()
+                self._add(f"{key}/{suffix}", schema, encoded, log_time_ns, publish_ns)
+            self._flush_if_due_locked()
+        return True
+
+    def _add(
+        self, topic: str, schema: str | None, data: bytes, log_ns: int, publish_ns: int
+    ) -> None:
+        channel = self._channel(topic, schema)
+        self.counts[topic] += 1
+        self._writer.add_message(
+            channel_id=channel,
+            log_time=log_ns,
+            publish_time=publish_ns,
+            data=data,
+            sequence=self.counts[topic],
+        )
+
+    def _flush_if_due_locked(self) -> None:
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._writer.flush()
+            self._last_flush = time.monotonic()
+
+    def flush_if_due(self) -> None:
+        """Close and flush the chunk in progress if ``flush_interval_s`` has passed."""
+        with self._lock:
+            if not self._closed:
+                self._flush_if_due_locked()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS now."""
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
+                self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Write the summary and footer: the file is complete and indexed."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._stream.close()
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SessionRecorder:
+    """Records every sample of a key expression (e.g. ``cotransport/fetch0/**``) to MCAP.
+
+    The Zenoh callback only queues the sample with its reception time; a thread of this
+    recorder writes, and flushes on time even when nothing arrives.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        path: Path,
+        contract: Contract | None = None,
+        *,
+        chunk_size: int = DEFAULT_CHUNK_BYTES,
+        flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+    ) -> None:
+        self.key_expr = key_expr
+        self.recorder = McapRecorder(
+            path, contract, chunk_size=chunk_size, flush_interval_s=flush_interval_s
+        )
+        self.received = 0
+        self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+        self._thread.start()
+        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+
+    @property
+    def path(self) -> Path:
+        return self.recorder.path
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def _drain(self) -> None:
+        timeout_s = max(0.01, self.recorder.flush_interval_s / 2)
+        while True:
+            try:
+                item = self._queue.get(timeout=timeout_s)
+            except queue.Empty:
+                self.recorder.flush_if_due()
+                continue
+            if item is None:
+                return
+            self.received += 1
+            self.recorder.write(*item)
+
+    def close(self) -> None:
+        """Stop listening, write what is queued, finish the file."""
+        self._subscriber.undeclare()
+        self._queue.put(None)
+        self._thread.join()
+        self.recorder.close()
+
+
+# ---------------------------------------------------------------------- reading
+
+
+class RecordedMessage(NamedTuple):
+    """One message of a recording."""
+
+    topic: str
+    schema: str  # the schema's name ("" for a schema-less channel)
+    schema_encoding: str
+    message_encoding: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+    def json(self) -> Any:
+        return json.loads(self.data)
+
+
+class Recovered(NamedTuple):
+    """What :func:`recover_messages` read: the schemas and channels, the messages, and
+    whether the file ended cleanly (footer and closing magic)."""
+
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    messages: list[RecordedMessage]
+    complete: bool
+
+
+def read_messages(path: Path) -> list[RecordedMessage]:
+    """Every message of a complete, indexed file, in log-time order (raises McapError on a
+    file without summary: use :func:`recover_messages` for those)."""
+    with Path(path).open("rb") as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        if reader.get_summary() is None:
+            raise McapError(f"{path}: no summary (an unfinished file: recover_messages reads it)")
+        return [
+            RecordedMessage(
+                channel.topic,
+                schema.name if schema is not None else "",
+                schema.encoding if schema is not None else "",
+                channel.message_encoding,
+                message.log_time,
+                message.publish_time,
+                message.data,
+            )
+            for schema, channel, message in reader.iter_messages(log_time_order=True)
+        ]
+
+
+def _records(stream: IO[bytes]) -> Iterator[Any]:
+    """The file's records in order, chunks opened; stops at a truncated or corrupt tail."""
+    reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30)
+    records = reader.records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except (McapError, struct.error, ValueError, EOFError):
+            return  # the write in progress when the writer died
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except (McapError, struct.error, ValueError, zstandard.ZstdError):
+                return  # a cut chunk fails in zstd, in its records or at its CRC
+            yield from inner
+        else:
+            yield record
+
+
+def recover_messages(path: Path) -> Recovered:
+    """Read a file record by record, as far as it is intact: a finished file whole, a file
+    whose writer was killed up to its last complete chunk."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[RecordedMessage] = []
+    complete = False
+    with Path(path).open("rb") as stream:
+        for record in _records(stream):
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels[record.channel_id]
+                schema = schemas.get(channel.schema_id)
+                messages.append(
+                    RecordedMessage(
+                        channel.topic,
+                        schema.name if schema is not None else "",
+                        schema.encoding if schema is not None else "",
+                        channel.message_encoding,
+                        record.log_time,
+                        record.publish_time,
+                        record.data,
+                    )
+                )
+            elif isinstance(record, Footer):
+                complete = True
+    return Recovered(schemas, channels, messages, complete)
+
+
+def repair(source: Path, target: Path) -> int:
+    """Write what :func:`recover_messages` reads of ``source`` as a complete file ``target``;
+    returns the number of messages."""
+    recovered = recover_messages(source)
+    with Path(target).open("wb") as stream:
+        writer = Writer(stream, chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="cotransport")
+        schema_ids = {
+            old: writer.register_schema(s.name, s.encoding, s.data)
+            for old, s in sorted(recovered.schemas.items())
+        }
+        channel_ids: dict[str, int] = {}
+        for channel in sorted(recovered.channels.values(), key=lambda c: c.id):
+            channel_ids[channel.topic] = writer.register_channel(
+                channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0)
+            )
+        sequence: Counter[str] = Counter()
+        for message in recovered.messages:
+            sequence[message.topic] += 1
+            writer.add_message(
+                channel_ids[message.topic],
+                log_time=message.log_time_ns,
+                data=message.data,
+                publish_time=message.publish_time_ns,
+                sequence=sequence[message.topic],
+            )
+        writer.finish()
+    return len(recovered.messages)
+
+
+def topic_counts(messages: Sequence[RecordedMessage]) -> Counter[str]:
+    return Counter(m.topic for m in messages)

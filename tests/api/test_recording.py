@@ -1,0 +1,338 @@
+"""MCAP recordings read back with the mcap reader: what was published, typed, in Foxglove's
+schemas too; complete after a normal stop, recoverable after kill -9."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+from mcap.exceptions import McapError
+
+from cotransport import zenoh_config
+from cotransport.messages import load_schemas
+from cotransport.recording import (
+    FOXGLOVE_SCHEMAS,
+    KIND_OF_KEY,
+    McapRecorder,
+    RecordedMessage,
+    quaternion_from_rpy,
+    read_messages,
+    recover_messages,
+    repair,
+)
+from cotransport.stack import Stack
+from stack.helpers import Planner
+
+from .helpers import SHORT, ApiServer
+
+ROBOT = "rec0"
+FOXGLOVE_CHANNELS = {
+    "state/ee_pose": "foxglove.PoseInFrame",
+    "state/tf": "foxglove.FrameTransforms",
+    "human/pose": "foxglove.PoseInFrame",
+    "horizon/poses": "foxglove.PosesInFrame",
+}
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw)·Ry(pitch)·Rx(roll), written out."""
+    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def rotation_quaternion(q: dict[str, float]) -> np.ndarray:
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_quaternion_of_zyx_euler_angles() -> None:
+    rng = np.random.default_rng(0)
+    for roll, pitch, yaw in rng.uniform(-np.pi, np.pi, (200, 3)) * [1, 0.49, 1]:
+        q = quaternion_from_rpy(roll, pitch, yaw)
+        assert np.linalg.norm(list(q.values())) == pytest.approx(1.0, abs=1e-12)
+        assert np.allclose(rotation_quaternion(q), rotation_rpy(roll, pitch, yaw), atol=1e-12)
+
+
+def state_message(robot: str, step: int) -> bytes:
+    return json.dumps(
+        {
+            "robot": robot, "run_id": "unit", "step": step, "stamp_ns": 17 * 10**17 + step,
+            "base_xy": [0.01 * step, 0.0], "theta": [0.1] * 8,
+            "ee_pose": [1.0, 0.0, 0.9, 0.0, 0.2, 0.01 * step], "u_executed": [0.0] * 9,
+        }
+    ).encode()  # fmt: skip
+
+
+def test_a_file_cut_anywhere_gives_back_a_prefix(tmp_path: Path) -> None:
+    """Truncated at any byte, a recording yields the messages of its complete chunks, in
+    order, and never fails to read."""
+    path = tmp_path / "full.mcap"
+    with McapRecorder(path, chunk_size=2048, flush_interval_s=0.0) as recorder:
+        for step in range(120):
+            assert recorder.write(f"cotransport/{ROBOT}/state", state_message(ROBOT, step))
+        assert not recorder.write(f"cotransport/{ROBOT}/state", b'{"robot": 1}')  # invalid
+        assert recorder.rejected[f"cotransport/{ROBOT}/state"] == 1
+    full = recover_messages(path)
+    assert full.complete
+    assert len(full.messages) == 3 * 120  # state, and its ee_pose and tf views
+    assert sorted(full.messages) == sorted(read_messages(path))
+    data = path.read_bytes()
+    counts = []
+    for cut in range(0, len(data), len(data) // 200 + 1):
+        part = tmp_path / "cut.mcap"
+        part.write_bytes(data[:cut])
+        recovered = recover_messages(part)
+        assert not recovered.complete
+        assert recovered.messages == full.messages[: len(recovered.messages)]
+        counts.append(len(recovered.messages))
+    assert counts == sorted(counts)
+    assert counts[-1] > 0.9 * len(full.messages)  # all but the unfinished tail
+
+
+def test_other_keys_are_recorded_as_they_come(tmp_path: Path) -> None:
+    path = tmp_path / "keys.mcap"
+    estop = {"robot": ROBOT, "engaged": True, "stamp_ns": 5, "reason": "test"}
+    with McapRecorder(path) as recorder:
+        assert recorder.write(f"cotransport/{ROBOT}/estop", json.dumps(estop).encode())
+        assert recorder.write("cotransport/other/thing", b'{"any": [1, 2]}')  # no schema
+        assert not recorder.write("cotransport/other/thing", b"[1, 2]")  # not an object
+        assert not recorder.write(f"cotransport/{ROBOT}/command", b"{}")  # breaks its schema
+    messages = {m.topic: m for m in read_messages(path)}
+    assert set(messages) == {f"cotransport/{ROBOT}/estop", "cotransport/other/thing"}
+    assert messages[f"cotransport/{ROBOT}/estop"].schema == "estop"
+    assert messages[f"cotransport/{ROBOT}/estop"].publish_time_ns == 5
+    assert messages["cotransport/other/thing"].schema == ""
+
+
+class Listener:
+    """The test's own subscriber: every sample of a key expression, with its arrival time."""
+
+    def __init__(self, endpoint: str, key_expr: str) -> None:
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self.samples: dict[str, list[tuple[bytes, float]]] = defaultdict(list)
+        self._lock = threading.Lock()
+        self._subscriber = self.session.declare_subscriber(key_expr, self._on_sample)
+        time.sleep(0.5)  # the subscription reaches the router before anything is published
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.samples[str(sample.key_expr)].append((sample.payload.to_bytes(), time.monotonic()))
+
+    def payloads(self, key: str) -> list[bytes]:
+        with self._lock:
+            return [p for p, _ in self.samples[key]]
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def listener(stack: Stack) -> Iterator[Listener]:
+    heard = Listener(stack.endpoint, f"cotransport/{ROBOT}/**")
+    yield heard
+    heard.close()
+
+
+@pytest.fixture(scope="module")
+def api(stack: Stack, tmp_path_factory: pytest.TempPathFactory) -> Iterator[ApiServer]:
+    data = tmp_path_factory.mktemp("recording-api")
+    server = ApiServer(stack.endpoint, data, data / "api.log", env={"COTRANSPORT_SIM_ROBOT": ROBOT})
+    server.wait_ready(workers=2)
+    yield server
+    server.stop()
+
+
+def by_topic(messages: list[RecordedMessage]) -> dict[str, list[RecordedMessage]]:
+    out: dict[str, list[RecordedMessage]] = {}
+    for message in messages:
+        out.setdefault(message.topic, []).append(message)
+    return out
+
+
+def check_typed(messages: list[RecordedMessage], robot: str) -> None:
+    """Every channel has its schema, inlined, and every message validates against it."""
+    schemas = load_schemas()
+    documents = {**schemas, **FOXGLOVE_SCHEMAS}
+    topics = by_topic(messages)
+    for topic, recorded in topics.items():
+        suffix = topic.removeprefix(f"cotransport/{robot}/")
+        expected = KIND_OF_KEY.get(suffix) or FOXGLOVE_CHANNELS[suffix]
+        assert {m.schema for m in recorded} == {expected}, topic
+        assert {(m.schema_encoding, m.message_encoding) for m in recorded} == {
+            ("jsonschema", "json")
+        }
+        validator = jsonschema.Draft7Validator(documents[expected])
+        for message in recorded:
+            validator.validate(message.json())
+    # the Foxglove poses are the project's poses
+    states = [m.json() for m in topics[f"cotransport/{robot}/state"]]
+    poses = [m.json() for m in topics[f"cotransport/{robot}/state/ee_pose"]]
+    assert len(states) == len(poses)
+    for state, pose in zip(states, poses, strict=True):
+        x, y, z, roll, pitch, yaw = state["ee_pose"]
+        position = pose["pose"]["position"]
+        assert [position["x"], position["y"], position["z"]] == [x, y, z]
+        rotation = rotation_quaternion(pose["pose"]["orientation"])
+        assert np.allclose(rotation, rotation_rpy(roll, pitch, yaw), atol=1e-12)
+        assert pose["frame_id"] == "world"
+        stamp = pose["timestamp"]
+        assert stamp["sec"] * 10**9 + stamp["nsec"] == state["stamp_ns"]
+    transforms = [m.json()["transforms"][0] for m in topics[f"cotransport/{robot}/state/tf"]]
+    assert {t["child_frame_id"] for t in transforms} == {f"{robot}/base_link"}
+
+
+def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: Listener) -> None:
+    started_ns = time.time_ns()
+    run_id = api.submit(algorithms=["PO-HU", "NPO-HU"], n_points=SHORT, recording=True)
+    run = api.wait(run_id)
+    assert run["state"] == "finished"
+    time.sleep(0.3)  # the listener's last samples
+    ended_ns = time.time_ns()
+    names = [a["name"] for a in api.client.get(f"/runs/{run_id}/artifacts").json()["artifacts"]]
+    assert "recording.mcap" in names
+    response = api.client.get(f"/runs/{run_id}/artifacts/recording.mcap")
+    assert response.status_code == 200
+    path = Path(api.log_path.parent / "downloaded.mcap")
+    path.write_bytes(response.content)
+
+    messages = read_messages(path)  # complete and indexed: the summary is there
+    topics = by_topic(messages)
+    for name in KIND_OF_KEY:  # exactly what was published, in order
+        key = f"cotransport/{ROBOT}/{name}"
+        assert [m.data for m in topics.get(key, [])] == listener.payloads(key), key
+    trials, T = 2, SHORT  # and that is, from first principles:
+    assert len(topics[f"cotransport/{ROBOT}/state"]) == trials * T
+    assert len(topics[f"cotransport/{ROBOT}/human"]) == trials * T
+    assert len(topics[f"cotransport/{ROBOT}/horizon"]) == trials * T
+    assert len(topics[f"cotransport/{ROBOT}/command"]) == trials * (T - 1)
+    assert len(topics[f"cotransport/{ROBOT}/events"]) == trials * (T + 1)  # started, steps, end
+    for suffix in FOXGLOVE_CHANNELS:
+        source = suffix.split("/")[0]
+        assert len(topics[f"cotransport/{ROBOT}/{suffix}"]) == len(
+            topics[f"cotransport/{ROBOT}/{source}"]
+        )
+    check_typed(messages, ROBOT)
+    # the schema records hold the project's schemas, inlined, and Foxglove's by their names
+    schemas = {s.name: s for s in recover_messages(path).schemas.values()}
+    project = load_schemas()
+    assert set(schemas) == {m.schema for m in messages}
+    assert set(schemas) >= {*FOXGLOVE_CHANNELS.values(), "robot_state", "run_event", "command"}
+    for name, record in schemas.items():
+        assert record.encoding == "jsonschema"
+        assert json.loads(record.data) == project.get(name, FOXGLOVE_SCHEMAS.get(name))
+    for recorded in topics.values():  # Unix-epoch nanoseconds, in order
+        times = [m.log_time_ns for m in recorded]
+        assert times == sorted(times)
+        assert started_ns <= times[0] <= times[-1] <= ended_ns
+
+
+def recorder_log(stack: Stack, name: str) -> str:
+    return (stack.log_dir / f"{name}.log").read_text(errors="replace")
+
+
+def start_recorder(stack: Stack, name: str, robot: str, out: Path) -> None:
+    stack.start(
+        name, "cotransport.services.recorder", "record",
+        "--robot", robot, "--out", str(out), "--flush-interval", "0.2",
+    )  # fmt: skip
+    end = time.monotonic() + 60
+    while "recording" not in recorder_log(stack, name):
+        assert time.monotonic() < end, recorder_log(stack, name)
+        assert stack.processes[name].poll() is None, recorder_log(stack, name)
+        time.sleep(0.05)
+    time.sleep(0.5)  # its subscription reaches the router
+
+
+@pytest.fixture
+def planner(stack: Stack) -> Iterator[Planner]:
+    p = Planner(stack.endpoint)
+    assert p.pool.wait_for(2, 30.0)
+    yield p
+    p.close()
+
+
+def test_recorder_service_stopped_normally(
+    stack: Stack, planner: Planner, listener: Listener, tmp_path: Path
+) -> None:
+    out = tmp_path / "run.mcap"
+    start_recorder(stack, "recorder-term", ROBOT, out)
+    result = planner.run(robot=ROBOT, trajectory="B", variant="PO-HU", n_points=SHORT)
+    assert result.steps == SHORT - 1
+    time.sleep(0.5)
+    stack.kill("recorder-term", signal.SIGTERM)
+    assert stack.processes["recorder-term"].returncode == 0, recorder_log(stack, "recorder-term")
+
+    messages = read_messages(out)
+    topics = by_topic(messages)
+    for name in KIND_OF_KEY:
+        key = f"cotransport/{ROBOT}/{name}"
+        assert [m.data for m in topics.get(key, [])] == listener.payloads(key), key
+    assert len(topics[f"cotransport/{ROBOT}/state"]) == SHORT
+    assert len(topics[f"cotransport/{ROBOT}/events"]) == SHORT + 1
+    check_typed(messages, ROBOT)
+    recovered = recover_messages(out)
+    assert recovered.complete
+    assert sorted(recovered.messages) == sorted(messages)  # streamed, the same file
+
+
+def test_recorder_service_killed_mid_run(
+    stack: Stack, planner: Planner, listener: Listener, tmp_path: Path
+) -> None:
+    out = tmp_path / "killed.mcap"
+    start_recorder(stack, "recorder-kill", ROBOT, out)
+    outcome: dict[str, Any] = {}
+    runner = threading.Thread(
+        target=lambda: outcome.update(
+            result=planner.run(robot=ROBOT, variant="PO-HU", clock="realtime", n_points=SHORT)
+        )
+    )  # 6 s on the wall clock
+    runner.start()
+    time.sleep(3.0)
+    assert runner.is_alive(), "the run ended before the recorder was killed"
+    stack.kill("recorder-kill", signal.SIGKILL)
+    killed_at = time.monotonic()
+    runner.join(120)
+    assert outcome["result"].steps == SHORT - 1
+
+    with pytest.raises(McapError):
+        read_messages(out)  # no summary, no footer: the writer never finished
+    recovered = recover_messages(out)
+    assert not recovered.complete
+    assert recovered.messages, "nothing recovered"
+    topics = by_topic(recovered.messages)
+    for name in KIND_OF_KEY:
+        key = f"cotransport/{ROBOT}/{name}"
+        heard = listener.payloads(key)
+        kept = [m.data for m in topics.get(key, [])]
+        assert kept == heard[: len(kept)], key  # a prefix of what was published
+        # everything well before the kill is there (the recorder flushes every 0.2 s)
+        with listener._lock:
+            early = sum(t < killed_at - 1.5 for _, t in listener.samples[key])
+        assert len(kept) >= early, (key, len(kept), early)
+    assert len(topics[f"cotransport/{ROBOT}/state"]) >= 10  # of the 30 published by then
+    for message in recovered.messages:
+        json.loads(message.data)
+
+    fixed = tmp_path / "fixed.mcap"
+    assert repair(out, fixed) == len(recovered.messages)
+    assert sorted(read_messages(fixed)) == sorted(recovered.messages)
