@@ -43,10 +43,12 @@ LOCAL_CA_DIR=${LOCAL_CA_DIR:-/usr/local/share/ca-certificates}
 
 BASE_IMAGE=localhost/debian-base:$DEBIAN_SUITE
 PYTHON_IMAGE=localhost/cotransport-python:3.11-$DEBIAN_SUITE
-# The name the project's Dockerfiles use, so they stay the standard ones.
-PYTHON_IMAGE_ALIAS=docker.io/library/python:3.11-slim
+# The names the project's Dockerfiles use, so they stay the standard ones (the image is
+# bookworm, as python:3.11-slim-bookworm is).
+PYTHON_IMAGE_ALIASES=(docker.io/library/python:3.11-slim docker.io/library/python:3.11-slim-bookworm)
+PYTHON_IMAGE_ALIAS=${PYTHON_IMAGE_ALIASES[0]}
 
-APT_PACKAGES=(podman runc conmon netavark aardvark-dns iptables catatonit debootstrap iproute2 procps
+APT_PACKAGES=(podman runc conmon netavark aardvark-dns iptables catatonit debootstrap iproute2 procps openssl
               python3 python3-venv)
 
 [ "$(id -u)" -eq 0 ] || die "run as root (rootful podman)"
@@ -205,7 +207,7 @@ EOF
         stage_done "python image build" "($(podman image inspect --format '{{.Size}}' "$PYTHON_IMAGE" | numfmt --to=iec))"
     fi
     rm -rf "$ctx"; trap - EXIT
-    podman tag "$PYTHON_IMAGE" "$PYTHON_IMAGE_ALIAS"
+    for alias in "${PYTHON_IMAGE_ALIASES[@]}"; do podman tag "$PYTHON_IMAGE" "$alias"; done
     podman run --rm "$PYTHON_IMAGE_ALIAS" python -c \
         'import ssl, sys; print("python", sys.version.split()[0], "at", sys.executable, ssl.OPENSSL_VERSION)' >&2
 fi

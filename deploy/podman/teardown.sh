@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Remove what the project's compose runs left behind in the podman set up by setup.sh.
 #
-# Usage: deploy/podman/teardown.sh [--purge] [PROJECT...]
+# Usage: deploy/podman/teardown.sh [--volumes] [--purge] [PROJECT...]
 #
-#   PROJECT   compose project names (default: every project with containers or networks in
-#             this podman storage)
-#   --purge   also delete all images and the storage folder ($COTRANSPORT_PODMAN_ROOT/storage)
+#   PROJECT    compose project names (default: every project with containers or networks in
+#              this podman storage)
+#   --volumes  also the projects' named volumes (their data: results, recordings)
+#   --purge    also delete all images and the storage folder ($COTRANSPORT_PODMAN_ROOT/storage)
 #
-# For each project: its containers, pods and networks. Then the iptables chains netavark
+# For each project: its containers, pods and networks (and volumes with --volumes). Then the iptables chains netavark
 # leaves after its last network is gone (NETAVARK_FORWARD, NETAVARK-HOSTPORT-*, with the
 # jumps into them), but only when no netavark network of anyone is still live; and
 # net.ipv4.ip_forward goes back to the value setup.sh recorded. Other chains and rules are
@@ -15,10 +16,12 @@
 set -euo pipefail
 
 purge=0
+volumes=0
 projects=()
 for arg in "$@"; do
     case $arg in
         --purge) purge=1 ;;
+        --volumes) volumes=1 ;;
         -h|--help) awk 'NR > 1 && !/^#/ {exit} NR > 1 {sub(/^# ?/, ""); print}' "$0"; exit 0 ;;
         -*) echo "unknown option: $arg (see --help)" >&2; exit 2 ;;
         *) projects+=("$arg") ;;
@@ -46,12 +49,20 @@ for project in "${projects[@]}"; do
     mapfile -t ids < <(podman ps -aq --filter "label=$LABEL=$project")
     if [ ${#ids[@]} -gt 0 ]; then
         log "  removing ${#ids[@]} containers"
-        podman rm -f -t 2 "${ids[@]}" >/dev/null
+        # depends_on becomes podman's --requires: a container goes only with its dependents.
+        podman rm -f --depend --ignore -t 2 "${ids[@]}" >/dev/null
     fi
     mapfile -t pods < <(podman pod ls -q --filter "name=^pod_${project}\$")
     if [ ${#pods[@]} -gt 0 ]; then
         log "  removing pod pod_$project"
         podman pod rm -f "${pods[@]}" >/dev/null
+    fi
+    if [ "$volumes" -eq 1 ]; then
+        mapfile -t vols < <(podman volume ls -q --filter "label=$LABEL=$project")
+        if [ ${#vols[@]} -gt 0 ]; then
+            log "  removing volumes: ${vols[*]}"
+            podman volume rm -f "${vols[@]}" >/dev/null
+        fi
     fi
     mapfile -t nets < <(podman network ls -q --filter "label=$LABEL=$project")
     if [ ${#nets[@]} -gt 0 ]; then

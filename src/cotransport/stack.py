@@ -42,9 +42,12 @@ class Stack:
     log_dir: Path
     processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
 
-    def start(self, name: str, module: str, *args: str, connect: bool = True) -> None:
-        """Start ``python -m module args`` (connected to the router) as ``name``."""
-        argv = [sys.executable, "-m", module, *args]
+    def start(
+        self, name: str, module: str, *args: str, connect: bool = True, prefix: Sequence[str] = ()
+    ) -> None:
+        """Start ``python -m module args`` (connected to the router) as ``name``; ``prefix``
+        goes before the interpreter (``ip netns exec NS`` starts it on another "host")."""
+        argv = [*prefix, sys.executable, "-m", module, *args]
         if connect:
             argv += ["--connect", self.endpoint]
         log = (self.log_dir / f"{name}.log").open("wb")

@@ -1,0 +1,150 @@
+# cotransport on one machine: a Zenoh router, the planner with its HTTP API, the simulator,
+# the predictor, pose workers (scalable), a recorder; the Fetch bridge with --profile robot.
+#
+#   echo "COTRANSPORT_API_TOKEN=$(openssl rand -hex 24)" > .env
+#   docker compose up -d --build                     # API on http://127.0.0.1:8000
+#   docker compose up -d --scale pose_worker=4       # more workers
+#   docker compose --profile robot up -d             # and the bridge to the real Fetch
+#
+# Every service is a Zenoh client of tcp/router:7447 (COTRANSPORT_ZENOH_CONNECT); docs/deploy.md
+# has workers on other machines, TLS and upgrades. Settings come from the environment (.env);
+# each service checks its own at start and refuses to run with a bad one.
+
+name: cotransport
+
+x-build: &build
+  context: .
+  dockerfile: Dockerfile
+  args:
+    PYTHON_IMAGE: ${COTRANSPORT_PYTHON_IMAGE:-python:3.11-slim-bookworm}
+
+x-zenoh-client: &zenoh-client
+  COTRANSPORT_ZENOH_CONNECT: ${COTRANSPORT_ZENOH_CONNECT:-tcp/router:7447}
+  COTRANSPORT_ZENOH_CONFIG: ${COTRANSPORT_ZENOH_CONFIG:-}
+  MPLCONFIGDIR: /tmp/matplotlib
+
+# What every project service shares: restarted when it dies, stopped by SIGTERM (the
+# services close their Zenoh session and exit), no privileges, a read-only root.
+x-service: &service
+  restart: unless-stopped
+  stop_grace_period: 10s
+  depends_on:
+    router:
+      condition: service_healthy
+  environment: *zenoh-client
+  healthcheck:
+    test: ["CMD", "python", "-m", "cotransport.entrypoint", "--health"]
+    interval: 10s
+    timeout: 5s
+    retries: 3
+    start_period: 20s
+  read_only: true
+  tmpfs:
+    - /tmp
+  cap_drop: [ALL]
+  security_opt: [no-new-privileges:true]
+
+services:
+  router:
+    # The router release matching the eclipse-zenoh 1.10.2 Python package of the services.
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+    ports:
+      # Loopback by default: tools on this host only. Other machines: docs/deploy.md (TLS).
+      - "${COTRANSPORT_ZENOH_PUBLISH:-127.0.0.1:7447}:7447"
+    environment:
+      RUST_LOG: ${COTRANSPORT_ZENOH_LOG:-info}
+    healthcheck:
+      # The REST plugin (router.json5) answers on the container's loopback only.
+      test: ["CMD-SHELL", "wget -q -O /dev/null 'http://127.0.0.1:8000/@/*/router' || exit 1"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 5s
+    restart: unless-stopped
+
+  planner:
+    <<: *service
+    build: { <<: *build, target: planner }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/planner:${COTRANSPORT_TAG:-latest}
+    command: ["serve"]
+    environment:
+      <<: *zenoh-client
+      # Required: the API is bound to 0.0.0.0 in its container, and refuses to start there
+      # without a token (at least 16 characters).
+      COTRANSPORT_API_TOKEN: ${COTRANSPORT_API_TOKEN:?set COTRANSPORT_API_TOKEN (16+ characters), e.g. in .env}
+      COTRANSPORT_HOST: 0.0.0.0
+      COTRANSPORT_PORT: "8000"
+      COTRANSPORT_DATA_DIR: /data/results
+      COTRANSPORT_SIM_ROBOT: ${COTRANSPORT_ROBOT:-fetch0}
+      COTRANSPORT_FETCH_ROBOT: ${COTRANSPORT_FETCH_ROBOT:-fetch}
+    ports:
+      - "${COTRANSPORT_API_PUBLISH:-127.0.0.1:8000}:8000"
+    volumes:
+      - results:/data/results
+    depends_on:
+      router:
+        condition: service_healthy
+      sim:
+        condition: service_healthy
+      predictor:
+        condition: service_healthy
+
+  pose_worker:
+    <<: *service
+    build: { <<: *build, target: pose_worker }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/pose_worker:${COTRANSPORT_TAG:-latest}
+    # Each replica is its own worker (id: its container's host name); the planner splits
+    # every step's candidates over the live ones.
+    deploy:
+      mode: replicated
+      replicas: ${COTRANSPORT_POSE_WORKERS:-2}
+
+  predictor:
+    <<: *service
+    build: { <<: *build, target: predictor }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/predictor:${COTRANSPORT_TAG:-latest}
+
+  sim:
+    <<: *service
+    build: { <<: *build, target: sim }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/sim:${COTRANSPORT_TAG:-latest}
+
+  recorder:
+    <<: *service
+    build: { <<: *build, target: recorder }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/recorder:${COTRANSPORT_TAG:-latest}
+    # One file per container start, named by the start time: a restart never overwrites.
+    entrypoint:
+      - sh
+      - -c
+      - >-
+        exec python -m cotransport.entrypoint record --robot "$$COTRANSPORT_ROBOT"
+        --out "/data/recordings/$$COTRANSPORT_ROBOT-$$(date -u +%Y%m%dT%H%M%SZ).mcap"
+    environment:
+      <<: *zenoh-client
+      COTRANSPORT_ROBOT: ${COTRANSPORT_ROBOT:-fetch0}
+    volumes:
+      - recordings:/data/recordings
+
+  fetch_bridge:
+    <<: *service
+    profiles: [robot]
+    build: { <<: *build, target: fetch_bridge }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/fetch_bridge:${COTRANSPORT_TAG:-latest}
+    command: ["--robot", "${COTRANSPORT_FETCH_ROBOT:-fetch}"]
+    # ROS 1 calls nodes back on addresses they announce: no NAT between the bridge and the
+    # robot. On the host's network, the bridge reaches the router by its published port.
+    network_mode: host
+    environment:
+      <<: *zenoh-client
+      COTRANSPORT_ZENOH_CONNECT: ${COTRANSPORT_BRIDGE_ZENOH_CONNECT:-tcp/127.0.0.1:7447}
+      ROS_MASTER_URI: ${ROS_MASTER_URI:-http://fetch:11311}
+      ROS_IP: ${ROS_IP:-}
+      ROS_HOME: /tmp/ros
+
+volumes:
+  results:
+  recordings:

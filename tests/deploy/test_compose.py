@@ -1,0 +1,245 @@
+"""docker-compose.yml for real: the images built, the deployment up under podman-compose with
+three pose workers, experiments over the REST API from the host, a worker killed mid-run,
+the recorder's file, every service stopped by SIGTERM, everything torn down.
+
+The only change to the shipped file is tests/deploy/compose.test.yml's router (no registry
+here: a Python router from the project's image instead of eclipse/zenoh). Build, start-up
+and fault timings go to results/deploy/compose-timings.json; nothing asserts a time.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from cotransport.recording import read_messages
+from cotransport.stack import free_port
+
+from .helpers import (
+    REPO,
+    Api,
+    ApiError,
+    Compose,
+    Images,
+    in_process_cost,
+    run,
+    step_sources,
+    submit,
+    wait_for,
+)
+
+pytestmark = pytest.mark.timeout(1500)  # a cold build (no image cached) takes minutes
+
+WORKERS = 3
+ROBOT = "fetch0"
+TIMINGS = REPO / "results" / "deploy" / "compose-timings.json"
+SERVICES = ("router", "planner", "pose_worker", "predictor", "sim", "recorder")
+
+
+@pytest.fixture(scope="module")
+def compose(images: Images) -> Iterator[Compose]:
+    env = dict(images.env)
+    env.update(
+        COTRANSPORT_API_TOKEN=secrets.token_hex(16),
+        COTRANSPORT_API_PUBLISH=f"127.0.0.1:{free_port()}",
+        COTRANSPORT_ZENOH_PUBLISH=f"127.0.0.1:{free_port()}",
+        # podman-compose counts replicas from the file on `down` too: --scale on `up`
+        # alone would leave the extra workers running.
+        COTRANSPORT_POSE_WORKERS=str(WORKERS),
+        COTRANSPORT_ROBOT=ROBOT,
+    )
+    deployment = Compose(f"cotransport-test-{secrets.token_hex(3)}", env)
+    deployment.timings["build_s"] = images.build_s
+    try:
+        yield deployment
+    finally:
+        try:
+            deployment.down()
+        finally:
+            TIMINGS.parent.mkdir(parents=True, exist_ok=True)
+            TIMINGS.write_text(json.dumps(deployment.timings, indent=2) + "\n")
+            print(f"\ncompose timings ({TIMINGS}):", json.dumps(deployment.timings))
+
+
+@pytest.fixture(scope="module")
+def api(compose: Compose) -> Api:
+    started = time.monotonic()
+    compose("up", "-d", timeout_s=300)
+    compose.timed("up_command_s", started)
+    client = Api(
+        f"http://{compose.env['COTRANSPORT_API_PUBLISH']}", compose.env["COTRANSPORT_API_TOKEN"]
+    )
+    wait_for("the API's /healthz", client.alive, 120)
+    compose.timed("up_to_healthz_s", started)
+    wait_for(
+        f"{WORKERS} pose workers in the API's pool",
+        lambda: client.request("GET", "/workers")["count"] == WORKERS,
+        120,
+    )
+    compose.timed("up_to_workers_live_s", started)
+    run_id = client.request("POST", "/runs", {"algorithms": ["PO-HU"], "n_points": 20})["id"]
+    assert client.wait_run(run_id, 120)["state"] == "finished"
+    compose.timed("up_to_first_run_finished_s", started)
+    return client
+
+
+def test_images_run_unprivileged_and_only_two_carry_torch(compose: Compose) -> None:
+    prefix = "localhost/cotransport"
+    for service in SERVICES:
+        image = f"{prefix}/{service}:latest"
+        assert compose.podman("image", "inspect", "--format", "{{.Config.User}}", image) == (
+            "cotransport"
+        )
+    probe = (
+        "import importlib.util as u, shutil; "
+        "print(u.find_spec('torch') is not None, shutil.which('gcc') is None)"
+    )
+    for service in SERVICES:
+        out = compose.podman(
+            "run", "--rm", "--entrypoint", "python", f"{prefix}/{service}:latest", "-c", probe
+        )
+        torch = service in ("planner", "predictor")
+        assert out == f"{torch} True", f"{service}: torch, no compiler: {out}"
+
+
+def test_bad_settings_are_refused_at_start(compose: Compose) -> None:
+    image = "localhost/cotransport/pose_worker:latest"
+    argv = ["podman", "run", "--rm", "-e", "COTRANSPORT_ZENOH_CONNECT=tcp/router", image]
+    proc = run(argv, compose.env, timeout_s=120, check=False)
+    assert proc.returncode == 2
+    assert "refusing to start: COTRANSPORT_ZENOH_CONNECT" in proc.stderr
+    # the planner's API on 0.0.0.0 without a token
+    proc = run(
+        ["podman", "run", "--rm", "localhost/cotransport/planner:latest", "serve",
+         "--connect", "tcp/127.0.0.1:7447"],
+        compose.env, timeout_s=120, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "COTRANSPORT_API_TOKEN" in proc.stderr
+    # and compose itself, before anything starts
+    env = {k: v for k, v in compose.env.items() if k != "COTRANSPORT_API_TOKEN"}
+    argv = ["podman-compose", "-f", "docker-compose.yml", "config"]
+    proc = run(argv, env, timeout_s=60, check=False)
+    assert proc.returncode != 0
+    assert "COTRANSPORT_API_TOKEN" in proc.stdout + proc.stderr
+
+
+def test_every_service_passes_its_healthcheck(compose: Compose, api: Api) -> None:
+    """podman < 4.6 runs no healthchecks by itself (no systemd timers): run each once."""
+    names = compose.containers()
+    assert len(names) == len(SERVICES) - 1 + WORKERS
+
+    def healthy(name: str) -> bool:
+        check = run(["podman", "healthcheck", "run", name], compose.env, 60, check=False)
+        return check.returncode == 0
+
+    for name in names:
+        wait_for(f"{name}'s healthcheck", lambda: healthy(name), 60, 0.5)  # noqa: B023
+
+
+def test_the_api_needs_its_token(api: Api) -> None:
+    assert api.alive()  # /healthz is open
+    for token in (None, "wrong-token-0123456789"):
+        with pytest.raises(ApiError) as info:
+            api.request("GET", "/runs", token=token)
+        assert info.value.status == 401
+
+
+def test_an_experiment_over_the_api(compose: Compose, api: Api, tmp_path: Path) -> None:
+    started = time.monotonic()
+    run = api.wait_run(submit(api, algorithms=["PO-HU", "NPO-HU"], n_points=150), 300)
+    compose.timed("experiment_2x149_steps_s", started)
+    assert run["state"] == "finished", run.get("error")
+    assert run["progress"]["steps_done"] == run["progress"]["steps_total"] == 2 * 149
+    for trial in run["trials"]:
+        spec = {"variant": trial["algorithm"], "n_points": 150}
+        expected = in_process_cost(spec)
+        assert abs(trial["cost_total"] - expected) <= 1e-9 * expected
+        assert trial["deadline_misses"] == 0
+    names = {a["name"] for a in api.request("GET", f"/runs/{run['id']}/artifacts")["artifacts"]}
+    assert {"results.csv", "steps.csv", "paths.png", "recording.mcap"} <= names
+    steps = step_sources(
+        api.request("GET", f"/runs/{run['id']}/artifacts/recording.mcap"), tmp_path, ROBOT
+    )
+    assert len(steps) == 2 * 149
+    workers = {w["id"] for w in api.request("GET", "/workers")["workers"]}
+    assert len(workers) == WORKERS
+    # PO-HU (run first) splits its 12 candidates over all workers, NPO-HU's one candidate
+    # goes to one; a part late past the deadline is scored in the planner instead
+    assert all(sources <= workers | {"local"} for _, _, sources in steps)
+    po_hu = [sources for _, trial, sources in steps if trial == steps[0][1]]
+    assert len(po_hu) == 149
+    for worker in workers:
+        assert sum(worker in sources for sources in po_hu) >= 0.9 * len(po_hu)
+    compose.timings["experiment_steps_with_a_local_part"] = sum(
+        "local" in sources for _, _, sources in steps
+    )
+
+
+def test_a_worker_killed_mid_run(compose: Compose, api: Api, tmp_path: Path) -> None:
+    victim = compose.containers("pose_worker")[1]
+    victim_id = compose.podman("inspect", "--format", "{{.Config.Hostname}}", victim) + "-1"
+    assert victim_id in {w["id"] for w in api.request("GET", "/workers")["workers"]}
+    run_id = submit(api, algorithms=["PO-HU"])  # the whole trajectory: 499 steps
+    wait_for(
+        "the run to be 60 steps in",
+        lambda: api.request("GET", f"/runs/{run_id}")["progress"]["steps_done"] >= 60,
+        120,
+    )
+    killed_ns = time.time_ns()
+    compose.podman("kill", "--signal", "KILL", victim)
+    started = time.monotonic()
+    run = api.wait_run(run_id, 300)
+    compose.timed("run_end_after_worker_kill_s", started)
+    assert run["state"] == "finished", run.get("error")
+    trial = run["trials"][0]
+    assert run["progress"]["steps_done"] == 499
+    assert trial["deadline_misses"] == 0  # no step waited past its deadline
+    expected = in_process_cost({"variant": "PO-HU"})
+    assert abs(trial["cost_total"] - expected) <= 1e-9 * expected  # who scored never matters
+    steps = step_sources(
+        api.request("GET", f"/runs/{run_id}/artifacts/recording.mcap"), tmp_path, ROBOT
+    )
+    assert len(steps) == 499
+    assert any(victim_id in sources for t, _, sources in steps if t < killed_ns)
+    assert victim_id not in steps[-1][2]
+    after = [sources for t, _, sources in steps if t > killed_ns + 1_000_000_000]
+    assert after, "the run ended within a second of the kill"
+    assert all(victim_id not in sources for sources in after)
+    assert victim_id not in {w["id"] for w in api.request("GET", "/workers")["workers"]}
+    # `restart: unless-stopped` leaves a container stopped by hand alone; start it again
+    compose.podman("start", victim)
+    wait_for(
+        "the worker to rejoin",
+        lambda: api.request("GET", "/workers")["count"] == WORKERS,
+        60,
+    )
+
+
+def test_the_recorder_file_and_sigterm_everywhere(compose: Compose, api: Api) -> None:
+    """`stop` sends SIGTERM: every service must exit by itself (0), not by the SIGKILL that
+    follows the grace period (137); the recorder then closes its file."""
+    started = time.monotonic()
+    compose("stop", timeout_s=300)
+    compose.timed("stop_all_s", started)
+    for name in compose.containers(all_states=True):
+        code = compose.podman("inspect", "--format", "{{.State.ExitCode}}", name)
+        assert code == "0", f"{name} exited with {code} on SIGTERM"
+    # podman 4.3 cannot `cp` out of a stopped container's volume: read the volume itself
+    volume = f"{compose.project}_recordings"
+    folder = Path(compose.podman("volume", "inspect", "--format", "{{.Mountpoint}}", volume))
+    files = sorted(folder.glob(f"{ROBOT}-*.mcap"))
+    assert len(files) == 1
+    messages = read_messages(files[0])  # a complete, indexed file
+    topics = {m.topic for m in messages}
+    assert {f"cotransport/{ROBOT}/{k}" for k in ("state", "command", "events")} <= topics
+    finished = [
+        m for m in messages
+        if m.topic.endswith("/events") and m.json()["kind"] == "finished"
+    ]  # fmt: skip
+    assert len(finished) >= 4  # the first command's run, 2 of the experiment, the fault run
