@@ -14,8 +14,8 @@ unwrapped (it is not limited to (−π, π]).
 
 The human: a real handle tracker would publish ``cotransport/<robot>/human`` itself. Until
 one exists the bridge simulates the human exactly as the sim does, from the run setup's
-trajectory, seed and trial (:func:`human_path`), so the planner, the predictor and the
-costs work unchanged against the real robot.
+trajectory, seed and trial (:func:`cotransport.servicekit.human_path`), so the planner, the
+predictor and the costs work unchanged against the real robot.
 """
 
 from __future__ import annotations
@@ -35,13 +35,10 @@ import numpy as np
 
 from cotransport import keys
 from cotransport.checks import FloatArray
-from cotransport.closed_loop import human_generator
-from cotransport.dare import sigma_from_q
-from cotransport.disturbance import realized_reference, sample_disturbance
 from cotransport.errors import CotransportError, ParameterError
 from cotransport.kinematics import ARM_JOINTS, CARRY_POSTURE, FetchKinematics
 from cotransport.messages import BadMessage, Contract
-from cotransport.trajectories import trajectory
+from cotransport.servicekit import human_path
 
 from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
 
@@ -130,17 +127,6 @@ class BridgeConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ParameterError(name, "a positive number", value)
-
-
-def human_path(setup: dict[str, Any], kinematics: FetchKinematics) -> FloatArray:
-    """The run's realized human path r (T, 6), drawn exactly as the sim draws it."""
-    start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-    r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
-    Sigma = sigma_from_q(setup["q"], setup["sigma"])
-    disturbance = sample_disturbance(
-        human_generator(setup["seed"], setup["trial"]), Sigma, len(r_tilde)
-    )
-    return realized_reference(r_tilde, disturbance)
 
 
 class RunFrame:

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,6 +26,7 @@ import numpy as np
 from cotransport import keys, zenoh_config
 from cotransport.errors import ParameterError
 from cotransport.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
+from cotransport.servicekit import stop_on_signals
 
 from . import ros_env
 from .bridge import Bridge, BridgeConfig, RobotDataError
@@ -161,9 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from .ros_robot import RosFetch  # rospy is importable only now
 
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     console = logging.getLogger().handlers[:]
     try:
         robot = RosFetch(args.arm_action)

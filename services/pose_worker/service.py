@@ -12,7 +12,6 @@ import argparse
 import json
 import logging
 import os
-import signal
 import socket
 import threading
 import time
@@ -28,6 +27,7 @@ from cotransport.errors import ParameterError
 from cotransport.kinematics import FetchKinematics
 from cotransport.messages import BadMessage, Contract, pack_array, unpack_array
 from cotransport.planning import ScoreError, score_candidates
+from cotransport.servicekit import stop_on_signals
 
 log = logging.getLogger("cotransport.pose_worker")
 
@@ -134,8 +134,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--id", default=None, help="worker id (default: host-pid)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     serve(zenoh_config.from_args(args), args.id or default_worker_id(), stop)
     return 0

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -23,9 +22,9 @@ import zenoh
 from cotransport import keys, zenoh_config
 from cotransport.checks import FloatArray
 from cotransport.closed_loop import HorizonSource, NominalHorizon
-from cotransport.errors import CotransportError
 from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.messages import BadMessage, Contract
+from cotransport.servicekit import answer_setup, stop_on_signals
 from cotransport.trajectories import trajectory
 from cotransport.zenoh_config import control_publisher
 
@@ -72,33 +71,20 @@ class Predictor:
             entity.undeclare()
 
     def _on_setup(self, query: zenoh.Query) -> None:
-        with query:
-            reply: dict[str, Any] = {"ok": False, "service": SERVICE}
-            try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                setup = self.contract.decode("run_setup", payload)
-                robot = setup["robot"]
-                if str(query.key_expr) != keys.predictor_setup(robot):
-                    raise BadMessage("run_setup", "robot", "does not match the key")
-                run = PredictorRun(setup, horizon_source(setup, self.kinematics))
-                with self._lock:
-                    self.runs[robot] = run
-                    if robot not in self._publishers:
-                        self._publishers[robot] = control_publisher(
-                            self.session, keys.horizon(robot)
-                        )
-                reply = {"ok": True, "service": SERVICE}
-                log.info(
-                    "robot %s: run %s, %s horizon H = %d",
-                    robot,
-                    setup["run_id"],
-                    setup["mode"],
-                    setup["horizon"],
-                )
-            except CotransportError as exc:
-                log.warning("%s", exc)
-                reply["error"] = str(exc)
-            query.reply(query.key_expr, self.contract.encode("setup_reply", reply))
+        answer_setup(query, self.contract, SERVICE, keys.predictor_setup, self._start)
+
+    def _start(self, setup: dict[str, Any]) -> dict[str, Any]:
+        robot = setup["robot"]
+        run = PredictorRun(setup, horizon_source(setup, self.kinematics))
+        with self._lock:
+            self.runs[robot] = run
+            if robot not in self._publishers:
+                self._publishers[robot] = control_publisher(self.session, keys.horizon(robot))
+        log.info(
+            "robot %s: run %s, %s horizon H = %d",
+            robot, setup["run_id"], setup["mode"], setup["horizon"],
+        )  # fmt: skip
+        return {}
 
     def _on_human(self, sample: zenoh.Sample) -> None:
         try:
@@ -137,9 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     zenoh_config.add_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with zenoh.open(zenoh_config.from_args(args)) as session:
         predictor = Predictor(session)
         log.info("predictor ready")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,6 +26,7 @@ from cotransport.recording import (
     recover_messages,
     repair,
 )
+from cotransport.servicekit import stop_on_signals
 
 log = logging.getLogger("cotransport.recorder")
 
@@ -63,9 +63,7 @@ def record(
 
 def cmd_record(args: argparse.Namespace) -> int:
     key_expr = args.key_expr or f"{keys.PREFIX}/{args.robot}/**"
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     record(zenoh_config.from_args(args), key_expr, Path(args.out), stop, args.chunk_size,
            args.flush_interval)  # fmt: skip
     return 0

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -31,13 +30,9 @@ import zenoh
 from cotransport import keys, zenoh_config
 from cotransport.backends import Backend, make_backend
 from cotransport.checks import FloatArray
-from cotransport.closed_loop import human_generator
-from cotransport.dare import sigma_from_q
-from cotransport.disturbance import realized_reference, sample_disturbance
-from cotransport.errors import CotransportError
 from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.messages import BadMessage, Contract
-from cotransport.trajectories import trajectory
+from cotransport.servicekit import answer_setup, human_path, stop_on_signals
 from cotransport.zenoh_config import control_publisher
 
 log = logging.getLogger("cotransport.sim")
@@ -87,34 +82,21 @@ class Simulator:
     # ------------------------------------------------------------------ setup
 
     def _on_setup(self, query: zenoh.Query) -> None:
-        with query:
-            reply: dict[str, Any] = {"ok": False, "service": SERVICE}
-            try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                setup = self.contract.decode("run_setup", payload)
-                robot = setup["robot"]
-                if str(query.key_expr) != keys.robot_setup(robot):
-                    raise BadMessage("run_setup", "robot", "does not match the key")
-                run = self._start(setup)
-                reply = {"ok": True, "service": SERVICE, "n_points": len(run.human_path)}
-            except CotransportError as exc:
-                log.warning("%s", exc)
-                reply["error"] = str(exc)
-            query.reply(query.key_expr, self.contract.encode("setup_reply", reply))
+        answer_setup(
+            query,
+            self.contract,
+            SERVICE,
+            keys.robot_setup,
+            lambda setup: {"n_points": len(self._start(setup).human_path)},
+        )
 
     def _start(self, setup: dict[str, Any]) -> SimRun:
         robot = setup["robot"]
         theta0 = np.array(CARRY_POSTURE)
-        start = self.kinematics.ee_pose(np.zeros(2), theta0)
-        r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
-        Sigma = sigma_from_q(setup["q"], setup["sigma"])
-        disturbance = sample_disturbance(
-            human_generator(setup["seed"], setup["trial"]), Sigma, len(r_tilde)
-        )
         backend = make_backend(setup["backend"], self.kinematics, 0.1)
         base_xy, theta = np.zeros((1, 2)), theta0[None]
         backend.reset(base_xy, theta)
-        run = SimRun(setup, backend, realized_reference(r_tilde, disturbance), base_xy, theta)
+        run = SimRun(setup, backend, human_path(setup, self.kinematics), base_xy, theta)
         with self._lock:
             old = self.runs.get(robot)
             if old is not None:
@@ -210,9 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     zenoh_config.add_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with zenoh.open(zenoh_config.from_args(args)) as session:
         sim = Simulator(session)
         log.info("simulator ready")

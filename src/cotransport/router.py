@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
 from collections.abc import Sequence
 
 import zenoh
 
 from cotransport import zenoh_config
+from cotransport.servicekit import stop_on_signals
 
 log = logging.getLogger("cotransport.router")
 
@@ -28,9 +27,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     listen = args.listen or [zenoh_config.DEFAULT_ROUTER]
     conf = zenoh_config.config("router", args.connect, listen, args.zenoh_config)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with zenoh.open(conf):
         log.info("router listening on %s", ", ".join(listen))
         stop.wait()
