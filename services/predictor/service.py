@@ -24,7 +24,7 @@ from cotransport.checks import FloatArray
 from cotransport.closed_loop import HorizonSource, NominalHorizon
 from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.messages import BadMessage, Contract
-from cotransport.servicekit import answer_setup, stop_on_signals
+from cotransport.servicekit import answer_setup, serve
 from cotransport.trajectories import trajectory
 from cotransport.zenoh_config import control_publisher
 
@@ -122,11 +122,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cotransport-predictor", description=__doc__)
     zenoh_config.add_arguments(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    stop = stop_on_signals()
-    with zenoh.open(zenoh_config.from_args(args)) as session:
-        predictor = Predictor(session)
-        log.info("predictor ready")
-        stop.wait()
-        predictor.close()
-    return 0
+    return serve(zenoh_config.from_args(args), "predictor", Predictor)

@@ -32,7 +32,7 @@ from cotransport.backends import Backend, make_backend
 from cotransport.checks import FloatArray
 from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.messages import BadMessage, Contract
-from cotransport.servicekit import answer_setup, human_path, stop_on_signals
+from cotransport.servicekit import answer_setup, human_path, serve
 from cotransport.zenoh_config import control_publisher
 
 log = logging.getLogger("cotransport.sim")
@@ -191,11 +191,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cotransport-sim", description=__doc__)
     zenoh_config.add_arguments(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    stop = stop_on_signals()
-    with zenoh.open(zenoh_config.from_args(args)) as session:
-        sim = Simulator(session)
-        log.info("simulator ready")
-        stop.wait()
-        sim.close()
-    return 0
+    return serve(zenoh_config.from_args(args), "simulator", Simulator)

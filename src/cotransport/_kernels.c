@@ -273,6 +273,28 @@ static inline void tri_inv6(const double (*Lo)[LANES], double (*Li)[LANES]) {
     }
 }
 
+/* T1 = B R^-1 (R^-1 is shared: its zeros are skipped) and G = T1 B^T, per lane. */
+static inline void input_gram(const BlockIn *in, const Weights *w, double (*T1)[LANES],
+                              double (*G)[LANES]) {
+    const int nu = w->nu;
+    const double (*Bl)[LANES] = in->B;
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < nu; j++) {
+            double s[LANES] = {0};
+            for (int k = 0; k < nu; k++) {
+                double r = w->Rinv[nu * k + j];
+                if (r != 0.0) FOR_LANES s[l] += Bl[nu * i + k][l] * r;
+            }
+            FOR_LANES T1[nu * i + j][l] = s[l];
+        }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j <= i; j++) {
+            double s[LANES] = {0};
+            for (int k = 0; k < nu; k++) FOR_LANES s[l] += T1[nu * i + k][l] * Bl[nu * j + k][l];
+            FOR_LANES { G[IX(i, j)][l] = s[l]; G[IX(j, i)][l] = s[l]; }
+        }
+}
+
 /*
  * The fallback for a block with a (near-)singular G: the same recursion through
  * P' = L L^T and F = I + L^T G L = C C^T (W P' = L F^-1 L^T = Z Z^T, Z = L C^-T), which never
@@ -302,32 +324,15 @@ static inline void chol6_psd(const double (*A)[LANES], double (*Lo)[LANES], doub
     }
 }
 
-static void dare_block_singular(const BlockIn *in, const Weights *w, BlockOut *out) {
+static void dare_block_singular(const BlockIn *in, const Weights *w,
+                                const double (*T1)[LANES], const double (*G)[LANES],
+                                BlockOut *out) {
     const int nu = w->nu, H = w->H;
-    const double (*Bl)[LANES] = in->B;
     const double (*e0)[LANES] = in->e0;
-    double T1[NX * MAX_NU][LANES], G[NX * NX][LANES];
     double P[NX * NX][LANES], p[NX][LANES], c[LANES];
     double Lo[NX * NX][LANES], X[NX * NX][LANES], F[NX * NX][LANES], C[NX * NX][LANES];
     double Z[NX * NX][LANES], y[NX][LANES];
     FOR_LANES c[l] = in->cH[l];
-
-    /* T1 = B R^-1, G = T1 B^T */
-    for (int i = 0; i < NX; i++)
-        for (int j = 0; j < nu; j++) {
-            double s[LANES] = {0};
-            for (int k = 0; k < nu; k++) {
-                double r = w->Rinv[nu * k + j];
-                if (r != 0.0) FOR_LANES s[l] += Bl[nu * i + k][l] * r;
-            }
-            FOR_LANES T1[nu * i + j][l] = s[l];
-        }
-    for (int i = 0; i < NX; i++)
-        for (int j = 0; j <= i; j++) {
-            double s[LANES] = {0};
-            for (int k = 0; k < nu; k++) FOR_LANES s[l] += T1[nu * i + k][l] * Bl[nu * j + k][l];
-            FOR_LANES { G[IX(i, j)][l] = s[l]; G[IX(j, i)][l] = s[l]; }
-        }
 
     double qmax = 0.0;
     for (int i = 0; i < NX * NX; i++) {
@@ -450,30 +455,14 @@ __attribute__((target_clones("arch=x86-64-v3", "default")))
 #endif
 static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
     const int nu = w->nu, H = w->H;
-    const double (*Bl)[LANES] = in->B;
     double T1[NX * MAX_NU][LANES], G[NX * NX][LANES], V[NX * NX][LANES], Vi[NX * NX][LANES];
     double Qt[NX * NX][LANES], St[NX * NX][LANES], M[NX * NX][LANES];
     double P[NX * NX][LANES], p[NX][LANES], c[LANES], e[NX][LANES];
     double Lo[NX * NX][LANES], Li[NX * NX][LANES], Y[NX * NX][LANES], y[NX][LANES];
 
-    /* T1 = B R^-1 (R^-1 is shared: skip its zeros), G = T1 B^T */
-    for (int i = 0; i < NX; i++)
-        for (int j = 0; j < nu; j++) {
-            double s[LANES] = {0};
-            for (int k = 0; k < nu; k++) {
-                double r = w->Rinv[nu * k + j];
-                if (r != 0.0) FOR_LANES s[l] += Bl[nu * i + k][l] * r;
-            }
-            FOR_LANES T1[nu * i + j][l] = s[l];
-        }
-    for (int i = 0; i < NX; i++)
-        for (int j = 0; j <= i; j++) {
-            double s[LANES] = {0};
-            for (int k = 0; k < nu; k++) FOR_LANES s[l] += T1[nu * i + k][l] * Bl[nu * j + k][l];
-            FOR_LANES { G[IX(i, j)][l] = s[l]; G[IX(j, i)][l] = s[l]; }
-        }
+    input_gram(in, w, T1, G);
     if (chol6((const double (*)[LANES])G, V, 1e-6)) {
-        dare_block_singular(in, w, out);
+        dare_block_singular(in, w, (const double (*)[LANES])T1, (const double (*)[LANES])G, out);
         return;
     }
     tri_inv6((const double (*)[LANES])V, Vi);

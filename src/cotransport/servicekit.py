@@ -6,7 +6,7 @@ import logging
 import signal
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import zenoh
@@ -30,6 +30,23 @@ def stop_on_signals() -> threading.Event:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     return stop
+
+
+class Service(Protocol):
+    def close(self) -> None: ...
+
+
+def serve(conf: zenoh.Config, name: str, build: Callable[[zenoh.Session], Service]) -> int:
+    """The life of a service process: open the session, build the service on it, serve
+    until SIGTERM or SIGINT, undeclare, close the session."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    stop = stop_on_signals()
+    with zenoh.open(conf) as session:
+        service = build(session)
+        log.info("%s ready", name)
+        stop.wait()
+        service.close()
+    return 0
 
 
 def answer_setup(
