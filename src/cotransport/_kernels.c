@@ -295,6 +295,25 @@ static inline void input_gram(const BlockIn *in, const Weights *w, double (*T1)[
         }
 }
 
+/* Both DARE paths end alike: u*(0) = -T1^T v and J* = e0^T P e0 + 2 e0^T p + c, written
+ * to out with c(0) (P, p and e0 in the same coordinates; v already in the world's). */
+static inline void finish_block(int nu, const double (*T1)[LANES], const double (*v)[LANES],
+                                const double (*P)[LANES], const double (*p)[LANES],
+                                const double *c, const double (*e0)[LANES], BlockOut *out) {
+    for (int j = 0; j < nu; j++) {
+        double acc[LANES] = {0};
+        for (int i = 0; i < NX; i++) FOR_LANES acc[l] += T1[nu * i + j][l] * v[i][l];
+        FOR_LANES out->u0[j][l] = -acc[l];
+    }
+    FOR_LANES { out->J[l] = c[l]; out->c0[l] = c[l]; }
+    for (int i = 0; i < NX; i++) {
+        double acc[LANES];
+        FOR_LANES acc[l] = 2.0 * p[i][l];
+        for (int j = 0; j < NX; j++) FOR_LANES acc[l] += P[IX(i, j)][l] * e0[j][l];
+        FOR_LANES out->J[l] += e0[i][l] * acc[l];
+    }
+}
+
 /*
  * The fallback for a block with a (near-)singular G: the same recursion through
  * P' = L L^T and F = I + L^T G L = C C^T (W P' = L F^-1 L^T = Z Z^T, Z = L C^-T), which never
@@ -431,23 +450,9 @@ static void dare_block_singular(const BlockIn *in, const Weights *w,
             }
     }
 
-    for (int j = 0; j < nu; j++) {
-        double acc[LANES] = {0};
-        for (int i = 0; i < NX; i++) FOR_LANES acc[l] += T1[nu * i + j][l] * y[i][l];
-        FOR_LANES out->u0[j][l] = -acc[l];
-    }
-    double J[LANES];
-    FOR_LANES J[l] = c[l];
-    for (int i = 0; i < NX; i++) {
-        double acc[LANES];
-        FOR_LANES acc[l] = 2.0 * p[i][l];
-        for (int j = 0; j < NX; j++) FOR_LANES acc[l] += P[IX(i, j)][l] * e0[j][l];
-        FOR_LANES J[l] += e0[i][l] * acc[l];
-    }
-    memcpy(out->J, J, sizeof J);
+    finish_block(nu, T1, y, (const double (*)[LANES])P, (const double (*)[LANES])p, c, e0, out);
     if (out->want_P) memcpy(out->P0, P, sizeof P);
     memcpy(out->p0, p, sizeof p);
-    memcpy(out->c0, c, sizeof c);
 }
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
@@ -571,21 +576,9 @@ static void dare_block(const BlockIn *in, const Weights *w, BlockOut *out) {
         for (int k = i; k < NX; k++) FOR_LANES { s[l] += Vi[IX(k, i)][l] * y[k][l]; t[l] += Vi[IX(k, i)][l] * p[k][l]; }
         FOR_LANES { v[i][l] = s[l]; pw[i][l] = t[l]; }
     }
-    for (int j = 0; j < nu; j++) {
-        double acc[LANES] = {0};
-        for (int i = 0; i < NX; i++) FOR_LANES acc[l] += T1[nu * i + j][l] * v[i][l];
-        FOR_LANES out->u0[j][l] = -acc[l];
-    }
-    double J[LANES];
-    FOR_LANES J[l] = c[l];
-    for (int i = 0; i < NX; i++) {
-        double acc[LANES];
-        FOR_LANES acc[l] = 2.0 * p[i][l];
-        for (int j = 0; j < NX; j++) FOR_LANES acc[l] += P[IX(i, j)][l] * e[j][l];
-        FOR_LANES J[l] += e[i][l] * acc[l];
-    }
-    memcpy(out->J, J, sizeof J);
-    memcpy(out->c0, c, sizeof c);
+    finish_block(nu, (const double (*)[LANES])T1, (const double (*)[LANES])v,
+                 (const double (*)[LANES])P, (const double (*)[LANES])p, c,
+                 (const double (*)[LANES])e, out);  /* J is invariant: tilde coordinates */
     memcpy(out->p0, pw, sizeof pw);
     if (out->want_P) {
         for (int i = 0; i < NX; i++) /* M = V^-T P~ */

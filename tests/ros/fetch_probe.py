@@ -43,6 +43,7 @@ from nav_msgs.msg import Odometry  # type: ignore[import-not-found]
 from sensor_msgs.msg import JointState  # type: ignore[import-not-found]
 from trajectory_msgs.msg import JointTrajectoryPoint  # type: ignore[import-not-found]
 
+# Debian's interpreter cannot import cotransport: the names of kinematics.ARM_JOINTS, again.
 ARM_JOINTS = (
     "shoulder_pan_joint",
     "shoulder_lift_joint",
