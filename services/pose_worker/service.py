@@ -13,7 +13,6 @@ import json
 import logging
 import os
 import socket
-import threading
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -27,7 +26,7 @@ from cotransport.errors import ParameterError
 from cotransport.kinematics import FetchKinematics
 from cotransport.messages import BadMessage, Contract, pack_array, unpack_array
 from cotransport.planning import ScoreError, score_candidates
-from cotransport.servicekit import stop_on_signals
+from cotransport.servicekit import serve
 
 log = logging.getLogger("cotransport.pose_worker")
 
@@ -115,17 +114,22 @@ def default_worker_id() -> str:
     return f"{socket.gethostname()}-{os.getpid()}"
 
 
-def serve(conf: zenoh.Config, worker_id: str, stop: threading.Event) -> None:
-    """Serve until ``stop`` is set."""
-    worker = PoseWorker(worker_id)
-    with zenoh.open(conf) as session:
-        queryable = session.declare_queryable(keys.worker_evaluate(worker_id), worker.on_query)
-        token = session.liveliness().declare_token(keys.worker_token(worker_id))
-        log.info("pose worker %s serving %s", worker_id, keys.worker_evaluate(worker_id))
-        stop.wait()
-        token.undeclare()
-        queryable.undeclare()
-    log.info("pose worker %s stopped after %d batches", worker_id, worker.served)
+class PoseWorkerService:
+    """A :class:`PoseWorker` on a session: its queryable and its liveliness token."""
+
+    def __init__(self, session: zenoh.Session, worker_id: str) -> None:
+        self.worker = PoseWorker(worker_id)
+        key = keys.worker_evaluate(worker_id)
+        self._queryable = session.declare_queryable(key, self.worker.on_query)
+        self._token = session.liveliness().declare_token(keys.worker_token(worker_id))
+        log.info("pose worker %s serving %s", worker_id, key)
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self._queryable.undeclare()
+        log.info(
+            "pose worker %s stopped after %d batches", self.worker.worker_id, self.worker.served
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -133,7 +137,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     zenoh_config.add_arguments(parser)
     parser.add_argument("--id", default=None, help="worker id (default: host-pid)")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    stop = stop_on_signals()
-    serve(zenoh_config.from_args(args), args.id or default_worker_id(), stop)
-    return 0
+    worker_id = args.id or default_worker_id()
+    return serve(
+        zenoh_config.from_args(args),
+        f"pose worker {worker_id}",
+        lambda session: PoseWorkerService(session, worker_id),
+    )

@@ -7,15 +7,10 @@ routes the same traffic without its REST and storage plugins.
 from __future__ import annotations
 
 import argparse
-import logging
 from collections.abc import Sequence
 
-import zenoh
-
 from cotransport import zenoh_config
-from cotransport.servicekit import stop_on_signals
-
-log = logging.getLogger("cotransport.router")
+from cotransport.servicekit import serve
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -24,14 +19,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--zenoh-config", metavar="FILE")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     listen = args.listen or [zenoh_config.DEFAULT_ROUTER]
     conf = zenoh_config.config("router", args.connect, listen, args.zenoh_config)
-    stop = stop_on_signals()
-    with zenoh.open(conf):
-        log.info("router listening on %s", ", ".join(listen))
-        stop.wait()
-    return 0
+    return serve(conf, f"router on {', '.join(listen)}", lambda session: _Routing())
+
+
+class _Routing:
+    """A router session serves no keys of its own: there is nothing to undeclare."""
+
+    def close(self) -> None:
+        pass
 
 
 if __name__ == "__main__":
