@@ -76,14 +76,14 @@ COPY --from=build /dist/ /tmp/dist/
 RUN pip install --no-deps /tmp/dist/*.whl && rm -rf /tmp/dist
 USER cotransport
 WORKDIR /data
-ENTRYPOINT ["python", "-m", "cotransport.entrypoint"]
+ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
 
 FROM deps-torch AS app-torch
 COPY --from=build /dist/ /tmp/dist/
 RUN pip install --no-deps /tmp/dist/*.whl && rm -rf /tmp/dist
 USER cotransport
 WORKDIR /data
-ENTRYPOINT ["python", "-m", "cotransport.entrypoint"]
+ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
 
 # A Zenoh router in Python (no REST or storage plugins); the compose file runs eclipse/zenoh.
 FROM app AS router

@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 
 .PHONY: demo test lint bench clean system
 
-$(BIN)/.installed: pyproject.toml src/cotransport/_kernels.c
+$(BIN)/.installed: pyproject.toml src/cotransport/numerics/_kernels.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
@@ -27,4 +27,4 @@ bench: $(BIN)/.installed
 	$(BIN)/cotransport bench --json results/bench.json
 
 clean:
-	rm -rf $(VENV) build results src/*.egg-info src/cotransport/*.so
+	rm -rf $(VENV) build results src/*.egg-info src/cotransport/numerics/*.so

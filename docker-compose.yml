@@ -33,7 +33,7 @@ x-service: &service
       condition: service_healthy
   environment: *zenoh-client
   healthcheck:
-    test: ["CMD", "python", "-m", "cotransport.entrypoint", "--health"]
+    test: ["CMD", "python", "-m", "cotransport.apps.entrypoint", "--health"]
     interval: 10s
     timeout: 5s
     retries: 3
@@ -121,7 +121,7 @@ services:
       - sh
       - -c
       - >-
-        exec python -m cotransport.entrypoint record --robot "$$COTRANSPORT_ROBOT"
+        exec python -m cotransport.apps.entrypoint record --robot "$$COTRANSPORT_ROBOT"
         --out "/data/recordings/$$COTRANSPORT_ROBOT-$$(date -u +%Y%m%dT%H%M%SZ).mcap"
     environment:
       <<: *zenoh-client

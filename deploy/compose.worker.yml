@@ -35,7 +35,7 @@ services:
     restart: unless-stopped
     stop_grace_period: 10s
     healthcheck:
-      test: ["CMD", "python", "-m", "cotransport.entrypoint", "--health"]
+      test: ["CMD", "python", "-m", "cotransport.apps.entrypoint", "--health"]
       interval: 10s
       timeout: 5s
       retries: 3

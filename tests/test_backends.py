@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cotransport.backends import KinematicBackend, MujocoBackend, make_backend
-from cotransport.closed_loop import run_closed_loop, trial_randomness
-from cotransport.dare import CostWeights
 from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import PlannerConfig
-from cotransport.trajectories import trajectory
+from cotransport.numerics.backends import KinematicBackend, MujocoBackend, make_backend
+from cotransport.numerics.closed_loop import run_closed_loop
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.human import trial_randomness
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import PlannerConfig
+from cotransport.numerics.trajectories import trajectory
 
 DT = 0.1
 

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-COMMAND = [sys.executable, "-m", "cotransport.cli"]
+COMMAND = [sys.executable, "-m", "cotransport.apps.cli"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cotransport.backends import integrate
-from cotransport.closed_loop import NominalHorizon, run_closed_loop, trial_randomness
-from cotransport.dare import CostWeights
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import PlannerConfig, Variant
-from cotransport.trajectories import trajectory
+from cotransport.numerics.backends import integrate
+from cotransport.numerics.closed_loop import NominalHorizon, run_closed_loop
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.human import trial_randomness
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import PlannerConfig, Variant
+from cotransport.numerics.trajectories import trajectory
 
 DT = 0.1
 

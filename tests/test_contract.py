@@ -9,7 +9,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from cotransport.messages import (
+from cotransport.wire.messages import (
     KINDS,
     MAX_PAYLOAD_BYTES,
     BadMessage,

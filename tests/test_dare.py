@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cotransport.dare import (
+from cotransport.errors import ParameterError
+from cotransport.numerics.dare import (
     CostWeights,
     D,
     dare_reference,
     reference_steps,
     solve_dare,
 )
-from cotransport.errors import ParameterError
-from cotransport.kinematics import FetchKinematics
+from cotransport.numerics.kinematics import FetchKinematics
 
 DT = 0.1
 

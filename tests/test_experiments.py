@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cotransport.apps.experiments import SweepConfig, run_sweep, summarize
 from cotransport.errors import CotransportError, ParameterError
-from cotransport.experiments import SweepConfig, run_sweep, summarize
 
-COMMAND = [sys.executable, "-m", "cotransport.cli", "table1"]
+COMMAND = [sys.executable, "-m", "cotransport.apps.cli", "table1"]
 
 
 def test_table1_command_writes_the_report(tmp_path: Path) -> None:

@@ -8,14 +8,14 @@ import pinocchio as pin
 import pytest
 
 from cotransport.errors import GimbalLockError, ParameterError
-from cotransport.kinematics import (
+from cotransport.numerics.kinematics import (
     ARM_JOINTS,
     EE_FRAME,
     MODEL_PATH,
     THETA_JOINTS,
     FetchKinematics,
 )
-from cotransport.pose import pose_error, wrap_angle
+from cotransport.numerics.pose import pose_error, wrap_angle
 
 DT = 0.1
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cotransport.dare import CostWeights, pose_change_cost, solve_dare
 from cotransport.errors import GimbalLockError, ParameterError, UnknownNameError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import (
+from cotransport.numerics.dare import CostWeights, pose_change_cost, solve_dare
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import (
     Planner,
     PlannerConfig,
     Sampling,
@@ -16,8 +16,8 @@ from cotransport.planning import (
     Variant,
     score_candidates,
 )
-from cotransport.pose import pose_error
-from cotransport.trajectories import trajectory_a
+from cotransport.numerics.pose import pose_error
+from cotransport.numerics.trajectories import trajectory_a
 
 DT = 0.1
 H = 8

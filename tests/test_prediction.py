@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from cotransport.closed_loop import HorizonSource
 from cotransport.errors import ParameterError
-from cotransport.prediction import (
+from cotransport.numerics.closed_loop import HorizonSource
+from cotransport.numerics.prediction import (
     ConstantVelocity,
     LstmPredictor,
     WeightsFileError,
@@ -19,16 +19,16 @@ from cotransport.prediction import (
     synthetic_walks,
     train,
 )
-from cotransport.prediction.defaults import DEFAULT_WEIGHTS
-from cotransport.prediction.evaluation import (
+from cotransport.numerics.prediction.defaults import DEFAULT_WEIGHTS
+from cotransport.numerics.prediction.evaluation import (
     VELOCITY_STEPS,
     best_velocity_steps,
     predictions,
     rmse_table,
 )
-from cotransport.prediction.network import FusedLstm, history_features
-from cotransport.prediction.predictor import padded_history
-from cotransport.prediction.synthetic import HELD_OUT_STREAM, TRAIN_STREAM
+from cotransport.numerics.prediction.network import FusedLstm, history_features
+from cotransport.numerics.prediction.predictor import padded_history
+from cotransport.numerics.prediction.synthetic import HELD_OUT_STREAM, TRAIN_STREAM
 
 SEED = 7
 

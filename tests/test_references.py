@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cotransport.dare import sigma_from_q
-from cotransport.disturbance import realized_reference, sample_disturbance
 from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.trajectories import trajectory
+from cotransport.numerics.dare import sigma_from_q
+from cotransport.numerics.disturbance import realized_reference, sample_disturbance
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.trajectories import trajectory
 
 START = FetchKinematics().ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
 

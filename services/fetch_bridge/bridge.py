@@ -14,7 +14,7 @@ unwrapped (it is not limited to (−π, π]).
 
 The human: a real handle tracker would publish ``cotransport/<robot>/human`` itself. Until
 one exists the bridge simulates the human exactly as the sim does, from the run setup's
-trajectory, seed and trial (:func:`cotransport.servicekit.human_path`), so the planner, the
+trajectory, seed and trial (:func:`cotransport.runtime.setup.setup_human_path`), so the planner, the
 predictor and the costs work unchanged against the real robot.
 """
 
@@ -33,12 +33,12 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from cotransport import keys
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
-from cotransport.kinematics import ARM_JOINTS, CARRY_POSTURE, FetchKinematics
-from cotransport.messages import BadMessage, Contract
-from cotransport.servicekit import human_path
+from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, FetchKinematics
+from cotransport.runtime.setup import setup_human_path
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
 
 from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
 
@@ -360,7 +360,7 @@ class Bridge:
         self._check_posture(reading)
         frame = RunFrame(reading)
         base_xy, theta = frame.express(reading)
-        run = BridgeRun(setup, human_path(setup, self.kinematics), frame, base_xy, theta)
+        run = BridgeRun(setup, setup_human_path(setup, self.kinematics), frame, base_xy, theta)
         with self._runs_lock:
             old, self._run = self._run, run
         if old is not None:

@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState  # type: ignore[import-not-found]
 from trajectory_msgs.msg import JointTrajectoryPoint  # type: ignore[import-not-found]
 
 from cotransport.checks import FloatArray
-from cotransport.kinematics import ARM_JOINTS, TORSO_JOINT
+from cotransport.numerics.kinematics import ARM_JOINTS, TORSO_JOINT
 
 from .bridge import RobotDataError, RobotReading
 from .ros_env import RosUnavailableError

@@ -15,7 +15,7 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
-from cotransport.kinematics import ARM_JOINTS, N_INPUT, N_THETA, Limits
+from cotransport.numerics.kinematics import ARM_JOINTS, N_INPUT, N_THETA, Limits
 
 #: Names of the entries of u, for logs: v (m/s), η (rad/s), then the arm joint rates.
 U_NAMES = ("v", "eta", *ARM_JOINTS)

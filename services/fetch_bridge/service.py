@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cotransport import keys, zenoh_config
 from cotransport.errors import ParameterError
-from cotransport.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
-from cotransport.servicekit import stop_on_signals
+from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import stop_on_signals
+from cotransport.wire import keys
 
 from . import ros_env
 from .bridge import Bridge, BridgeConfig, RobotDataError

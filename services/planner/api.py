@@ -30,9 +30,10 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from cotransport import __version__ as cotransport_version
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import Contract
-from cotransport.planning import LocalScorer
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LocalScorer
+from cotransport.runtime.pool import WorkerPool
+from cotransport.wire.messages import Contract
 
 from . import artifacts
 from .executor import (
@@ -59,7 +60,6 @@ from .models import (
 )
 from .settings import ApiSettings
 from .store import RunRow, RunStore
-from .workers import WorkerPool
 
 #: How often an event stream looks for progress (s): at most 10 events a second per client.
 EVENT_POLL_S = 0.1

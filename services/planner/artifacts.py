@@ -23,10 +23,10 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cotransport.closed_loop import transition_costs
-from cotransport.dare import CostWeights
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.trajectories import trajectory
+from cotransport.numerics.closed_loop import transition_costs
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.trajectories import trajectory
 
 from .models import AlgorithmResult, ArtifactName, RunCreate
 from .runs import RunResult

@@ -26,7 +26,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from cotransport.stack import free_port, local_stack
+from cotransport.apps.stack import free_port, local_stack
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

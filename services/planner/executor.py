@@ -25,21 +25,21 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from cotransport import keys
 from cotransport.checks import FloatArray
-from cotransport.dare import NU, NX, CostWeights, sigma_from_q
 from cotransport.errors import CotransportError
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import BadMessage, Contract
-from cotransport.planning import PlannerConfig
-from cotransport.recording import SessionRecorder, recover_messages, repair
+from cotransport.numerics.dare import NU, NX, CostWeights, sigma_from_q
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import PlannerConfig
+from cotransport.runtime.pool import WorkerPool
+from cotransport.runtime.recording import SessionRecorder, recover_messages, repair
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
 
 from . import artifacts
 from .models import Algorithm, ArtifactName, RunCreate, RunState, Target
 from .runs import RunResult, RunSpec, execute_run
 from .settings import ApiSettings
 from .store import RunRow, RunStore, TrialRow
-from .workers import WorkerPool
 
 log = logging.getLogger("cotransport.planner.executor")
 

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 
 from cotransport.checks import symmetric_matrix
 from cotransport.errors import ParameterError
-from cotransport.trajectories import N_POINTS
+from cotransport.numerics.trajectories import N_POINTS
 
 #: A matrix entry: finite and bounded (weights beyond 1e9 only overflow the DARE).
 Entry = Annotated[float, Field(allow_inf_nan=False, ge=-1e9, le=1e9)]

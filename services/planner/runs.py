@@ -3,7 +3,7 @@
 The loop is driven by arrivals: for step t it waits for the robot's state, the human
 observation and the predictor's horizon of step t, runs Algorithm 1 (candidates scored on
 the pose-worker pool), publishes the command and a step record. The same library code and
-seeded draws as the in-process engine give the same C_total (tests/services).
+seeded draws as the in-process engine give the same C_total (tests/stack).
 """
 
 from __future__ import annotations
@@ -18,14 +18,22 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import zenoh
 
-from cotransport import keys
-from cotransport.closed_loop import candidate_noise, transition_costs
-from cotransport.dare import CostWeights
 from cotransport.errors import CotransportError
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import BadMessage, Contract
-from cotransport.planning import Planner, PlannerConfig, Sampling, ScoreError, Scorer, Variant
-from cotransport.zenoh_config import control_publisher
+from cotransport.numerics.closed_loop import transition_costs
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.human import candidate_noise
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import (
+    Planner,
+    PlannerConfig,
+    Sampling,
+    ScoreError,
+    Scorer,
+    Variant,
+)
+from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.planner.runs")
 

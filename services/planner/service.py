@@ -19,16 +19,16 @@ from collections.abc import Sequence
 
 import zenoh
 
-from cotransport import zenoh_config
 from cotransport.errors import CotransportError
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import Contract
-from cotransport.planning import LocalScorer, Variant
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LocalScorer, Variant
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.pool import WorkerPool
+from cotransport.wire.messages import Contract
 
 from .bench_api import add_arguments as add_bench_arguments
 from .bench_api import run_benchmark
 from .runs import RunSpec, execute_run
-from .workers import WorkerPool
 
 log = logging.getLogger("cotransport.planner")
 

@@ -14,13 +14,7 @@ from typing import Annotated
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from cotransport.errors import CotransportError
-
 RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
-
-
-class SettingsError(CotransportError):
-    """The API's settings are inconsistent (the service refuses to start)."""
 
 
 def is_loopback(host: str) -> bool:

@@ -20,13 +20,14 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from cotransport import keys, zenoh_config
-from cotransport.dare import CostWeights
 from cotransport.errors import ParameterError
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import BadMessage, Contract, pack_array, unpack_array
-from cotransport.planning import ScoreError, score_candidates
-from cotransport.servicekit import serve
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import ScoreError, score_candidates
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import serve
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract, pack_array, unpack_array
 
 log = logging.getLogger("cotransport.pose_worker")
 

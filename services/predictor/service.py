@@ -3,7 +3,8 @@
 Set up per run by a get on ``cotransport/<robot>/predictor/setup``. Listens to
 ``cotransport/<robot>/human`` and publishes ``cotransport/<robot>/horizon`` for the same
 step: in ``nominal`` mode the known trajectory r̃ shifted by the observed offset, in
-``predicted`` mode the LSTM's prediction from the observed history (prediction.py).
+``predicted`` mode the LSTM's prediction from the observed history
+(:mod:`cotransport.numerics.prediction`).
 """
 
 from __future__ import annotations
@@ -19,14 +20,16 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from cotransport import keys, zenoh_config
 from cotransport.checks import FloatArray
-from cotransport.closed_loop import HorizonSource, NominalHorizon
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.messages import BadMessage, Contract
-from cotransport.servicekit import answer_setup, serve
-from cotransport.trajectories import trajectory
-from cotransport.zenoh_config import control_publisher
+from cotransport.numerics.closed_loop import HorizonSource, NominalHorizon
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.trajectories import trajectory
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import serve
+from cotransport.runtime.setup import answer_setup
+from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.predictor")
 
@@ -36,7 +39,7 @@ SERVICE = "predictor"
 def horizon_source(setup: dict[str, Any], kinematics: FetchKinematics) -> HorizonSource:
     """The run's horizon provider: nominal r̃, or the LSTM (loaded only when asked for)."""
     if setup["mode"] == "predicted":
-        from cotransport.prediction import LstmPredictor
+        from cotransport.numerics.prediction import LstmPredictor
 
         return LstmPredictor(horizon=setup["horizon"])
     start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))

@@ -17,16 +17,17 @@ from pathlib import Path
 
 import zenoh
 
-from cotransport import keys, zenoh_config
-from cotransport.messages import Contract
-from cotransport.recording import (
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import stop_on_signals
+from cotransport.runtime.recording import (
     DEFAULT_CHUNK_BYTES,
     DEFAULT_FLUSH_INTERVAL_S,
     SessionRecorder,
     recover_messages,
     repair,
 )
-from cotransport.servicekit import stop_on_signals
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract
 
 log = logging.getLogger("cotransport.recorder")
 

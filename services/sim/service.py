@@ -27,13 +27,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from cotransport import keys, zenoh_config
-from cotransport.backends import Backend, make_backend
 from cotransport.checks import FloatArray
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.messages import BadMessage, Contract
-from cotransport.servicekit import answer_setup, human_path, serve
-from cotransport.zenoh_config import control_publisher
+from cotransport.numerics.backends import Backend, make_backend
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import serve
+from cotransport.runtime.setup import answer_setup, setup_human_path
+from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.sim")
 
@@ -96,7 +98,7 @@ class Simulator:
         backend = make_backend(setup["backend"], self.kinematics, 0.1)
         base_xy, theta = np.zeros((1, 2)), theta0[None]
         backend.reset(base_xy, theta)
-        run = SimRun(setup, backend, human_path(setup, self.kinematics), base_xy, theta)
+        run = SimRun(setup, backend, setup_human_path(setup, self.kinematics), base_xy, theta)
         with self._lock:
             old = self.runs.get(robot)
             if old is not None:

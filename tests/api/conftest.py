@@ -7,7 +7,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from cotransport.stack import Stack, local_stack
+from cotransport.apps.stack import Stack, local_stack
 
 from .helpers import ApiServer
 

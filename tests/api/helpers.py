@@ -14,7 +14,7 @@ from typing import Any
 
 import httpx
 
-from cotransport.stack import _die_with_parent, free_port
+from cotransport.apps.stack import _die_with_parent, free_port
 
 #: Short trials keep the suite fast: 59 control steps each.
 SHORT = 60

@@ -26,7 +26,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from cotransport.stack import Stack, local_stack
+from cotransport.apps.stack import Stack, local_stack
 
 from .helpers import ApiServer
 

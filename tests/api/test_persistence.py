@@ -10,8 +10,8 @@ from pathlib import Path
 
 import httpx
 
-from cotransport.recording import read_messages
-from cotransport.stack import Stack
+from cotransport.apps.stack import Stack
+from cotransport.runtime.recording import read_messages
 
 from .helpers import SHORT, ApiServer
 

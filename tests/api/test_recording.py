@@ -18,9 +18,9 @@ import pytest
 import zenoh
 from mcap.exceptions import McapError
 
-from cotransport import zenoh_config
-from cotransport.messages import load_schemas
-from cotransport.recording import (
+from cotransport.apps.stack import Stack
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.recording import (
     FOXGLOVE_SCHEMAS,
     KIND_OF_KEY,
     McapRecorder,
@@ -30,7 +30,7 @@ from cotransport.recording import (
     recover_messages,
     repair,
 )
-from cotransport.stack import Stack
+from cotransport.wire.messages import load_schemas
 from stack.helpers import Planner
 
 from .helpers import SHORT, ApiServer

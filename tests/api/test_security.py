@@ -10,10 +10,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-from cotransport.services.planner.settings import ApiSettings, is_loopback
 from pydantic import ValidationError
 
-from cotransport.stack import Stack
+from cotransport.apps.stack import Stack
+from cotransport.services.planner.settings import ApiSettings, is_loopback
 
 from .helpers import SHORT, ApiServer
 

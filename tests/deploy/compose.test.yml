@@ -15,7 +15,7 @@ services:
     read_only: true
     healthcheck:
       # !override: a list given here replaces the shipped one instead of extending it.
-      test: !override ["CMD", "python", "-m", "cotransport.entrypoint", "--health"]
+      test: !override ["CMD", "python", "-m", "cotransport.apps.entrypoint", "--health"]
       interval: 10s
       timeout: 5s
       retries: 3

@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 
-from cotransport.recording import read_messages
+from cotransport.runtime.recording import read_messages
 
 REPO = Path(__file__).resolve().parents[2]
 PODMAN_ROOT = Path(os.environ.get("COTRANSPORT_PODMAN_ROOT", "/var/tmp/cotransport-podman"))

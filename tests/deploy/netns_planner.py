@@ -19,13 +19,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import zenoh
-from cotransport.services.planner.runs import RunSpec, execute_run
-from cotransport.services.planner.workers import WorkerPool
 
-from cotransport import zenoh_config
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import Contract
-from cotransport.planning import LocalScorer
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LocalScorer
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.pool import WorkerPool
+from cotransport.services.planner.runs import RunSpec, execute_run
+from cotransport.wire.messages import Contract
 
 
 def main(argv: Sequence[str] | None = None) -> int:

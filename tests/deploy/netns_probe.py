@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import zenoh
 
-from cotransport import zenoh_config
+from cotransport.runtime import zenoh_config
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from cotransport.recording import read_messages
-from cotransport.stack import free_port
+from cotransport.apps.stack import free_port
+from cotransport.runtime.recording import read_messages
 
 from .helpers import (
     REPO,

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from cotransport.stack import free_port
+from cotransport.apps.stack import free_port
 
 from .helpers import (
     REPO,

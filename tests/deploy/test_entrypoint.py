@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from cotransport import entrypoint
-from cotransport.entrypoint import SettingError, command, health, parse_endpoint
-from cotransport.stack import free_port
+from cotransport.apps import entrypoint
+from cotransport.apps.entrypoint import SettingError, command, health, parse_endpoint
+from cotransport.apps.stack import free_port
 
 CLIENT = {"COTRANSPORT_SERVICE": "pose_worker", "COTRANSPORT_ZENOH_CONNECT": "tcp/router:7447"}
 
@@ -273,7 +273,7 @@ def test_the_service_replaces_the_entrypoint_and_stops_on_sigterm() -> None:
         "COTRANSPORT_ZENOH_LISTEN": f"tcp/127.0.0.1:{port}",
     }
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cotransport.entrypoint"],
+        [sys.executable, "-m", "cotransport.apps.entrypoint"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -287,7 +287,7 @@ def test_the_service_replaces_the_entrypoint_and_stops_on_sigterm() -> None:
             except SettingError:
                 time.sleep(0.1)
         cmdline = Path(f"/proc/{proc.pid}/cmdline").read_bytes().split(b"\0")
-        assert b"cotransport.router" in cmdline  # the same process, now the router
+        assert b"cotransport.apps.router" in cmdline  # the same process, now the router
         started = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0

@@ -27,7 +27,7 @@ from typing import Any
 
 import pytest
 
-from cotransport.stack import Stack
+from cotransport.apps.stack import Stack
 
 from .helpers import REPO, in_process_cost, wait_for
 
@@ -150,7 +150,7 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> Certs:
 
 def start_router(stack: Stack, hosts: Hosts, config: Path) -> None:
     stack.start(
-        "router", "cotransport.router", "--zenoh-config", str(config),
+        "router", "cotransport.apps.router", "--zenoh-config", str(config),
         "--listen", LOCAL, "--listen", f"tls/0.0.0.0:{TLS_PORT}",
         connect=False, prefix=hosts.on("a"),
     )  # fmt: skip

@@ -10,13 +10,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import zenoh
-from cotransport.services.planner.runs import RunResult, RunSpec, execute_run
-from cotransport.services.planner.workers import WorkerPool
 
-from cotransport import keys, zenoh_config
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import Contract
-from cotransport.planning import LocalScorer
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LocalScorer
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.pool import WorkerPool
+from cotransport.services.planner.runs import RunResult, RunSpec, execute_run
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract
 
 ROBOT = "fetch0"
 BRIDGE_MODULE = "cotransport.services.fetch_bridge"

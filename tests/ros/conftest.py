@@ -28,8 +28,8 @@ from typing import Any, NamedTuple
 
 import pytest
 
-from cotransport.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M
-from cotransport.stack import Stack, local_stack
+from cotransport.apps.stack import Stack, local_stack
+from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M
 
 from .bridge_helpers import BRIDGE_MODULE, ROBOT
 

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from cotransport.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
-from cotransport.stack import local_stack
+from cotransport.apps.stack import local_stack
+from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
 
 from .bridge_helpers import BRIDGE_MODULE, ROBOT, Wire
 from .conftest import (

@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import pytest
 
-from cotransport.stack import local_stack
+from cotransport.apps.stack import local_stack
 
 from .bridge_helpers import PlannerClient
 from .conftest import BridgeStarter

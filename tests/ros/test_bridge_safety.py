@@ -19,6 +19,11 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+
+from cotransport.checks import FloatArray
+from cotransport.errors import ParameterError
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.runtime import zenoh_config
 from cotransport.services.fetch_bridge.bridge import (
     Bridge,
     BridgeConfig,
@@ -32,12 +37,8 @@ from cotransport.services.fetch_bridge.safety import (
     Watchdog,
 )
 from cotransport.services.sim.service import Simulator
-
-from cotransport import keys, zenoh_config
-from cotransport.checks import FloatArray
-from cotransport.errors import ParameterError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.messages import Contract
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract
 
 KIN = FetchKinematics()
 ROBOT = "fetch0"

@@ -4,19 +4,21 @@ from __future__ import annotations
 
 import time
 import uuid
+from typing import Any
 
 import numpy as np
 import zenoh
-from cotransport.services.planner.runs import RunResult, RunSpec, execute_run
-from cotransport.services.planner.workers import WorkerPool
 
-from cotransport import zenoh_config
-from cotransport.backends import make_backend
-from cotransport.closed_loop import run_closed_loop, trial_randomness
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.messages import Contract
-from cotransport.planning import LocalScorer
-from cotransport.trajectories import trajectory
+from cotransport.numerics.backends import make_backend
+from cotransport.numerics.closed_loop import run_closed_loop
+from cotransport.numerics.human import trial_randomness
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import LocalScorer
+from cotransport.numerics.trajectories import trajectory
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.pool import WorkerPool
+from cotransport.services.planner.runs import RunResult, RunSpec, execute_run
+from cotransport.wire.messages import Contract
 
 KIN = FetchKinematics()
 
@@ -29,7 +31,7 @@ class Planner:
         self.contract = Contract()
         self.pool = WorkerPool(self.session, self.contract, LocalScorer(KIN))
 
-    def run(self, **spec: object) -> RunResult:
+    def run(self, **spec: Any) -> RunResult:
         run_spec = RunSpec(robot=str(spec.pop("robot", "fetch0")), run_id=uuid.uuid4().hex, **spec)
         return execute_run(
             self.session, self.contract, run_spec, self.pool, KIN,
@@ -41,7 +43,7 @@ class Planner:
         self.session.close()
 
 
-def in_process_cost(spec: dict[str, object]) -> float:
+def in_process_cost(spec: dict[str, Any]) -> float:
     """C_total of the same trial by the in-process engine."""
     run_spec = RunSpec(robot="x", run_id="x", **spec)
     config = run_spec.planner_config()

@@ -10,9 +10,10 @@ from typing import Any
 
 import zenoh
 
-from cotransport import keys, zenoh_config
-from cotransport.messages import MAX_PAYLOAD_BYTES
-from cotransport.stack import Stack
+from cotransport.apps.stack import Stack
+from cotransport.runtime import zenoh_config
+from cotransport.wire import keys
+from cotransport.wire.messages import MAX_PAYLOAD_BYTES
 
 from .helpers import Planner, in_process_cost
 

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from cotransport.stack import Stack
+from cotransport.apps.stack import Stack
 
 from .helpers import Planner, in_process_cost, wait_until
 
@@ -89,7 +89,7 @@ def test_router_restart(stack: Stack, planner: Planner) -> None:
     time.sleep(0.5)
     stack.kill("router", signal.SIGKILL)
     time.sleep(1.0)
-    stack.start("router", "cotransport.router", "--listen", stack.endpoint, connect=False)
+    stack.start("router", "cotransport.apps.router", "--listen", stack.endpoint, connect=False)
     runner.join(180)
     assert "result" in outcome, "the run did not survive the router restart"
     result = outcome["result"]

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from cotransport.stack import free_port
+from cotransport.apps.stack import free_port
 
 SERVICES = [
     "cotransport.services.pose_worker",
@@ -38,7 +38,7 @@ def test_sigterm_with_router_up_gone_and_never_there(module: str) -> None:
     code, seconds = stop_time(waiting)
     assert code == 0
     assert seconds < 2.0
-    router = start("cotransport.router", "--listen", endpoint)
+    router = start("cotransport.apps.router", "--listen", endpoint)
     for router_gone in (False, True):
         service = start(module, "--connect", endpoint)
         time.sleep(3.0)

@@ -20,7 +20,7 @@ import numpy as np
 
 from cotransport.checks import FloatArray, finite_float
 from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.kinematics import (
+from cotransport.numerics.kinematics import (
     BASE_JOINTS,
     THETA_JOINTS,
     TORSO_JOINT,

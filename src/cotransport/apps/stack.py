@@ -89,7 +89,7 @@ def local_stack(
     endpoint = f"tcp/127.0.0.1:{port or free_port()}"
     stack = Stack(endpoint, log_dir)
     try:
-        stack.start("router", "cotransport.router", "--listen", endpoint, connect=False)
+        stack.start("router", "cotransport.apps.router", "--listen", endpoint, connect=False)
         for name in services:
             stack.start(name, f"cotransport.services.{name}")
         for i in range(workers):

@@ -21,7 +21,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cotransport import _kernels
 from cotransport.checks import (
     FloatArray,
     as_float_array,
@@ -30,7 +29,8 @@ from cotransport.checks import (
     symmetric_matrix,
 )
 from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.pose import ANGLES, wrap_angle
+from cotransport.numerics import _kernels
+from cotransport.numerics.pose import ANGLES, wrap_angle
 
 NX = 6
 NU = 9

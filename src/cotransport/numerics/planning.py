@@ -23,11 +23,11 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from cotransport import _kernels
 from cotransport.checks import FloatArray, finite_float, positive_int
-from cotransport.dare import CostWeights
 from cotransport.errors import GimbalLockError, ParameterError, UnknownNameError
-from cotransport.kinematics import (
+from cotransport.numerics import _kernels
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.kinematics import (
     GIMBAL_LOCK_MARGIN_RAD,
     N_INPUT,
     N_THETA,

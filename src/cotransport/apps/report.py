@@ -15,16 +15,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cotransport.dare import CostWeights
-from cotransport.experiments import (
+from cotransport.apps.experiments import (
     FIGURE_CELL,
     Cell,
     SweepConfig,
     unit_name,
 )
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import Planner, PlannerConfig, Variant
-from cotransport.trajectories import N_POINTS, trajectory
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import Planner, PlannerConfig, Variant
+from cotransport.numerics.trajectories import N_POINTS, trajectory
 
 COLUMNS = ("traj", "Q", "q", "algorithm", "mean", "std", "ci95", "n")
 

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from cotransport import keys
 from cotransport.checks import FloatArray
-from cotransport.dare import CostWeights
-from cotransport.messages import BadMessage, Contract, pack_array, unpack_array
-from cotransport.planning import LocalScorer, ScoreError, Selection
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.planning import LocalScorer, ScoreError, Selection
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract, pack_array, unpack_array
 
 log = logging.getLogger("cotransport.planner.workers")
 
@@ -31,7 +31,7 @@ LOCAL = "local"
 
 
 class WorkerPool:
-    """A :class:`~cotransport.planning.Scorer` that spreads candidates over pose workers.
+    """A :class:`~cotransport.numerics.planning.Scorer` that spreads candidates over pose workers.
 
     Args:
         session: An open Zenoh session.

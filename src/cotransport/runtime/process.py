@@ -1,4 +1,4 @@
-"""What the service shells share: stopping on signals, run setups, the simulated human."""
+"""The life of a service process: stopping on signals, serving until told to stop."""
 
 from __future__ import annotations
 
@@ -7,19 +7,9 @@ import os
 import signal
 import threading
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Protocol
 
-import numpy as np
 import zenoh
-
-from cotransport.checks import FloatArray
-from cotransport.closed_loop import human_generator
-from cotransport.dare import sigma_from_q
-from cotransport.disturbance import realized_reference, sample_disturbance
-from cotransport.errors import CotransportError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.messages import BadMessage, Contract
-from cotransport.trajectories import trajectory
 
 log = logging.getLogger("cotransport.services")
 
@@ -85,36 +75,3 @@ def _exit_now() -> None:
     """Exit 0 without waiting for Zenoh's runtime threads (they may be stuck)."""
     logging.shutdown()
     os._exit(0)
-
-
-def answer_setup(
-    query: zenoh.Query,
-    contract: Contract,
-    service: str,
-    key_of: Callable[[str], str],
-    start: Callable[[dict[str, Any]], dict[str, Any]],
-) -> None:
-    """Reply to a run setup on ``key_of(robot)``: ``start(setup)`` returns the reply's extra
-    fields; a bad setup (or one ``start`` refuses) is answered ``ok: false`` with why."""
-    with query:  # always finalized: the planner must not wait for its timeout
-        reply: dict[str, Any] = {"ok": False, "service": service}
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            setup = contract.decode("run_setup", payload)
-            if str(query.key_expr) != key_of(setup["robot"]):
-                raise BadMessage("run_setup", "robot", "does not match the key")
-            reply = {"ok": True, "service": service, **start(setup)}
-        except CotransportError as exc:
-            log.warning("%s", exc)
-            reply["error"] = str(exc)
-        query.reply(query.key_expr, contract.encode("setup_reply", reply))
-
-
-def human_path(setup: dict[str, Any], kinematics: FetchKinematics) -> FloatArray:
-    """The run's realized human path r (T, 6): the trajectory from the carry pose and the
-    disturbance of (seed, trial), exactly as the in-process engine draws it."""
-    start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-    r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
-    Sigma = sigma_from_q(setup["q"], setup["sigma"])
-    rng = human_generator(setup["seed"], setup["trial"])
-    return realized_reference(r_tilde, sample_disturbance(rng, Sigma, len(r_tilde)))

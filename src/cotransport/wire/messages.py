@@ -46,11 +46,8 @@ KINDS = (
 
 
 def schema_dir() -> Path:
-    """Where the schemas are: the installed copy, or the repository's ``schemas/``."""
-    installed = Path(str(files("cotransport") / "schemas"))
-    if installed.is_dir():
-        return installed
-    return Path(__file__).resolve().parents[2] / "schemas"
+    """Where the schemas are (the repository's ``schemas/``, installed as a package)."""
+    return Path(str(files("cotransport") / "schemas"))
 
 
 class BadMessage(CotransportError):  # noqa: N818 (a message, not an error of ours)

@@ -1,6 +1,6 @@
 """Seeded synthetic human walks: nominal handle paths r̃ and realized references r.
 
-Each walk mimics the project's trajectories A and B (:mod:`cotransport.trajectories`): the
+Each walk mimics the project's trajectories A and B (:mod:`cotransport.numerics.trajectories`): the
 path heading ψ(s) is a function of arc length s and the planar path its integral, the
 handle's yaw follows the heading, roll and pitch stay at their start values, and the
 height changes slowly. What varies from walk to walk:
@@ -14,8 +14,8 @@ height changes slowly. What varies from walk to walk:
   ±3..10 cm over 1-3 s;
 * start: position, world heading and (small) roll/pitch, so that invariances get tested.
 
-The human's uncertainty is added as in :mod:`cotransport.disturbance`: r = r̃ + D·cumsum(ϖ),
-ϖ ~ N(0, Σ), Σ = :func:`cotransport.dare.sigma_from_q` (q) ("std" convention) with q drawn
+The human's uncertainty is added as in :mod:`cotransport.numerics.disturbance`: r = r̃ + D·cumsum(ϖ),
+ϖ ~ N(0, Σ), Σ = :func:`cotransport.numerics.dare.sigma_from_q` (q) ("std" convention) with q drawn
 uniformly in [0, 0.8].
 
 Walk i of a data set depends on (seed, stream, i) only (``numpy.random.SeedSequence``
@@ -29,8 +29,8 @@ from typing import NamedTuple
 import numpy as np
 
 from cotransport.checks import FloatArray, positive_int
-from cotransport.dare import sigma_from_q
-from cotransport.disturbance import realized_reference, sample_disturbance
+from cotransport.numerics.dare import sigma_from_q
+from cotransport.numerics.disturbance import realized_reference, sample_disturbance
 
 DT_S = 0.1
 SPEED_RANGE_MPS = (0.10, 0.25)

@@ -1,6 +1,6 @@
 """LSTM prediction of the human's future handle poses r̃ (paper, Experiments: A_P, B_P).
 
-:class:`LstmPredictor` is a :class:`~cotransport.closed_loop.HorizonSource`: each control
+:class:`LstmPredictor` is a :class:`~cotransport.numerics.closed_loop.HorizonSource`: each control
 step it maps the observed poses r(0..t) of all trials to r(t..t+H), H <= 10, with the
 paper's network (2 × LSTM(50) + dense) fed the last 2 s of poses in the current heading
 frame (:mod:`.network`). It is trained on seeded synthetic walks with the project's
@@ -35,7 +35,7 @@ one trial and 0.4-0.85 ms for 100 trials batched, on one thread of a 2-core mach
 
 from typing import Any
 
-from cotransport.prediction.commands import add_subcommands
+from cotransport.numerics.prediction.commands import add_subcommands
 
 __all__ = [
     "DEFAULT_WEIGHTS",

@@ -27,14 +27,15 @@ from typing import Any
 
 import numpy as np
 
-from cotransport.backends import BACKENDS, make_backend
 from cotransport.checks import positive_int
-from cotransport.closed_loop import HorizonSource, run_closed_loop, trial_randomness
-from cotransport.dare import SIGMA_CONVENTIONS, CostWeights
 from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import PlannerConfig, Variant
-from cotransport.trajectories import trajectory
+from cotransport.numerics.backends import BACKENDS, make_backend
+from cotransport.numerics.closed_loop import HorizonSource, run_closed_loop
+from cotransport.numerics.dare import SIGMA_CONVENTIONS, CostWeights
+from cotransport.numerics.human import trial_randomness
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import PlannerConfig, Variant
+from cotransport.numerics.trajectories import trajectory
 
 TRAJECTORIES = ("A", "B")
 REFERENCES = {"P": 3, "N": 8}  # reference mode -> horizon H (paper)
@@ -148,7 +149,7 @@ def horizon_source(reference: str, horizon: int, weights: str) -> HorizonSource 
     """None (nominal, the engine's default) or the LSTM predictor."""
     if reference == "N":
         return None
-    from cotransport.prediction import DEFAULT_WEIGHTS, LstmPredictor
+    from cotransport.numerics.prediction import DEFAULT_WEIGHTS, LstmPredictor
 
     return LstmPredictor(horizon=horizon, weights=Path(weights) if weights else DEFAULT_WEIGHTS)
 

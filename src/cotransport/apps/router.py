@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from cotransport import zenoh_config
-from cotransport.servicekit import serve
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import serve
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,15 +16,14 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from cotransport import zenoh_config
-from cotransport.bench import _problem
-from cotransport.dare import CostWeights
-from cotransport.kinematics import FetchKinematics
-from cotransport.messages import Contract
-from cotransport.planning import LocalScorer, ScoreError
-from cotransport.stack import local_stack
-
-from .workers import WorkerPool
+from cotransport.apps.bench import problem
+from cotransport.apps.stack import local_stack
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LocalScorer, ScoreError
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.pool import WorkerPool
+from cotransport.wire.messages import Contract
 
 
 def _times_us(call: object, repeats: int) -> np.ndarray:
@@ -40,7 +39,7 @@ def run(json_path: Path | None = None, repeats: int = 400) -> dict[str, float]:
     weights = CostWeights.paper(1000, 0.4)
     kin = FetchKinematics()
     local = LocalScorer(kin)
-    prob = _problem(12, 8, weights)
+    prob = problem(12, 8, weights)
     theta0 = prob["theta0"][None]
     base, r = prob["base"][None], prob["r"][None]
     rng = np.random.default_rng(0)

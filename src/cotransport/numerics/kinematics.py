@@ -26,9 +26,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from cotransport import _kernels
 from cotransport.checks import FloatArray, as_float_array, finite_float
 from cotransport.errors import GimbalLockError, ParameterError
+from cotransport.numerics import _kernels
 
 MODEL_PATH = Path(str(files("cotransport") / "assets" / "fetch.urdf"))
 

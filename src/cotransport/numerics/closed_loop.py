@@ -19,13 +19,14 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from cotransport.backends import Backend, KinematicBackend
 from cotransport.checks import FloatArray, positive_int
-from cotransport.dare import CostWeights
-from cotransport.disturbance import realized_reference, sample_disturbance
-from cotransport.kinematics import FetchKinematics
-from cotransport.planning import Planner, PlannerConfig
-from cotransport.pose import pose_error
+from cotransport.numerics.backends import Backend, KinematicBackend
+from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.disturbance import realized_reference
+from cotransport.numerics.human import TrialRandomness
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import Planner, PlannerConfig
+from cotransport.numerics.pose import pose_error
 
 
 class HorizonSource(Protocol):
@@ -52,40 +53,6 @@ class NominalHorizon:
         out = np.broadcast_to(window, (observed.shape[0], *window.shape)).copy()
         out[..., :3] += offset[:, None, :]
         return out
-
-
-class TrialRandomness(NamedTuple):
-    """Every random draw of a batch of trials, from per-trial seeded generators."""
-
-    disturbance: FloatArray  # (trials, T, 3) ϖ(0..T−1)
-    candidate_noise: FloatArray  # (trials, T−1, N−1, 8) uniform in [−1, 1]
-
-
-def human_generator(seed: int, trial: int) -> np.random.Generator:
-    """The generator of trial ``trial``'s human disturbance (used by the sim too)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 0)))
-
-
-def sampler_generator(seed: int, trial: int) -> np.random.Generator:
-    """The generator of trial ``trial``'s candidate samples (used by the planner too)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 1)))
-
-
-def candidate_noise(seed: int, trial: int, n_points: int, n_candidates: int) -> FloatArray:
-    """(T−1, N−1, 8) uniform draws in [−1, 1] for the candidate sets of one trial."""
-    sampler = sampler_generator(seed, trial)
-    return sampler.uniform(-1.0, 1.0, (n_points - 1, max(n_candidates - 1, 0), 8))
-
-
-def trial_randomness(
-    seed: int, trials: range | list[int], Sigma: FloatArray, n_points: int, n_candidates: int
-) -> TrialRandomness:
-    """Draws for the given trial indices. Trial i's numbers depend on (seed, i) only, so a
-    trial gives the same result whatever batch it runs in, and every algorithm faces the
-    same human (common random numbers)."""
-    disturbance = [sample_disturbance(human_generator(seed, i), Sigma, n_points) for i in trials]
-    noise = [candidate_noise(seed, i, n_points, n_candidates) for i in trials]
-    return TrialRandomness(np.stack(disturbance), np.stack(noise))
 
 
 class ClosedLoopResult(NamedTuple):

@@ -9,8 +9,8 @@ import torch
 
 from cotransport.checks import FloatArray, positive_int
 from cotransport.errors import ParameterError
-from cotransport.prediction.defaults import DEFAULT_WEIGHTS
-from cotransport.prediction.network import (
+from cotransport.numerics.prediction.defaults import DEFAULT_WEIGHTS
+from cotransport.numerics.prediction.network import (
     FusedLstm,
     history_features,
     horizon_poses,
@@ -66,7 +66,8 @@ def checked_observed(step: int, observed: FloatArray, window: int) -> FloatArray
 
 
 class LstmPredictor:
-    """The LSTM's prediction of r(step..step+H), a :class:`~cotransport.closed_loop.HorizonSource`.
+    """The LSTM's prediction of r(step..step+H), a
+    :class:`~cotransport.numerics.closed_loop.HorizonSource`.
 
     Every call predicts all trials in one batched pass of the network (float32 inside,
     float64 out); the result depends on the last ``window`` observations only, so it is
@@ -74,7 +75,7 @@ class LstmPredictor:
 
     Args:
         horizon: H, the number of predicted steps (1 to the network's ``max_horizon``).
-        weights: Weights file (:func:`~cotransport.prediction.network.save_weights`); the
+        weights: Weights file (:func:`~cotransport.numerics.prediction.network.save_weights`); the
             shipped one by default.
         window: Historic poses fed to the network (τ = 0.1 s apart), a multiple of the
             network's block; the one it was trained with by default (another length runs,

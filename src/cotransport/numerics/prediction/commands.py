@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from cotransport.checks import positive_int
-from cotransport.prediction.defaults import (
+from cotransport.numerics.prediction.defaults import (
     DEFAULT_WEIGHTS,
     EVAL_TRIALS,
     EVAL_WALKS,
@@ -22,7 +22,7 @@ from cotransport.prediction.defaults import (
 
 def cmd_lstm_train(args: argparse.Namespace) -> int:
     """Train the predictor on synthetic walks and write its weights file."""
-    from cotransport.prediction.training import train
+    from cotransport.numerics.prediction.training import train
 
     train(
         Path(args.out),
@@ -35,8 +35,8 @@ def cmd_lstm_train(args: argparse.Namespace) -> int:
 
 def cmd_lstm_eval(args: argparse.Namespace) -> int:
     """Print the predictor's RMSE beside the constant-velocity baseline, and its latency."""
-    from cotransport.prediction.evaluation import evaluate
-    from cotransport.prediction.network import WeightsFileError
+    from cotransport.numerics.prediction.evaluation import evaluate
+    from cotransport.numerics.prediction.network import WeightsFileError
 
     seed = positive_int(args.seed, "--seed", minimum=0)
     n_walks = positive_int(args.walks, "--walks")

@@ -1,6 +1,6 @@
 """Container entrypoint: a service's Zenoh options from the environment, checked before it starts.
 
-Every image runs ``python -m cotransport.entrypoint [ARGS...]``: it reads which service the
+Every image runs ``python -m cotransport.apps.entrypoint [ARGS...]``: it reads which service the
 image is (``COTRANSPORT_SERVICE``) and how it reaches Zenoh, refuses a bad setting with a
 message that names the variable, then replaces itself with the service (``exec``), so the
 service is PID 1 and receives SIGTERM from ``docker stop`` itself.
@@ -16,7 +16,7 @@ service is PID 1 and receives SIGTERM from ``docker stop`` itself.
 ``COTRANSPORT_WORKER_ID``      pose_worker: its id (default: container host name and pid)
 =============================  ==========================================================
 
-``python -m cotransport.entrypoint --check`` only checks and prints the command;
+``python -m cotransport.apps.entrypoint --check`` only checks and prints the command;
 ``--health`` is the compose healthcheck: the router listens, a client holds a connection to
 one of its endpoints, ``planner serve`` answers ``/healthz``. The health path imports
 nothing beyond the standard library, so a check every few seconds costs little.
@@ -62,7 +62,7 @@ class Service:
 
 
 SERVICES = {
-    "router": Service("cotransport.router", takes_mode=False),
+    "router": Service("cotransport.apps.router", takes_mode=False),
     "planner": Service("cotransport.services.planner", frozenset({"run", "serve"})),
     "pose_worker": Service("cotransport.services.pose_worker"),
     "predictor": Service("cotransport.services.predictor"),

@@ -20,15 +20,15 @@ import numpy as np
 import torch
 
 from cotransport.checks import positive_int
-from cotransport.prediction.defaults import TRAIN_EPOCHS, TRAIN_WALKS
-from cotransport.prediction.network import (
+from cotransport.numerics.prediction.defaults import TRAIN_EPOCHS, TRAIN_WALKS
+from cotransport.numerics.prediction.network import (
     LstmNetwork,
     heading_frame_targets,
     history_features,
     save_weights,
 )
-from cotransport.prediction.predictor import sliding_histories
-from cotransport.prediction.synthetic import TRAIN_STREAM, Walks, synthetic_walks
+from cotransport.numerics.prediction.predictor import sliding_histories
+from cotransport.numerics.prediction.synthetic import TRAIN_STREAM, Walks, synthetic_walks
 
 DEFAULT_WALKS = TRAIN_WALKS
 DEFAULT_EPOCHS = TRAIN_EPOCHS

@@ -12,13 +12,14 @@ from typing import Any
 
 import numpy as np
 
-from cotransport.closed_loop import run_closed_loop, trial_randomness
-from cotransport.dare import SIGMA_CONVENTIONS, CostWeights
+from cotransport.apps.plots import plot_paths
 from cotransport.errors import CotransportError, ParameterError
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import PlannerConfig, Sampling, Variant
-from cotransport.plots import plot_paths
-from cotransport.trajectories import TRAJECTORIES, trajectory
+from cotransport.numerics.closed_loop import run_closed_loop
+from cotransport.numerics.dare import SIGMA_CONVENTIONS, CostWeights
+from cotransport.numerics.human import trial_randomness
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import PlannerConfig, Sampling, Variant
+from cotransport.numerics.trajectories import TRAJECTORIES, trajectory
 
 
 def _variants(text: str) -> list[Variant]:
@@ -118,7 +119,7 @@ def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, Any
     """Trials through a local stack; returns the exit status and one result per trial."""
     import subprocess
 
-    from cotransport.stack import local_stack
+    from cotransport.apps.stack import local_stack
 
     if args.trials < 1:
         raise ParameterError("--trials", "an integer >= 1", args.trials)
@@ -163,15 +164,15 @@ def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, Any
 
 
 def _pid_alive(pid: int) -> bool:
-    from cotransport.stack import pid_alive
+    from cotransport.apps.stack import pid_alive
 
     return pid_alive(pid)
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
     """The paper's Table I: sweep (resumable), then table1.csv, table1.md and figures."""
-    from cotransport import report
-    from cotransport.experiments import SweepConfig, run_sweep, summarize
+    from cotransport.apps import report
+    from cotransport.apps.experiments import SweepConfig, run_sweep, summarize
 
     config = SweepConfig(
         trials=args.trials,
@@ -208,7 +209,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: a small Table I in process, then trials through the embedded stack."""
-    from cotransport.experiments import Cell, SweepConfig, unit_name
+    from cotransport.apps.experiments import Cell, SweepConfig, unit_name
 
     out = Path(args.out)
     table = build_parser().parse_args(
@@ -234,14 +235,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_distributed(args: argparse.Namespace) -> int:
-    from cotransport.services.planner.bench import run
+    from cotransport.apps.bench_distributed import run
 
     run(Path(args.json) if args.json else None, repeats=args.repeats)
     return 0
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from cotransport.bench import run_benchmark
+    from cotransport.apps.bench import run_benchmark
 
     run_benchmark(json_path=Path(args.json) if args.json else None, repeats=args.repeats)
     return 0
@@ -299,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     distributed.add_argument("--repeats", type=int, default=400)
     distributed.set_defaults(func=cmd_bench_distributed)
 
-    from cotransport.prediction import add_subcommands
+    from cotransport.numerics.prediction import add_subcommands
 
     add_subcommands(sub)
     return parser

@@ -43,9 +43,9 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from cotransport.messages import BadMessage, Contract, parse_json
+from cotransport.wire.messages import BadMessage, Contract, parse_json
 
-log = logging.getLogger("cotransport.recording")
+log = logging.getLogger("cotransport.runtime.recording")
 
 #: The last segment of a robot's key -> the message kind (schema) it carries.
 KIND_OF_KEY = {

@@ -13,7 +13,7 @@ network sees and predicts the motion in the frame of the current observation:
 * inputs, per historic pose: its position relative to the current one, rotated into the
   current heading frame (forward, left, up; m), and its yaw relative to the current yaw,
   unwrapped (rad). The heading frame is the current yaw: the handle's yaw follows the
-  walking direction (:mod:`cotransport.trajectories`) and, unlike the positions, carries
+  walking direction (:mod:`cotransport.numerics.trajectories`) and, unlike the positions, carries
   no disturbance (D has no orientation part), so it is a clean heading even at rest;
 * outputs: displacements from the current pose in the same frame (forward, left, up, yaw)
   for k = 1..max_horizon, rotated back to the world and added to the current observation;

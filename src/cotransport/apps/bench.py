@@ -3,8 +3,9 @@
 Compared for N candidates and horizon H (one trial):
 
 * the batched DARE (compiled kernel, as the planner calls it) and the public, validating
-  :func:`~cotransport.dare.solve_dare`;
-* the same evaluation as a per-candidate Python loop (:func:`~cotransport.dare.dare_reference`);
+  :func:`~cotransport.numerics.dare.solve_dare`;
+* the same evaluation as a per-candidate Python loop
+  (:func:`~cotransport.numerics.dare.dare_reference`);
 * a generic QP solver (OSQP) solving each candidate's horizon problem in its sparse form,
   the solver set up once and only its matrix values updated per candidate;
 * the full planning step (sampling, Jacobians, DARE, control), p50 and p99;
@@ -26,7 +27,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from cotransport.dare import (
+from cotransport.numerics.dare import (
     NU,
     NX,
     CostWeights,
@@ -36,10 +37,10 @@ from cotransport.dare import (
     reference_steps,
     solve_dare,
 )
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.planning import Planner, PlannerConfig
-from cotransport.pose import pose_error
-from cotransport.trajectories import trajectory
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import Planner, PlannerConfig
+from cotransport.numerics.pose import pose_error
+from cotransport.numerics.trajectories import trajectory
 
 DT = 0.1
 CASES = ((12, 3), (12, 8), (1024, 8))
@@ -112,7 +113,7 @@ class HorizonQP:
         return float(0.5 * z @ (self.P @ z) + e0 @ self.Q @ e0 + c_H)
 
 
-def _problem(n: int, H: int, weights: CostWeights, seed: int = 0) -> dict[str, np.ndarray]:
+def problem(n: int, H: int, weights: CostWeights, seed: int = 0) -> dict[str, np.ndarray]:
     """N candidates around the carry posture at a point of trajectory A."""
     rng = np.random.default_rng(seed)
     kin = FetchKinematics()
@@ -153,7 +154,7 @@ def _case(
     n: int, H: int, weights: CostWeights, kin: FetchKinematics, gflops: float, repeats: int
 ) -> dict[str, float]:
     """Every measurement for N = n candidates and horizon H; prints two lines."""
-    prob = _problem(n, H, weights)
+    prob = problem(n, H, weights)
     B, r, d, e0, c_H = prob["B"], prob["r"], prob["d"], prob["e0"], prob["c_H"]
     batch = (n,)
     d1 = d[None]

@@ -12,13 +12,17 @@ import numpy as np
 import torch
 
 from cotransport.checks import FloatArray, positive_int
-from cotransport.dare import sigma_from_q
-from cotransport.disturbance import realized_reference, sample_disturbance
-from cotransport.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.prediction.defaults import DEFAULT_WEIGHTS, EVAL_TRIALS, EVAL_WALKS
-from cotransport.prediction.predictor import ConstantVelocity, LstmPredictor, sliding_histories
-from cotransport.prediction.synthetic import HELD_OUT_STREAM, Walks, synthetic_walks
-from cotransport.trajectories import trajectory
+from cotransport.numerics.dare import sigma_from_q
+from cotransport.numerics.disturbance import realized_reference, sample_disturbance
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.prediction.defaults import DEFAULT_WEIGHTS, EVAL_TRIALS, EVAL_WALKS
+from cotransport.numerics.prediction.predictor import (
+    ConstantVelocity,
+    LstmPredictor,
+    sliding_histories,
+)
+from cotransport.numerics.prediction.synthetic import HELD_OUT_STREAM, Walks, synthetic_walks
+from cotransport.numerics.trajectories import trajectory
 
 HORIZONS = (3, 8)
 TRAJECTORY_QS = (0.4, 0.7)

@@ -1,0 +1,56 @@
+"""The simulated human and every seeded draw of a trial (paper, eq. 1 and Algorithm 1).
+
+Trial i of a run draws its human disturbance and its candidate samples from generators
+seeded by (seed, i) only: a trial gives the same numbers whatever batch, process or service
+runs it, and every algorithm meets the same human (common random numbers).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from cotransport.checks import FloatArray
+from cotransport.numerics.disturbance import realized_reference, sample_disturbance
+
+
+class TrialRandomness(NamedTuple):
+    """Every random draw of a batch of trials, from per-trial seeded generators."""
+
+    disturbance: FloatArray  # (trials, T, 3) ϖ(0..T−1)
+    candidate_noise: FloatArray  # (trials, T−1, N−1, 8) uniform in [−1, 1]
+
+
+def human_generator(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``'s human disturbance (used by the sim too)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 0)))
+
+
+def sampler_generator(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``'s candidate samples (used by the planner too)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 1)))
+
+
+def candidate_noise(seed: int, trial: int, n_points: int, n_candidates: int) -> FloatArray:
+    """(T−1, N−1, 8) uniform draws in [−1, 1] for the candidate sets of one trial."""
+    sampler = sampler_generator(seed, trial)
+    return sampler.uniform(-1.0, 1.0, (n_points - 1, max(n_candidates - 1, 0), 8))
+
+
+def trial_randomness(
+    seed: int, trials: range | list[int], Sigma: FloatArray, n_points: int, n_candidates: int
+) -> TrialRandomness:
+    """Draws for the given trial indices. Trial i's numbers depend on (seed, i) only, so a
+    trial gives the same result whatever batch it runs in, and every algorithm faces the
+    same human (common random numbers)."""
+    disturbance = [sample_disturbance(human_generator(seed, i), Sigma, n_points) for i in trials]
+    noise = [candidate_noise(seed, i, n_points, n_candidates) for i in trials]
+    return TrialRandomness(np.stack(disturbance), np.stack(noise))
+
+
+def human_path(r_tilde: FloatArray, Sigma: FloatArray, seed: int, trial: int) -> FloatArray:
+    """The realized human path r = r̃ + D·cumsum(ϖ) (T, 6) of trial ``trial``: the handle the
+    simulated human leads along, exactly as every backend and service draws it."""
+    rng = human_generator(seed, trial)
+    return realized_reference(r_tilde, sample_disturbance(rng, Sigma, len(r_tilde)))

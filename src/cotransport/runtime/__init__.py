@@ -1,0 +1,2 @@
+"""What the service processes share: process life, Zenoh configuration, the
+pose-worker pool, MCAP recording."""

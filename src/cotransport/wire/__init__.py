@@ -1,0 +1,1 @@
+"""The wire contract: message validation and Zenoh key expressions."""
