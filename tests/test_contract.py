@@ -9,6 +9,7 @@ import jsonschema
 import numpy as np
 import pytest
 
+from cotransport.spec import RunSpec
 from cotransport.wire.messages import (
     KINDS,
     MAX_PAYLOAD_BYTES,
@@ -19,6 +20,7 @@ from cotransport.wire.messages import (
     unpack_array,
 )
 
+SPEC = RunSpec().model_dump(mode="json")
 HEAD = {"robot": "fetch0", "run_id": "run-1", "step": 3, "stamp_ns": 1_700_000_000_000_000_000}
 PROBLEM = {
     "Q": pack_array(np.eye(6)),
@@ -58,16 +60,10 @@ EXAMPLES: dict[str, dict[str, Any]] = {
     "run_setup": {
         "robot": "fetch0",
         "run_id": "run-1",
-        "trajectory": "B",
-        "mode": "nominal",
-        "q": 0.7,
-        "sigma": "std",
-        "seed": 1,
         "trial": 2,
-        "horizon": 8,
-        "backend": "mujoco",
-        "clock": "lockstep",
-        "n_points": 100,
+        "spec": RunSpec(trajectory="B", q=0.7, seed=1, backend="mujoco", n_points=100).model_dump(
+            mode="json"
+        ),
     },
     "setup_reply": {"ok": True, "service": "sim", "n_points": 500},
     "run_event": {
@@ -116,8 +112,8 @@ def test_examples_pass_both_validators(contract: Contract, kind: str) -> None:
         ("command", {"u": ["x"] * 9}, "u[0]"),
         ("command", {"step": -1}, "step"),
         ("reference_horizon", {"poses": [[0.0] * 6]}, "poses"),
-        ("run_setup", {"trajectory": "C"}, "trajectory"),
-        ("run_setup", {"clock": "fast"}, "clock"),
+        ("run_setup", {"spec": {**SPEC, "trajectory": "C"}}, "spec.trajectory"),
+        ("run_setup", {"spec": {**SPEC, "clock": "fast"}}, "spec.clock"),
         ("candidate_request", {"problem": {**PROBLEM, "dt_s": 0}}, "problem.dt_s"),
     ],
 )

@@ -6,12 +6,14 @@ import csv
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from cotransport.apps.experiments import SweepConfig, run_sweep, summarize
+from cotransport.apps.experiments import Sweep, run_sweep, summarize
 from cotransport.errors import CotransportError, ParameterError
+from cotransport.spec import Experiment, Grid, RunSpec
 
 COMMAND = [sys.executable, "-m", "cotransport.apps.cli", "table1"]
 
@@ -35,11 +37,24 @@ def test_table1_command_writes_the_report(tmp_path: Path) -> None:
         assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
 
 
-SMALL = {"trials": 3, "chunk": 1, "trajectories": ("A",), "algorithms": ("PO-HU", "NPO-HU")}
+SMALL: dict[str, Any] = {
+    "trials": 3,
+    "chunk": 1,
+    "trajectory": ["A"],
+    "algorithms": ["PO-HU", "NPO-HU"],
+}
+GRID_FIELDS = set(Grid.model_fields)
+
+
+def SweepConfig(chunk: int = 25, weights: str = "", **fields: Any) -> Sweep:
+    """A sweep from the fields of the run and of the grid, as the table1 command makes it."""
+    grid = {k: v for k, v in fields.items() if k in GRID_FIELDS}
+    run = RunSpec(**{k: v for k, v in fields.items() if k not in GRID_FIELDS})
+    return Sweep(Experiment(run=run, grid=Grid(**grid)), chunk=chunk, lstm_weights=weights)
 
 
 def test_resume_redoes_only_missing_units(tmp_path: Path) -> None:
-    config = SweepConfig(**SMALL)  # type: ignore[arg-type]
+    config = SweepConfig(**SMALL)
     first = summarize(config, run_sweep(tmp_path, config, jobs=2, progress=lambda s: None))
     units = sorted((tmp_path / "units").glob("*.npz"))
     assert len(units) == 8 * 2 * 3
@@ -55,8 +70,8 @@ def test_resume_redoes_only_missing_units(tmp_path: Path) -> None:
 
 
 def test_a_resume_with_another_configuration_is_refused(tmp_path: Path) -> None:
-    run_sweep(tmp_path, SweepConfig(**SMALL), jobs=1, progress=lambda s: None)  # type: ignore[arg-type]
-    other = SweepConfig(**{**SMALL, "seed": 1})  # type: ignore[arg-type]
+    run_sweep(tmp_path, SweepConfig(**SMALL), jobs=1, progress=lambda s: None)
+    other = SweepConfig(**{**SMALL, "seed": 1})
     with pytest.raises(ParameterError, match="same configuration"):
         run_sweep(tmp_path, other, jobs=1, progress=lambda s: None)
 
@@ -65,8 +80,8 @@ def test_seeds_give_different_humans(tmp_path: Path) -> None:
     means = []
     for seed in (0, 7):
         config = SweepConfig(
-            trials=2, chunk=1, seed=seed, trajectories=("A",), references=("N",),
-            algorithms=("NPO-HU",),
+            trials=2, chunk=1, seed=seed, trajectory=["A"], reference=["nominal"],
+            algorithms=["NPO-HU"],
         )  # fmt: skip
         rows = summarize(config, run_sweep(tmp_path / str(seed), config, jobs=1, progress=print))
         means.append(rows[0]["mean"])
@@ -93,7 +108,7 @@ def test_missing_or_corrupt_weights(tmp_path: Path) -> None:
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a weights file")
     for weights in (bad, tmp_path / "missing.pt"):
-        config = SweepConfig(**{**SMALL, "weights": str(weights)})  # type: ignore[arg-type]
+        config = SweepConfig(**{**SMALL, "weights": str(weights)})
         with pytest.raises(CotransportError, match=weights.name):
             run_sweep(tmp_path / "out", config, jobs=1, progress=lambda s: None)
         assert not list((tmp_path / "out" / "units").glob("*.npz"))

@@ -88,7 +88,7 @@ def test_batch_equals_one_at_a_time(predictor: LstmPredictor, walks: np.ndarray)
     batched = predictor.horizon(70, walks[:, :71])
     for i in range(len(walks)):
         alone = predictor.horizon(70, walks[i : i + 1, :71])
-        np.testing.assert_allclose(alone[0], batched[i], rtol=0.0, atol=1e-6)
+        np.testing.assert_allclose(alone[0], batched[i], rtol=0.0, atol=1e-13)  # float64
 
 
 def test_history_padded_with_the_first_observation(
@@ -142,11 +142,11 @@ def test_yaw_wrapped_by_the_source_changes_nothing(
 
 def test_fused_forward_equals_the_module(predictor: LstmPredictor, walks: np.ndarray) -> None:
     history = np.stack([padded_history(walks[:, : t + 1], predictor.window) for t in (0, 30, 90)])
-    features = torch.from_numpy(history_features(history.reshape(-1, predictor.window, 6)))
+    histories = history.reshape(-1, predictor.window, 6)
     with torch.inference_mode():
-        fused = FusedLstm(predictor.network)(features)
-        module = predictor.network(features)
-    torch.testing.assert_close(fused, module, rtol=0.0, atol=2e-5)
+        fused = FusedLstm(predictor.network)(torch.from_numpy(history_features(histories, float)))
+        module = predictor.network(torch.from_numpy(history_features(histories)))
+    torch.testing.assert_close(fused.float(), module, rtol=0.0, atol=2e-5)
 
 
 def test_beats_constant_velocity_on_held_out_walks(predictor: LstmPredictor) -> None:

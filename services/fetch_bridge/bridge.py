@@ -14,7 +14,7 @@ unwrapped (it is not limited to (−π, π]).
 
 The human: a real handle tracker would publish ``cotransport/<robot>/human`` itself. Until
 one exists the bridge simulates the human exactly as the sim does, from the run setup's
-trajectory, seed and trial (:func:`cotransport.runtime.setup.setup_human_path`), so the planner, the
+trajectory, seed and trial (:meth:`cotransport.spec.RunSpec.human_path`), so the planner, the
 predictor and the costs work unchanged against the real robot.
 """
 
@@ -36,7 +36,8 @@ import numpy as np
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
 from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, FetchKinematics
-from cotransport.runtime.setup import setup_human_path
+from cotransport.runtime.setup import RunSetup, parse_setup
+from cotransport.spec import Clock
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -157,7 +158,7 @@ class RunFrame:
 class BridgeRun:
     """One run: the human's path, the frame, the step, what is being executed."""
 
-    setup: dict[str, Any]
+    setup: RunSetup
     human_path: FloatArray  # (T, 6)
     frame: RunFrame
     base_xy: FloatArray  # (2,) at `step`
@@ -175,7 +176,7 @@ class BridgeRun:
 
     @property
     def realtime(self) -> bool:
-        return bool(self.setup["clock"] == "realtime")
+        return self.setup.spec.clock is Clock.REALTIME
 
 
 class Bridge:
@@ -328,11 +329,16 @@ class Bridge:
         """Answer a run setup (``run_setup`` → ``setup_reply``); never raises."""
         reply: dict[str, Any] = {"ok": False, "service": SERVICE}
         try:
-            setup = self.contract.decode("run_setup", payload)
-            if setup["robot"] != self.config.robot:
+            setup = parse_setup(self.contract, payload)
+            if setup.robot != self.config.robot:
                 raise BadMessage("run_setup", "robot", f"this bridge drives {self.config.robot}")
             run = self._start(setup)
-            reply = {"ok": True, "service": SERVICE, "n_points": len(run.human_path)}
+            reply = {
+                "ok": True,
+                "service": SERVICE,
+                "n_points": len(run.human_path),
+                "spec_sha256": setup.spec.digest(),
+            }
         except CotransportError as exc:
             log.warning("%s", exc)
             reply["error"] = str(exc)[:2000]
@@ -355,32 +361,34 @@ class Bridge:
                 "first (--go-to-carry)"
             )
 
-    def _start(self, setup: dict[str, Any]) -> BridgeRun:
+    def _start(self, setup: RunSetup) -> BridgeRun:
         reading = self._reading()
         self._check_posture(reading)
         frame = RunFrame(reading)
         base_xy, theta = frame.express(reading)
-        run = BridgeRun(setup, setup_human_path(setup, self.kinematics), frame, base_xy, theta)
+        run = BridgeRun(
+            setup, setup.spec.human_path(setup.trial, self.kinematics), frame, base_xy, theta
+        )
         with self._runs_lock:
             old, self._run = self._run, run
         if old is not None:
             with old.lock:
                 old.step = len(old.human_path)  # ends the old run (and its clock)
-        self.stop(f"run {setup['run_id']} set up")
+        self.stop(f"run {setup.run_id} set up")
         if self.estop.engaged:
             log.warning(
                 "robot %s: run %s set up with the e-stop engaged; commands are refused "
                 "until it is released",
                 self.config.robot,
-                setup["run_id"],
+                setup.run_id,
             )
         log.info(
             "robot %s: run %s (%s, %d points, %s clock; odometry origin %s, yaw %.3f)",
             self.config.robot,
-            setup["run_id"],
-            setup["trajectory"],
+            setup.run_id,
+            setup.spec.trajectory,
             len(run.human_path),
-            setup["clock"],
+            setup.spec.clock,
             np.round(frame.origin_xy, 3).tolist(),
             frame.origin_yaw_rad,
         )
@@ -399,7 +407,7 @@ class Bridge:
             if message["robot"] != self.config.robot:
                 raise BadMessage("command", "robot", "does not match the key")
             run = self._run
-            if run is None or message["run_id"] != run.setup["run_id"]:
+            if run is None or message["run_id"] != run.setup.run_id:
                 raise BadMessage("command", "run_id", "no such run on this robot")
         except BadMessage as exc:
             log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["command"])
@@ -489,7 +497,7 @@ class Bridge:
             self._publish(run)
             finished = run.finished
         if finished:
-            self.stop(f"run {run.setup['run_id']} finished")
+            self.stop(f"run {run.setup.run_id} finished")
 
     def _clock_loop(self, run: BridgeRun) -> None:
         """Realtime: publish the state every period; a period without a command stops."""
@@ -517,7 +525,7 @@ class Bridge:
                 self._publish(run)
                 finished = run.finished
             if finished:
-                self.stop(f"run {run.setup['run_id']} finished")
+                self.stop(f"run {run.setup.run_id} finished")
                 return
 
     # ------------------------------------------------------------------ e-stop
@@ -598,7 +606,7 @@ class Bridge:
             self.counts["unpublished"] += 1
             log.error("robot %s: non-finite state at step %d not published", robot, run.step)
             return
-        head = {"robot": robot, "run_id": run.setup["run_id"], "step": run.step}
+        head = {"robot": robot, "run_id": run.setup.run_id, "step": run.step}
         head["stamp_ns"] = time.time_ns()
         state = {
             **head,

@@ -22,22 +22,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import zenoh
 
-from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
-from cotransport.numerics.dare import NU, NX, CostWeights, sigma_from_q
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import PlannerConfig
+from cotransport.numerics.planning import Variant
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.recording import SessionRecorder, recover_messages, repair
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
 from . import artifacts
-from .models import Algorithm, ArtifactName, RunCreate, RunState, Target
-from .runs import RunResult, RunSpec, execute_run
+from .models import ArtifactName, RunCreate, RunState, Target
+from .runs import RunResult, TrialRun, execute_run
 from .settings import ApiSettings
 from .store import RunRow, RunStore, TrialRow
 
@@ -69,36 +66,6 @@ class QueueFullError(CotransportError):
         super().__init__(f"{limit} runs are queued already; try again later")
 
 
-def cost_weights(config: RunCreate) -> CostWeights:
-    """Q, R, Σ of a run's configuration (κ = 1 as in the paper)."""
-    if isinstance(config.Q, list):
-        Q = np.asarray(config.Q, dtype=np.float64)
-    else:
-        Q = config.Q * np.eye(NX)
-    R = np.asarray(config.R, dtype=np.float64) if config.R is not None else np.eye(NU)
-    Sigma: FloatArray = (
-        np.asarray(config.Sigma, dtype=np.float64)
-        if config.Sigma is not None
-        else sigma_from_q(config.q, config.sigma.value)
-    )
-    return CostWeights(Q=Q, R=R, Sigma=Sigma)
-
-
-@dataclass(frozen=True)
-class WeightedRunSpec(RunSpec):
-    """A :class:`RunSpec` whose planner uses full Q, R, Σ instead of the paper's scaled ones
-    (the sim still draws the human from ``q`` and ``sigma``, which are all a run setup
-    carries)."""
-
-    weights: CostWeights | None = None
-
-    def planner_config(self) -> PlannerConfig:
-        config = super().planner_config()
-        if self.weights is None:
-            return config
-        return dataclasses.replace(config, weights=self.weights)
-
-
 @dataclass
 class LiveRun:
     """What changes while a run is queued or running (kept in memory, not in SQLite)."""
@@ -106,7 +73,7 @@ class LiveRun:
     state: RunState
     steps_done: int = 0
     trials_done: int = 0
-    algorithm: Algorithm | None = None
+    algorithm: Variant | None = None
     trial: int | None = None
     version: int = 0
     cancel: threading.Event = field(default_factory=threading.Event)
@@ -319,7 +286,8 @@ class RunExecutor:
 
     def _execute(self, row: RunRow, live: LiveRun) -> None:
         config, run_id, robot = row.config, row.id, row.robot
-        weights = cost_weights(config)
+        spec = config.spec()
+        weights = spec.weights()
         out = self.run_dir(run_id)
         out.mkdir(parents=True, exist_ok=True)
         recorder = None
@@ -355,30 +323,9 @@ class RunExecutor:
                         base[0] = live.trials_done * steps_per_trial
                         live.algorithm, live.trial = algorithm, trial
                         live.version += 1
-                    spec = WeightedRunSpec(
-                        robot=robot,
-                        run_id=trial_run_id,
-                        trajectory=config.trajectory.value,
-                        mode=config.reference.value,
-                        # the planner scores with `weights`; q and sigma are what the
-                        # sim draws the human from
-                        Q=config.Q if isinstance(config.Q, float) else 1.0,
-                        q=config.q,
-                        sigma=config.sigma.value,
-                        seed=config.seed,
-                        trial=trial,
-                        variant=algorithm.value,
-                        horizon=config.horizon,
-                        n_candidates=config.candidates,
-                        n_points=config.n_points,
-                        radius_rad=config.radius,
-                        sampling=config.sampling.value,
-                        backend=config.backend.value,
-                        clock=config.clock.value,
-                        weights=weights,
-                    )
+                    trial_run = TrialRun(spec, algorithm, trial, robot, trial_run_id)
                     result = execute_run(
-                        self.session, self.contract, spec, self.pool, self.kinematics,
+                        self.session, self.contract, trial_run, self.pool, self.kinematics,
                         message_timeout_s=self.settings.message_timeout_s,
                         setup_timeout_s=self.settings.setup_timeout_s,
                         cancel=live.cancel, sources=lambda: self.pool.last_sources,

@@ -7,66 +7,12 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from cotransport.checks import symmetric_matrix
-from cotransport.errors import ParameterError
-from cotransport.numerics.trajectories import N_POINTS
-
-#: A matrix entry: finite and bounded (weights beyond 1e9 only overflow the DARE).
-Entry = Annotated[float, Field(allow_inf_nan=False, ge=-1e9, le=1e9)]
-Matrix3 = Annotated[
-    list[Annotated[list[Entry], Field(min_length=3, max_length=3)]],
-    Field(min_length=3, max_length=3),
-]
-Matrix6 = Annotated[
-    list[Annotated[list[Entry], Field(min_length=6, max_length=6)]],
-    Field(min_length=6, max_length=6),
-]
-Matrix9 = Annotated[
-    list[Annotated[list[Entry], Field(min_length=9, max_length=9)]],
-    Field(min_length=9, max_length=9),
-]
-
-
-class Trajectory(StrEnum):
-    A = "A"
-    B = "B"
-
-
-class Reference(StrEnum):
-    NOMINAL = "nominal"
-    PREDICTED = "predicted"
-
-
-class Algorithm(StrEnum):
-    PO_HU = "PO-HU"
-    PPO_HU = "pPO-HU"
-    NPO_HU = "NPO-HU"
-    PO_NHU = "PO-NHU"
-
-
-class SigmaConvention(StrEnum):
-    STD = "std"
-    LITERAL = "literal"
-
-
-class Sampling(StrEnum):
-    RANDOM = "random"
-    NULLSPACE = "nullspace"
-
-
-class Backend(StrEnum):
-    KINEMATIC = "kinematic"
-    MUJOCO = "mujoco"
-
-
-class Clock(StrEnum):
-    LOCKSTEP = "lockstep"
-    REALTIME = "realtime"
+from cotransport.numerics.planning import Variant
+from cotransport.spec import Clock, RunSpec
 
 
 class Target(StrEnum):
@@ -106,25 +52,15 @@ MEDIA_TYPES = {
 }
 
 
-def _checked(value: list[list[float]] | None, name: str, n: int, definite: bool) -> Any:
-    if value is None:
-        return None
-    try:
-        symmetric_matrix(np.asarray(value, dtype=np.float64), name, n, definite=definite)
-    except ParameterError as exc:
-        raise ValueError(f"expected {exc.expected}, got {exc.got}") from None
-    return value
-
-
-class RunCreate(BaseModel):
-    """A run (one algorithm, one trial) or an experiment (several algorithms × trials).
+class RunCreate(RunSpec):
+    """A run (one algorithm, one trial) or an experiment (several algorithms × trials), and
+    where it runs.
 
     Trials run one after the other through the stack, algorithm by algorithm; trial k of
     every algorithm sees the same human disturbance and candidate draws (seed, k).
     """
 
     model_config = ConfigDict(
-        extra="forbid",
         json_schema_extra={
             "examples": [
                 {
@@ -138,85 +74,6 @@ class RunCreate(BaseModel):
         },
     )
 
-    trajectory: Trajectory = Field(
-        Trajectory.A, description="Reference trajectory: A (smooth slalom) or B (sharp turns)."
-    )
-    reference: Reference = Field(
-        Reference.NOMINAL,
-        description="What the planner tracks: the nominal r̃ shifted by the observed offset, "
-        "or the predictor's (LSTM) forecast.",
-    )
-    algorithms: list[Algorithm] = Field(
-        default_factory=lambda: [Algorithm.PO_HU, Algorithm.NPO_HU],
-        min_length=1,
-        max_length=4,
-        description="Algorithms to compare (paper Table I), each run for every trial; no repeats.",
-    )
-    Q: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] | Matrix6 = Field(
-        1000.0,
-        description="Tracking weight: a scale c (Q = c·I₆, dimensionless, 0 to 1e9) or the "
-        "full symmetric positive semi-definite 6×6 Q (rows of [x, y, z, roll, pitch, yaw]).",
-    )
-    R: Matrix9 | None = Field(
-        None,
-        description="Input weight: a symmetric positive definite 9×9 R over "
-        "u = [v, η, 7 joint rates]; null means R = I₉.",
-    )
-    q: float = Field(
-        0.4,
-        ge=0,
-        le=10,
-        allow_inf_nan=False,
-        description="Disturbance strength (dimensionless, 0 to 10): Σ = q·diag(0.015², 0.025², "
-        "0.015²) m² per step (sigma = std). The simulated human is always drawn from q.",
-    )
-    Sigma: Matrix3 | None = Field(
-        None,
-        description="Full symmetric positive semi-definite 3×3 disturbance covariance "
-        "(m² per step) the planner scores with instead of the one q gives; the simulated "
-        "human's disturbance is still drawn from q and sigma.",
-    )
-    sigma: SigmaConvention = Field(
-        SigmaConvention.STD,
-        description="How q·diag(0.015, 0.025, 0.015) is read: 'std' (entries are standard "
-        "deviations, m) or 'literal' (entries are variances, m²).",
-    )
-    horizon: int = Field(8, ge=1, le=100, description="MPC horizon H (control steps of 0.1 s).")
-    candidates: int = Field(
-        12, ge=1, le=1024, description="Candidate poses |Θ| per step, θ₀ included."
-    )
-    sampling: Sampling = Field(
-        Sampling.RANDOM,
-        description="Candidate sampling: 'random' (each coordinate of θ₀ ± U(−ρ, ρ)) or "
-        "'nullspace' (the same draws projected on the null space of J(θ₀)).",
-    )
-    radius: float = Field(
-        0.05,
-        ge=0,
-        le=1.0,
-        allow_inf_nan=False,
-        description="Sampling radius ρ (rad, 0 to 1): largest change of one coordinate of θ.",
-    )
-    trials: int = Field(1, ge=1, le=1000, description="Trials per algorithm (1 to 1000).")
-    seed: int = Field(
-        0, ge=0, le=2**63 - 1, description="Seed of every random draw (0 to 2⁶³ − 1)."
-    )
-    n_points: int | None = Field(
-        None,
-        ge=2,
-        le=N_POINTS,
-        description=f"Run only the first n_points poses of the trajectory (2 to {N_POINTS}, "
-        f"0.1 s apart); null runs all {N_POINTS}.",
-    )
-    backend: Backend = Field(
-        Backend.KINEMATIC,
-        description="Simulated robot: exact kinematics or MuJoCo physics (target=sim only).",
-    )
-    clock: Clock = Field(
-        Clock.LOCKSTEP,
-        description="'lockstep': the robot advances when a step's command arrives (as fast "
-        "as the planner); 'realtime': a 10 Hz wall clock. The real robot needs 'realtime'.",
-    )
     target: Target = Field(
         Target.SIM,
         description="'sim' (the simulator) or 'fetch' (the real robot through the Fetch "
@@ -230,30 +87,6 @@ class RunCreate(BaseModel):
     recording: bool = Field(
         False, description="Record every key of the run to an MCAP file (an artifact)."
     )
-
-    @field_validator("algorithms")
-    @classmethod
-    def _no_repeats(cls, value: list[Algorithm]) -> list[Algorithm]:
-        if len(set(value)) != len(value):
-            raise ValueError("an algorithm is listed twice")
-        return value
-
-    @field_validator("Q")
-    @classmethod
-    def _q_matrix(cls, value: float | list[list[float]]) -> float | list[list[float]]:
-        if isinstance(value, list):
-            return _checked(value, "Q", 6, definite=False)
-        return value
-
-    @field_validator("R")
-    @classmethod
-    def _r_matrix(cls, value: list[list[float]] | None) -> list[list[float]] | None:
-        return _checked(value, "R", 9, definite=True)
-
-    @field_validator("Sigma")
-    @classmethod
-    def _sigma_matrix(cls, value: list[list[float]] | None) -> list[list[float]] | None:
-        return _checked(value, "Sigma", 3, definite=False)
 
     @field_validator("target")
     @classmethod
@@ -269,12 +102,9 @@ class RunCreate(BaseModel):
             raise ValueError("target = 'fetch' moves the real robot: set confirm_real_robot = true")
         return value
 
-    def points(self) -> int:
-        """T, the number of trajectory points a trial runs."""
-        return min(self.n_points, N_POINTS) if self.n_points is not None else N_POINTS
-
-    def steps_total(self) -> int:
-        return len(self.algorithms) * self.trials * (self.points() - 1)
+    def spec(self) -> RunSpec:
+        """The run specification alone (without where it runs)."""
+        return RunSpec.model_validate(self.model_dump(include=set(RunSpec.model_fields)))
 
 
 class Progress(BaseModel):
@@ -282,12 +112,12 @@ class Progress(BaseModel):
     steps_total: int = Field(ge=0, description="Control steps of the whole run.")
     trials_done: int = Field(ge=0, description="Trials completed (all algorithms).")
     trials_total: int = Field(ge=0, description="algorithms × trials.")
-    algorithm: Algorithm | None = Field(None, description="The algorithm running now.")
+    algorithm: Variant | None = Field(None, description="The algorithm running now.")
     trial: int | None = Field(None, ge=0, description="The trial running now.")
 
 
 class TrialPublic(BaseModel):
-    algorithm: Algorithm = Field(description="The algorithm of the trial.")
+    algorithm: Variant = Field(description="The algorithm of the trial.")
     trial: int = Field(ge=0, description="Trial index k (its draws come from (seed, k)).")
     cost_total: float = Field(description="C_total of the trial (dimensionless).")
     tracking: float = Field(description="Σ ‖e(t+1)‖²_Q, the tracking part of C_total.")
@@ -300,7 +130,7 @@ class TrialPublic(BaseModel):
 
 
 class AlgorithmResult(BaseModel):
-    algorithm: Algorithm = Field(description="The algorithm these statistics are of.")
+    algorithm: Variant = Field(description="The algorithm these statistics are of.")
     n: int = Field(ge=0, description="Finished trials.")
     mean: float | None = Field(description="Mean C_total over the trials.")
     std: float | None = Field(description="Sample standard deviation of C_total (n ≥ 2).")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
@@ -20,18 +21,15 @@ import zenoh
 
 from cotransport.errors import CotransportError
 from cotransport.numerics.closed_loop import transition_costs
-from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.human import candidate_noise
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import (
     Planner,
-    PlannerConfig,
-    Sampling,
-    ScoreError,
     Scorer,
     Variant,
 )
 from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -43,54 +41,36 @@ class RunError(CotransportError):
 
 
 @dataclass(frozen=True)
-class RunSpec:
-    """Everything that defines one trial of one algorithm on one robot."""
+class TrialRun:
+    """One trial of one of a run's algorithms, on one robot namespace."""
 
+    spec: RunSpec
+    variant: Variant
+    trial: int
     robot: str
     run_id: str
-    trajectory: str = "A"
-    mode: str = "nominal"
-    Q: float = 1000.0
-    q: float = 0.4
-    sigma: str = "std"
-    seed: int = 0
-    trial: int = 0
-    variant: str = "PO-HU"
-    horizon: int = 8
-    n_candidates: int = 12
-    n_points: int | None = None
-    radius_rad: float = 0.05
-    sampling: str = "random"
-    score_error: str = "candidate"
-    backend: str = "kinematic"
-    clock: str = "lockstep"
 
     def setup_message(self) -> dict[str, Any]:
+        """The ``run_setup`` the robot side and the predictor get: the whole specification."""
         return {
             "robot": self.robot,
             "run_id": self.run_id,
-            "trajectory": self.trajectory,
-            "mode": self.mode,
-            "q": self.q,
-            "sigma": self.sigma,
-            "seed": self.seed,
             "trial": self.trial,
-            "horizon": self.horizon,
-            "backend": self.backend,
-            "clock": self.clock,
-            **({"n_points": self.n_points} if self.n_points is not None else {}),
+            "spec": self.spec.model_dump(mode="json"),
         }
 
-    def planner_config(self) -> PlannerConfig:
-        return PlannerConfig(
-            weights=CostWeights.paper(self.Q, self.q, sigma=self.sigma),
-            variant=Variant.parse(self.variant),
-            horizon=self.horizon,
-            n_candidates=self.n_candidates,
-            radius_rad=self.radius_rad,
-            sampling=Sampling.parse(self.sampling),
-            score_error=ScoreError.parse(self.score_error),
-        )
+
+def trial_run(
+    robot: str, variant: str = "PO-HU", trial: int = 0, run_id: str | None = None, **spec: Any
+) -> TrialRun:
+    """One trial of a run of one algorithm; ``spec`` holds the other RunSpec fields."""
+    return TrialRun(
+        RunSpec(algorithms=[variant], trials=trial + 1, **spec),
+        Variant.parse(variant),
+        trial,
+        robot,
+        run_id or uuid.uuid4().hex,
+    )
 
 
 class RunResult(NamedTuple):
@@ -186,9 +166,11 @@ class Mailbox:
 
 
 def _setup(
-    session: zenoh.Session, contract: Contract, key: str, setup: bytes, timeout_s: float
+    session: zenoh.Session, contract: Contract, key: str, run: TrialRun, timeout_s: float
 ) -> dict[str, Any]:
-    """Get on a setup queryable until a service answers (it may still be starting)."""
+    """Get on a setup queryable until a service answers (it may still be starting); the
+    service must act on exactly the run's specification."""
+    setup = contract.encode("run_setup", run.setup_message())
     end = time.monotonic() + timeout_s
     while True:
         for reply in session.get(key, payload=setup, timeout=min(2.0, timeout_s)):
@@ -196,6 +178,8 @@ def _setup(
                 answer = contract.decode("setup_reply", reply.ok.payload.to_bytes())
                 if not answer["ok"]:
                     raise RunError(f"{key}: {answer.get('error', 'refused')}")
+                if answer.get("spec_sha256") != run.spec.digest():
+                    raise RunError(f"{key}: {answer['service']} acts on another specification")
                 return answer
         if time.monotonic() > end:
             raise RunError(f"{key}: no service answered within {timeout_s} s")
@@ -205,7 +189,7 @@ def _setup(
 def execute_run(
     session: zenoh.Session,
     contract: Contract,
-    spec: RunSpec,
+    run: TrialRun,
     scorer: Scorer,
     kinematics: FetchKinematics,
     *,
@@ -223,28 +207,28 @@ def execute_run(
     Raises:
         RunError: A service refused the setup or a message did not arrive in time.
     """
-    config = spec.planner_config()
+    spec = run.spec
+    config = spec.planner_config(run.variant)
     planner = Planner(kinematics, config, scorer)
     weights = config.weights
-    mailbox = Mailbox(session, contract, spec.robot, spec.run_id)
-    commands = control_publisher(session, keys.command(spec.robot))
+    mailbox = Mailbox(session, contract, run.robot, run.run_id)
+    commands = control_publisher(session, keys.command(run.robot))
     events = session.declare_publisher(
-        keys.events(spec.robot),
+        keys.events(run.robot),
         congestion_control=zenoh.CongestionControl.DROP,
         priority=zenoh.Priority.DATA_LOW,
     )
-    head = {"robot": spec.robot, "run_id": spec.run_id}
+    head = {"robot": run.robot, "run_id": run.run_id}
 
     def event(kind: str, **fields: Any) -> None:
         message = {**head, "kind": kind, "stamp_ns": time.time_ns(), **fields}
         events.put(contract.encode("run_event", message))
 
     try:
-        setup = contract.encode("run_setup", spec.setup_message())
-        _setup(session, contract, keys.predictor_setup(spec.robot), setup, setup_timeout_s)
-        answer = _setup(session, contract, keys.robot_setup(spec.robot), setup, setup_timeout_s)
+        _setup(session, contract, keys.predictor_setup(run.robot), run, setup_timeout_s)
+        answer = _setup(session, contract, keys.robot_setup(run.robot), run, setup_timeout_s)
         n_points = int(answer["n_points"])
-        noise = candidate_noise(spec.seed, spec.trial, n_points, spec.n_candidates)[None]
+        noise = candidate_noise(spec.seed, run.trial, n_points, spec.candidates)[None]
         event("started")
         last_command: bytes | None = None
 

@@ -19,16 +19,18 @@ from collections.abc import Sequence
 
 import zenoh
 
+from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LocalScorer, Variant
+from cotransport.numerics.planning import LocalScorer
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
+from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
 
 from .bench_api import add_arguments as add_bench_arguments
 from .bench_api import run_benchmark
-from .runs import RunSpec, execute_run
+from .runs import TrialRun, execute_run
 
 log = logging.getLogger("cotransport.planner")
 
@@ -37,7 +39,7 @@ GRACEFUL_SHUTDOWN_S = 3
 
 
 def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
-    variants = [Variant.parse(v.strip()) for v in args.algorithms.split(",") if v.strip()]
+    spec = RunSpec.model_validate_json(args.spec_json) if args.spec_json else spec_from_args(args)
     contract = Contract()
     kinematics = FetchKinematics()
     with zenoh.open(zenoh_config.from_args(args)) as session:
@@ -48,27 +50,12 @@ def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
                 len(pool.live()),
                 args.workers,
             )
-        for variant in variants:
-            for trial in range(args.trials):
-                spec = RunSpec(
-                    robot=args.robot,
-                    run_id=f"{variant.value}-{trial}-{uuid.uuid4().hex[:8]}",
-                    trajectory=args.trajectory,
-                    mode=args.reference,
-                    Q=args.Q,
-                    q=args.q,
-                    sigma=args.sigma,
-                    seed=args.seed,
-                    trial=trial,
-                    variant=variant.value,
-                    horizon=args.horizon,
-                    n_candidates=args.candidates,
-                    backend=args.backend,
-                    clock=args.clock,
-                )
+        for variant in spec.algorithms:
+            for trial in range(spec.trials):
+                run_id = f"{variant.value}-{trial}-{uuid.uuid4().hex[:8]}"
                 result = execute_run(
-                    session, contract, spec, pool, kinematics,
-                    setup_timeout_s=args.setup_timeout, cancel=cancel,
+                    session, contract, TrialRun(spec, variant, trial, args.robot, run_id),
+                    pool, kinematics, setup_timeout_s=args.setup_timeout, cancel=cancel,
                     sources=lambda: pool.last_sources,
                 )  # fmt: skip
                 remote = sum(
@@ -80,6 +67,7 @@ def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
                 total = sum(len(ix) for r in result.records for ix in r["sources"].values())
                 if args.json:
                     line = {"variant": variant.value, "trial": trial, **result.summary()}
+                    line["spec"] = spec.model_dump(mode="json")
                     line["deadline_misses"] = result.deadline_misses
                     line["scored_by_workers"] = remote / max(total, 1)
                     print(json.dumps(line), flush=True)
@@ -134,19 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run trials through the stack and print C_total")
     zenoh_config.add_arguments(run)
+    add_spec_arguments(run)
+    run.add_argument("--spec-json", help="the whole RunSpec as JSON (instead of the run's flags)")
     run.add_argument("--robot", default="fetch0")
-    run.add_argument("--trajectory", default="A", choices=["A", "B"])
-    run.add_argument("--reference", default="nominal", choices=["nominal", "predicted"])
-    run.add_argument("--algorithms", default="PO-HU,NPO-HU")
-    run.add_argument("--trials", type=int, default=1)
-    run.add_argument("--Q", type=float, default=1000.0)
-    run.add_argument("--q", type=float, default=0.4)
-    run.add_argument("--sigma", default="std", choices=["std", "literal"])
-    run.add_argument("--horizon", type=int, default=8)
-    run.add_argument("--candidates", type=int, default=12)
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--backend", default="kinematic", choices=["kinematic", "mujoco"])
-    run.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
     run.add_argument("--workers", type=int, default=0, help="wait for this many pose workers")
     run.add_argument("--deadline", type=float, default=0.03, help="pool deadline per step (s)")
     run.add_argument("--setup-timeout", type=float, default=30.0)

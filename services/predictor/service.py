@@ -22,12 +22,12 @@ import zenoh
 
 from cotransport.checks import FloatArray
 from cotransport.numerics.closed_loop import HorizonSource, NominalHorizon
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.trajectories import trajectory
+from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.process import serve
-from cotransport.runtime.setup import answer_setup
+from cotransport.runtime.setup import RunSetup, answer_setup
 from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.spec import Reference, RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -36,20 +36,18 @@ log = logging.getLogger("cotransport.predictor")
 SERVICE = "predictor"
 
 
-def horizon_source(setup: dict[str, Any], kinematics: FetchKinematics) -> HorizonSource:
+def horizon_source(spec: RunSpec, kinematics: FetchKinematics) -> HorizonSource:
     """The run's horizon provider: nominal r̃, or the LSTM (loaded only when asked for)."""
-    if setup["mode"] == "predicted":
+    if spec.reference is Reference.PREDICTED:
         from cotransport.numerics.prediction import LstmPredictor
 
-        return LstmPredictor(horizon=setup["horizon"])
-    start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-    r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
-    return NominalHorizon(r_tilde, setup["horizon"])
+        return LstmPredictor(horizon=spec.horizon_steps)
+    return NominalHorizon(spec.nominal(kinematics), spec.horizon_steps)
 
 
 @dataclass
 class PredictorRun:
-    setup: dict[str, Any]
+    setup: RunSetup
     source: HorizonSource
     observed: list[FloatArray] = field(default_factory=list)
 
@@ -76,16 +74,16 @@ class Predictor:
     def _on_setup(self, query: zenoh.Query) -> None:
         answer_setup(query, self.contract, SERVICE, keys.predictor_setup, self._start)
 
-    def _start(self, setup: dict[str, Any]) -> dict[str, Any]:
-        robot = setup["robot"]
-        run = PredictorRun(setup, horizon_source(setup, self.kinematics))
+    def _start(self, setup: RunSetup) -> dict[str, Any]:
+        robot = setup.robot
+        run = PredictorRun(setup, horizon_source(setup.spec, self.kinematics))
         with self._lock:
             self.runs[robot] = run
             if robot not in self._publishers:
                 self._publishers[robot] = control_publisher(self.session, keys.horizon(robot))
         log.info(
             "robot %s: run %s, %s horizon H = %d",
-            robot, setup["run_id"], setup["mode"], setup["horizon"],
+            robot, setup.run_id, setup.spec.reference, setup.spec.horizon_steps,
         )  # fmt: skip
         return {}
 
@@ -96,7 +94,7 @@ class Predictor:
             if str(sample.key_expr) != keys.human(robot):
                 raise BadMessage("human_observation", "robot", "does not match the key")
             run = self.runs.get(robot)
-            if run is None or message["run_id"] != run.setup["run_id"]:
+            if run is None or message["run_id"] != run.setup.run_id:
                 raise BadMessage("human_observation", "run_id", "no such run on this robot")
             step = message["step"]
             if step not in (len(run.observed), len(run.observed) - 1):

@@ -22,7 +22,6 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import zenoh
@@ -32,8 +31,9 @@ from cotransport.numerics.backends import Backend, make_backend
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.process import serve
-from cotransport.runtime.setup import answer_setup, setup_human_path
+from cotransport.runtime.setup import RunSetup, answer_setup
 from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.spec import Clock
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -46,7 +46,7 @@ SERVICE = "sim"
 class SimRun:
     """One robot's run: its backend, the human's path, the current step."""
 
-    setup: dict[str, Any]
+    setup: RunSetup
     backend: Backend
     human_path: FloatArray  # (T, 6) realized reference r(t)
     base_xy: FloatArray
@@ -92,13 +92,15 @@ class Simulator:
             lambda setup: {"n_points": len(self._start(setup).human_path)},
         )
 
-    def _start(self, setup: dict[str, Any]) -> SimRun:
-        robot = setup["robot"]
+    def _start(self, setup: RunSetup) -> SimRun:
+        robot = setup.robot
         theta0 = np.array(CARRY_POSTURE)
-        backend = make_backend(setup["backend"], self.kinematics, 0.1)
+        backend = make_backend(setup.spec.backend, self.kinematics, 0.1)
         base_xy, theta = np.zeros((1, 2)), theta0[None]
         backend.reset(base_xy, theta)
-        run = SimRun(setup, backend, setup_human_path(setup, self.kinematics), base_xy, theta)
+        run = SimRun(
+            setup, backend, setup.spec.human_path(setup.trial, self.kinematics), base_xy, theta
+        )
         with self._lock:
             old = self.runs.get(robot)
             if old is not None:
@@ -112,12 +114,12 @@ class Simulator:
         log.info(
             "robot %s: run %s (%s, %s clock)",
             robot,
-            setup["run_id"],
-            setup["backend"],
-            setup["clock"],
+            setup.run_id,
+            setup.spec.backend,
+            setup.spec.clock,
         )
         self._publish(robot, run)
-        if setup["clock"] == "realtime":
+        if setup.spec.clock is Clock.REALTIME:
             threading.Thread(target=self._clock, args=(robot, run), daemon=True).start()
         return run
 
@@ -130,7 +132,7 @@ class Simulator:
             if str(sample.key_expr) != keys.command(robot):
                 raise BadMessage("command", "robot", "does not match the key")
             run = self.runs.get(robot)
-            if run is None or message["run_id"] != run.setup["run_id"]:
+            if run is None or message["run_id"] != run.setup.run_id:
                 raise BadMessage("command", "run_id", "no such run on this robot")
         except BadMessage as exc:
             log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["command"])
@@ -145,7 +147,7 @@ class Simulator:
                 )
                 return
             u = np.asarray(message["u"], dtype=np.float64)
-            if run.setup["clock"] == "realtime":
+            if run.setup.spec.clock is Clock.REALTIME:
                 run.pending = u
                 return
             self._advance(robot, run, u)
@@ -174,7 +176,7 @@ class Simulator:
 
     def _publish(self, robot: str, run: SimRun) -> None:
         stamp = time.time_ns()
-        head = {"robot": robot, "run_id": run.setup["run_id"], "step": run.step, "stamp_ns": stamp}
+        head = {"robot": robot, "run_id": run.setup.run_id, "step": run.step, "stamp_ns": stamp}
         ee = self.kinematics.ee_pose(run.base_xy, run.theta)[0]
         state = {
             **head,

@@ -28,6 +28,16 @@ class ParameterError(CotransportError, ValueError):
         super().__init__(message)
 
 
+class RefusedValueError(ParameterError):
+    """A value a validating model refused, with the model's own reason (``expected``)."""
+
+    def __init__(self, name: str, reason: str) -> None:
+        self.name = name
+        self.expected = reason
+        self.got = None
+        CotransportError.__init__(self, f"{name}: {reason}")
+
+
 class UnknownNameError(ParameterError):
     """A name (variant, trajectory, backend...) is not one of the known ones."""
 

@@ -27,6 +27,7 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from cotransport.apps.stack import Stack, local_stack
+from cotransport.spec import RunSpec
 
 from .helpers import ApiServer
 
@@ -55,7 +56,7 @@ def test_openapi_document_is_complete(bare_api: ApiServer) -> None:
     document = bare_api.client.get("/openapi.json").json()
     schemas = document["components"]["schemas"]
     fields = schemas["RunCreate"]["properties"]
-    assert len(fields) == 20
+    assert len(fields) == len(RunSpec.model_fields) + 3  # the run and where it runs
     for name, field in fields.items():
         assert field.get("description"), f"RunCreate.{name} has no description"
         numeric = [s for s in field.get("anyOf", [field]) if s.get("type") in ("number", "integer")]

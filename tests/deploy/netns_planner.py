@@ -14,7 +14,6 @@ import argparse
 import json
 import sys
 import time
-import uuid
 from collections.abc import Sequence
 from typing import Any
 
@@ -24,7 +23,7 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import LocalScorer
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
-from cotransport.services.planner.runs import RunSpec, execute_run
+from cotransport.services.planner.runs import execute_run, trial_run
 from cotransport.wire.messages import Contract
 
 
@@ -52,9 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"progress {len(planned)}", flush=True)
                 return pool.last_sources
 
-            spec = RunSpec(robot="fetch0", run_id=uuid.uuid4().hex, **json.loads(args.spec))
+            run = trial_run("fetch0", **json.loads(args.spec))
             result = execute_run(
-                session, contract, spec, pool, kinematics,
+                session, contract, run, pool, kinematics,
                 message_timeout_s=30.0, sources=sources,
             )  # fmt: skip
             steps: list[dict[str, Any]] = [

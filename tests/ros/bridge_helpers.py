@@ -15,7 +15,8 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import LocalScorer
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
-from cotransport.services.planner.runs import RunResult, RunSpec, execute_run
+from cotransport.services.planner.runs import RunResult, execute_run, trial_run
+from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
 
@@ -67,21 +68,7 @@ class Wire:
     def setup(self, timeout_s: float = 60.0, **fields: Any) -> tuple[str, dict[str, Any]]:
         """Set up a run (asking until the robot side answers); its id and the reply."""
         run_id = uuid.uuid4().hex
-        setup = {
-            "robot": self.robot,
-            "run_id": run_id,
-            "trajectory": "A",
-            "mode": "nominal",
-            "q": 0.4,
-            "sigma": "std",
-            "seed": 0,
-            "trial": 0,
-            "horizon": 8,
-            "backend": "kinematic",
-            "clock": "lockstep",
-            "n_points": 50,
-            **fields,
-        }
+        setup = setup_message(self.robot, run_id, n_points=50, **fields)
         payload = self.contract.encode("run_setup", setup)
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
@@ -155,6 +142,17 @@ class Wire:
         self.session.close()
 
 
+def setup_message(robot: str, run_id: str, trial: int = 0, **spec: Any) -> dict[str, Any]:
+    """A ``run_setup``: the default RunSpec with ``spec``'s fields (not validated here, so a
+    test can send what the robot side must refuse)."""
+    return {
+        "robot": robot,
+        "run_id": run_id,
+        "trial": trial,
+        "spec": {**RunSpec().model_dump(mode="json"), **spec},
+    }
+
+
 class PlannerClient(Wire):
     """A :class:`Wire` that also plans: a pose-worker pool and ``execute_run``."""
 
@@ -163,18 +161,18 @@ class PlannerClient(Wire):
         self.pool = WorkerPool(self.session, self.contract, LocalScorer(KIN))
 
     def run(self, **spec: Any) -> tuple[str, RunResult]:
-        run_spec = RunSpec(robot=self.robot, run_id=uuid.uuid4().hex, **spec)
+        run = trial_run(self.robot, **spec)
         result = execute_run(
             self.session,
             self.contract,
-            run_spec,
+            run,
             self.pool,
             KIN,
             message_timeout_s=30.0,
             setup_timeout_s=60.0,
             sources=lambda: self.pool.last_sources,
         )
-        return run_spec.run_id, result
+        return run.run_id, result
 
     def close(self) -> None:
         self.pool.close()

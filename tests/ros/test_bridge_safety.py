@@ -24,6 +24,7 @@ from cotransport.checks import FloatArray
 from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.runtime import zenoh_config
+from cotransport.runtime.setup import RunSetup
 from cotransport.services.fetch_bridge.bridge import (
     Bridge,
     BridgeConfig,
@@ -37,8 +38,11 @@ from cotransport.services.fetch_bridge.safety import (
     Watchdog,
 )
 from cotransport.services.sim.service import Simulator
+from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
+
+from .bridge_helpers import setup_message
 
 KIN = FetchKinematics()
 ROBOT = "fetch0"
@@ -148,21 +152,7 @@ class Harness:
 
     def setup(self, **fields: Any) -> dict[str, Any]:
         self.run_id = fields.pop("run_id", f"run-{time.monotonic_ns()}")
-        setup = {
-            "robot": ROBOT,
-            "run_id": self.run_id,
-            "trajectory": "A",
-            "mode": "nominal",
-            "q": 0.4,
-            "sigma": "std",
-            "seed": 0,
-            "trial": 0,
-            "horizon": 8,
-            "backend": "kinematic",
-            "clock": "lockstep",
-            "n_points": 30,
-            **fields,
-        }
+        setup = setup_message(ROBOT, self.run_id, **{"n_points": 30, **fields})
         reply = self.bridge.handle_setup(self.contract.encode("run_setup", setup))
         return self.contract.decode("setup_reply", reply)
 
@@ -528,7 +518,7 @@ def test_state_zero_matches_the_sim_from_any_odometry_pose(make: Any) -> None:
 
 
 def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
-    setup = {"trajectory": "B", "q": 0.7, "seed": 4, "trial": 9, "n_points": 60}
+    setup: dict[str, Any] = {"trajectory": "B", "q": 0.7, "seed": 4, "trial": 9, "n_points": 60}
     h = make()
     assert h.setup(**setup)["ok"]
     bridge_path = h.bridge.run.human_path if h.bridge.run is not None else None
@@ -536,17 +526,8 @@ def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
     conf = zenoh_config.config("peer")
     with zenoh.open(conf) as session:
         sim = Simulator(session)
-        message = {
-            "robot": ROBOT,
-            "run_id": "x",
-            "mode": "nominal",
-            "sigma": "std",
-            "horizon": 8,
-            "backend": "kinematic",
-            "clock": "lockstep",
-            **setup,
-        }
-        sim_run = sim._start(message)
+        trial = setup.pop("trial")
+        sim_run = sim._start(RunSetup(ROBOT, "x", trial, RunSpec(**setup)))
         sim.close()
     assert bridge_path is not None
     np.testing.assert_array_equal(bridge_path, sim_run.human_path)

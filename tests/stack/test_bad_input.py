@@ -60,7 +60,7 @@ def count_lines(path: Path, needle: str) -> int:
 
 
 def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) -> None:
-    spec = {"trajectory": "A", "variant": "PO-HU", "trial": 6, "n_points": 400}
+    spec: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "trial": 6, "n_points": 400}
     outcome: dict[str, Any] = {}
     runner = threading.Thread(target=lambda: outcome.update(result=planner.run(**spec)))
     sent: dict[str, int] = dict.fromkeys(VALID, 0)

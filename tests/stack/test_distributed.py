@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from typing import Any
 
 import pytest
 
@@ -24,7 +25,7 @@ SHORT = {"n_points": 150}
         {"trajectory": "A", "variant": "PO-HU", "backend": "mujoco", "n_points": 60},
     ],
 )
-def test_same_numbers_as_in_process(planner: Planner, spec: dict[str, object]) -> None:
+def test_same_numbers_as_in_process(planner: Planner, spec: dict[str, Any]) -> None:
     result = planner.run(**spec)
     expected = in_process_cost(spec)
     assert abs(result.cost_total - expected) <= 1e-9 * expected
@@ -34,14 +35,14 @@ def test_same_numbers_as_in_process(planner: Planner, spec: dict[str, object]) -
 
 
 def test_full_trajectory_through_the_stack(planner: Planner) -> None:
-    spec = {"trajectory": "B", "variant": "PO-HU", "q": 0.4}
+    spec: dict[str, Any] = {"trajectory": "B", "variant": "PO-HU", "q": 0.4}
     result = planner.run(**spec)
     assert result.steps == 499
     assert abs(result.cost_total - in_process_cost(spec)) <= 1e-9 * result.cost_total
 
 
 def test_several_robots_at_once(planner: Planner) -> None:
-    specs = {
+    specs: dict[str, dict[str, Any]] = {
         "fetch0": {"trajectory": "A", "variant": "PO-HU", "trial": 1, **SHORT},
         "fetch1": {"trajectory": "B", "variant": "NPO-HU", "trial": 2, **SHORT},
     }
@@ -62,7 +63,7 @@ def test_several_robots_at_once(planner: Planner) -> None:
 def test_kill_9_of_a_worker_mid_run(stack: Stack, planner: Planner) -> None:
     stack.start("victim", "cotransport.services.pose_worker", "--id", "victim")
     assert planner.pool.wait_for(3, 30.0)
-    spec = {"trajectory": "A", "variant": "PO-HU", "trial": 4, "n_points": 300}
+    spec: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "trial": 4, "n_points": 300}
     outcome: dict[str, object] = {}
     runner = threading.Thread(target=lambda: outcome.update(result=planner.run(**spec)))
     runner.start()
@@ -82,7 +83,7 @@ def test_kill_9_of_a_worker_mid_run(stack: Stack, planner: Planner) -> None:
 
 
 def test_router_restart(stack: Stack, planner: Planner) -> None:
-    spec = {"trajectory": "A", "variant": "PO-HU", "trial": 5, "n_points": 250}
+    spec: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "trial": 5, "n_points": 250}
     outcome: dict[str, object] = {}
     runner = threading.Thread(target=lambda: outcome.update(result=planner.run(**spec)))
     runner.start()

@@ -12,76 +12,37 @@ from typing import Any
 
 import numpy as np
 
+from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.apps.plots import plot_paths
-from cotransport.errors import CotransportError, ParameterError
-from cotransport.numerics.closed_loop import run_closed_loop
-from cotransport.numerics.dare import SIGMA_CONVENTIONS, CostWeights
-from cotransport.numerics.human import trial_randomness
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.planning import PlannerConfig, Sampling, Variant
-from cotransport.numerics.trajectories import TRAJECTORIES, trajectory
+from cotransport.errors import CotransportError
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.spec import Experiment, RunSpec
 
 
-def _variants(text: str) -> list[Variant]:
-    return [Variant.parse(name.strip()) for name in text.split(",") if name.strip()]
-
-
-def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options shared by commands that set up a closed-loop problem."""
-    parser.add_argument("--trajectory", default="A", help=f"one of {sorted(TRAJECTORIES)}")
-    parser.add_argument("--Q", type=float, default=1000.0, help="Q = Q·I6 (default 1000)")
-    parser.add_argument("--q", type=float, default=0.4, help="disturbance strength q")
-    parser.add_argument(
-        "--sigma",
-        default="std",
-        choices=SIGMA_CONVENTIONS,
-        help="how to read Σ = q·diag(0.015, 0.025, 0.015): as standard deviations in m "
-        "(default) or literally as a covariance in m² (see dare.sigma_from_q)",
+def describe(spec: RunSpec) -> str:
+    """One line that says what a run is."""
+    Q = f"{spec.Q:g}·I6" if isinstance(spec.Q, float) else "a 6x6 matrix"
+    return (
+        f"trajectory {spec.trajectory} ({spec.reference}), Q = {Q}, q = {spec.q:g} "
+        f"(Σ read as {spec.sigma}), H = {spec.horizon_steps}, {spec.trials} trial(s), "
+        f"seed {spec.seed}, {spec.backend} backend"
     )
-    parser.add_argument("--horizon", type=int, default=8, help="MPC horizon H (default 8)")
-    parser.add_argument("--candidates", type=int, default=12, help="|Θ| (default 12)")
-    parser.add_argument("--radius", type=float, default=0.05, help="sampling radius ρ (rad)")
-    parser.add_argument("--sampling", default="random", choices=[s.value for s in Sampling])
-    parser.add_argument("--seed", type=int, default=0)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """One or more trials of each algorithm along a trajectory (nominal r̃), in process."""
-    variants = _variants(args.algorithms)
-    if not variants:
-        raise ParameterError("--algorithms", "at least one algorithm name")
-    if args.trials < 1:
-        raise ParameterError("--trials", "an integer >= 1", args.trials)
+    """Trials of each algorithm, in process (all trials of an algorithm in one batch)."""
+    from cotransport.apps.experiments import run_trials
+
+    spec = spec_from_args(args)
     out = Path(args.out)
-    kin = FetchKinematics()
-    theta_start = np.array(CARRY_POSTURE)
-    traj = trajectory(args.trajectory, kin.ee_pose(np.zeros(2), theta_start))
-    weights = CostWeights.paper(args.Q, args.q, sigma=args.sigma)
-    configs = {
-        v: PlannerConfig(
-            weights=weights,
-            variant=v,
-            horizon=args.horizon,
-            n_candidates=args.candidates,
-            radius_rad=args.radius,
-            sampling=Sampling.parse(args.sampling),
-        )
-        for v in variants
-    }
     out.mkdir(parents=True, exist_ok=True)
-    randomness = trial_randomness(
-        args.seed, range(args.trials), weights.Sigma, len(traj.poses), args.candidates
-    )
-    print(
-        f"trajectory {traj.name} (nominal), Q = {args.Q:g}·I6, q = {args.q:g} "
-        f"(Σ read as {args.sigma}), H = {args.horizon}, {args.trials} trial(s), "
-        f"seed {args.seed}"
-    )
+    kin = FetchKinematics()
+    print(describe(spec))
     summary: dict[str, dict[str, float]] = {}
     paths = {}
-    for variant, config in configs.items():
+    for variant in spec.algorithms:
         started = time.perf_counter()
-        result = run_closed_loop(kin, config, traj.poses, theta_start, randomness)
+        result = run_trials(spec, variant, range(spec.trials), kinematics=kin)
         elapsed = time.perf_counter() - started
         summary[variant.value] = {
             "C_total": float(result.cost_total.mean()),
@@ -98,55 +59,60 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{row['tracking']:.2f}, input {row['input']:.2f}, pose {row['pose']:.3f}) "
             f"in {elapsed:.1f} s"
         )
+    nominal = spec.nominal(kin)
     plot = plot_paths(
-        out / f"paths_{traj.name}.png",
-        traj.poses,
+        out / f"paths_{spec.trajectory}.png",
+        nominal,
         paths,
-        f"Trajectory {traj.name}, Q = {args.Q:g}·I, q = {args.q:g}",
+        f"Trajectory {spec.trajectory}, Q = {spec.Q if isinstance(spec.Q, float) else 'matrix'}"
+        f", q = {spec.q:g}",
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"wrote {plot} and {out / 'summary.json'}")
+    (out / "spec.json").write_text(spec.model_dump_json(indent=2))
+    print(f"wrote {plot}, {out / 'summary.json'} and {out / 'spec.json'}")
     return 0
 
 
 def cmd_stack(args: argparse.Namespace) -> int:
     """Start the whole stack locally, run trials through it, shut it down."""
-    code, _ = run_through_stack(args)
+    code, _ = run_through_stack(spec_from_args(args), args.workers, Path(args.out))
     return code
 
 
-def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, Any]]]:
-    """Trials through a local stack; returns the exit status and one result per trial."""
+def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list[dict[str, Any]]]:
+    """Trials through a local stack; returns the exit status and one result per trial
+    (also written to ``out/trials.jsonl``, one JSON line each).
+
+    The planner service gets the whole specification as JSON: no flag can be lost on the
+    way.
+    """
     import subprocess
 
-    from cotransport.apps.stack import local_stack
+    from cotransport.apps.stack import local_stack, pid_alive
 
-    if args.trials < 1:
-        raise ParameterError("--trials", "an integer >= 1", args.trials)
-    _variants(args.algorithms)  # fail before anything starts
-    log_dir = Path(args.out) / "logs"
+    log_dir = out / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    (out / "trials.jsonl").unlink(missing_ok=True)
     started = time.perf_counter()
     results: list[dict[str, Any]] = []
-    with local_stack(log_dir, workers=args.workers) as stack:
+    with local_stack(log_dir, workers=workers) as stack:
         print(
-            f"stack up: router {stack.endpoint}, sim, predictor, {args.workers} pose "
-            f"worker(s) (logs in {log_dir})",
+            f"stack up: router {stack.endpoint}, sim, predictor, {workers} pose "
+            f"worker(s) (logs in {log_dir}); {describe(spec)}",
             flush=True,
         )
         planner = [
             sys.executable, "-m", "cotransport.services.planner", "run", "--json",
-            "--connect", stack.endpoint, "--workers", str(args.workers),
-            "--trajectory", args.trajectory, "--algorithms", args.algorithms,
-            "--trials", str(args.trials), "--Q", str(args.Q), "--q", str(args.q),
-            "--sigma", args.sigma, "--horizon", str(args.horizon),
-            "--candidates", str(args.candidates), "--seed", str(args.seed),
-            "--backend", args.backend,
+            "--connect", stack.endpoint, "--workers", str(workers),
+            "--spec-json", spec.model_dump_json(),
         ]  # fmt: skip
         proc = subprocess.Popen(planner, stdout=subprocess.PIPE, text=True)
         assert proc.stdout is not None
         for line in proc.stdout:
             row = json.loads(line)
             results.append(row)
+            with (out / "trials.jsonl").open("a") as stream:
+                stream.write(line)
             print(
                 f"  {row['variant']:7s} trial {row['trial']}: C_total = {row['cost_total']:9.2f} "
                 f"({row['steps']} steps, {row['deadline_misses']} deadline misses, "
@@ -155,7 +121,7 @@ def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, Any
             )
         code = proc.wait()
         pids = [p.pid for p in stack.processes.values()]
-    left = [pid for pid in pids if _pid_alive(pid)]
+    left = [pid for pid in pids if pid_alive(pid)]
     print(
         f"stack down after {time.perf_counter() - started:.1f} s; "
         f"{len(pids)} processes stopped, {len(left)} left"
@@ -163,42 +129,42 @@ def run_through_stack(args: argparse.Namespace) -> tuple[int, list[dict[str, Any
     return (code if not left else 1), results
 
 
-def _pid_alive(pid: int) -> bool:
-    from cotransport.apps.stack import pid_alive
+#: The grid's fields: table1 sweeps them, so they are not options of the base run.
+GRID_FIELDS = ("trajectory", "reference", "Q", "q")
+#: Table I's run: every algorithm, 100 trials.
+TABLE1_RUN = {"algorithms": ["PO-HU", "pPO-HU", "NPO-HU", "PO-NHU"], "trials": 100}
 
-    return pid_alive(pid)
+
+def table1_sweep(args: argparse.Namespace) -> Any:
+    from cotransport.apps.experiments import Sweep
+
+    run = spec_from_args(args, TABLE1_RUN)
+    return Sweep(
+        Experiment(run=run), chunk=min(args.chunk, run.trials), lstm_weights=args.lstm_weights or ""
+    )
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
     """The paper's Table I: sweep (resumable), then table1.csv, table1.md and figures."""
     from cotransport.apps import report
-    from cotransport.apps.experiments import SweepConfig, run_sweep, summarize
+    from cotransport.apps.experiments import run_sweep, summarize
 
-    config = SweepConfig(
-        trials=args.trials,
-        seed=args.seed,
-        backend=args.backend,
-        sigma=args.sigma,
-        radius_rad=args.radius,
-        sampling=Sampling.parse(args.sampling).value,
-        chunk=min(args.chunk, args.trials) if args.trials >= 1 else args.chunk,
-        weights=args.lstm_weights or "",
-    )
+    sweep = table1_sweep(args)
     out = Path(args.out)
     started = time.perf_counter()
     print(
-        f"Table I: {len(config.cells)} cells x {len(config.algorithms)} algorithms x "
-        f"{config.trials} trials, {config.backend} backend -> {out}",
+        f"Table I: {len(sweep.cells)} cells x {len(sweep.run.algorithms)} algorithms x "
+        f"{sweep.run.trials} trials, {sweep.run.backend} backend -> {out}",
         flush=True,
     )
-    units = run_sweep(out, config, jobs=args.jobs, progress=lambda s: print(s, flush=True))
+    units = run_sweep(out, sweep, jobs=args.jobs, progress=lambda s: print(s, flush=True))
     seconds = time.perf_counter() - started
-    rows = summarize(config, units)
+    rows = summarize(sweep, units)
     report.write_csv(out / "table1.csv", rows)
-    report.write_markdown(out / "table1.md", config, rows, seconds, units)
+    report.write_markdown(out / "table1.md", sweep, rows, seconds, units)
     figures = [
-        report.figure_paths(out, config, units),
-        report.figure_accumulated_cost(out, config, units),
+        report.figure_paths(out, sweep, units),
+        report.figure_accumulated_cost(out, sweep, units),
         report.figure_step_time(out),
     ]
     print(f"sweep took {seconds:.1f} s; wrote {out / 'table1.csv'}, {out / 'table1.md'}")
@@ -209,20 +175,21 @@ def cmd_table1(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: a small Table I in process, then trials through the embedded stack."""
-    from cotransport.apps.experiments import Cell, SweepConfig, unit_name
+    from cotransport.apps.experiments import unit_name
+    from cotransport.spec import Reference
 
     out = Path(args.out)
     table = build_parser().parse_args(
         ["table1", "--trials", str(args.trials), "--out", str(out / "table1")]
     )
     cmd_table1(table)
-    print("\nThe same trials through the distributed stack (trajectory A, nominal, H = 8):")
-    stack = build_parser().parse_args(["stack", "--trials", "1", "--out", str(out / "stack")])
-    code, results = run_through_stack(stack)
-    config = SweepConfig(trials=args.trials, chunk=min(25, args.trials))
-    cell = Cell("A", "N", 1000.0, 0.4)
+    sweep = table1_sweep(table)
+    cell = sweep.cell("A", Reference.NOMINAL, 1000.0, 0.4)
+    print(f"\nThe same trials through the distributed stack ({describe(cell.spec)}):")
+    spec = cell.spec.model_copy(update={"algorithms": RunSpec().algorithms, "trials": 1})
+    code, results = run_through_stack(spec, 2, out / "stack")
     for row in results:
-        chunk = config.chunks()[0]
+        chunk = sweep.chunks()[0]
         unit = np.load(
             out / "table1" / "units" / f"{unit_name(cell, str(row['variant']), chunk)}.npz"
         )
@@ -252,10 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotransport", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="closed-loop trials in process (kinematic backend)")
-    add_problem_arguments(run)
-    run.add_argument("--algorithms", default="PO-HU,NPO-HU", help="comma-separated variants")
-    run.add_argument("--trials", type=int, default=1)
+    run = sub.add_parser("run", help="closed-loop trials in process")
+    add_spec_arguments(run)
     run.add_argument("--out", default="results/run", help="output directory")
     run.set_defaults(func=cmd_run)
 
@@ -267,22 +232,14 @@ def build_parser() -> argparse.ArgumentParser:
     stack = sub.add_parser(
         "stack", help="start the services locally, run trials through them, stop them"
     )
-    add_problem_arguments(stack)
-    stack.add_argument("--algorithms", default="PO-HU,NPO-HU")
-    stack.add_argument("--trials", type=int, default=1)
+    add_spec_arguments(stack)
     stack.add_argument("--workers", type=int, default=2, help="pose workers (default 2)")
-    stack.add_argument("--backend", default="kinematic", choices=["kinematic", "mujoco"])
     stack.add_argument("--out", default="results/stack", help="where the service logs go")
     stack.set_defaults(func=cmd_stack)
 
     table1 = sub.add_parser("table1", help="reproduce the paper's Table I and figures")
-    table1.add_argument("--trials", type=int, default=100, help="trials per entry (100)")
-    table1.add_argument("--backend", default="kinematic", help="kinematic or mujoco")
+    add_spec_arguments(table1, exclude=GRID_FIELDS, defaults=TABLE1_RUN)
     table1.add_argument("--out", default="results/table1")
-    table1.add_argument("--seed", type=int, default=0)
-    table1.add_argument("--sigma", default="std", choices=SIGMA_CONVENTIONS)
-    table1.add_argument("--radius", type=float, default=0.05, help="sampling radius (rad)")
-    table1.add_argument("--sampling", default="random", choices=[s.value for s in Sampling])
     table1.add_argument("--chunk", type=int, default=25, help="trials per unit of work")
     table1.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
     table1.add_argument("--lstm-weights", help="LSTM weights for the P cells (default: shipped)")

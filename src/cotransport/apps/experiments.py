@@ -1,8 +1,9 @@
 """The paper's Table I as one reproducible sweep, in process, on every core.
 
-Grid: trajectories A, B × reference P (LSTM-predicted r̃, H = 3) and N (nominal r̃, H = 8) ×
-Q ∈ {1000·I₆, 500·I₆} × q ∈ {0.4, 0.7} × the four algorithms × trials; R = I₉, κ = 1,
-12 candidates, 500 steps at τ = 0.1 s.
+What is swept is an :class:`~cotransport.spec.Experiment`: by default Table I's grid
+(trajectories A, B × reference predicted (H = 3) and nominal (H = 8) × Q ∈ {1000·I₆,
+500·I₆} × q ∈ {0.4, 0.7}) × the four algorithms × 100 trials, R = I₉, κ = 1, 12 candidates,
+500 steps at τ = 0.1 s.
 
 The unit of work is one chunk of trials of one (cell, algorithm): its trials advance
 together, every planning step scoring all their candidates in one kernel call. Units run in
@@ -18,9 +19,9 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from itertools import islice
 from pathlib import Path
 from typing import Any
@@ -28,103 +29,66 @@ from typing import Any
 import numpy as np
 
 from cotransport.checks import positive_int
-from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.numerics.backends import BACKENDS, make_backend
-from cotransport.numerics.closed_loop import HorizonSource, run_closed_loop
-from cotransport.numerics.dare import SIGMA_CONVENTIONS, CostWeights
+from cotransport.errors import ParameterError
+from cotransport.numerics.backends import make_backend
+from cotransport.numerics.closed_loop import ClosedLoopResult, HorizonSource, run_closed_loop
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.planning import PlannerConfig, Variant
-from cotransport.numerics.trajectories import trajectory
+from cotransport.numerics.planning import Variant
+from cotransport.spec import Cell, Experiment, Reference, RunSpec
 
-TRAJECTORIES = ("A", "B")
-REFERENCES = {"P": 3, "N": 8}  # reference mode -> horizon H (paper)
-Q_SCALES = (1000.0, 500.0)
-QS = (0.4, 0.7)
-ALGORITHMS = tuple(v.value for v in Variant)
-#: Cells whose tracked paths are kept for Fig. 3 and per-step costs for Fig. 4.
+#: The cell whose tracked paths are kept for Fig. 3 and per-step costs for Fig. 4.
 FIGURE_CELL = {"Q": 1000.0, "q": 0.4}
 
 
 @dataclass(frozen=True)
-class Cell:
-    """One row of Table I."""
+class Sweep:
+    """An experiment as the in-process engine runs it; stored in ``config.json`` so that a
+    resume with another configuration is refused.
 
-    traj: str  # "A" or "B"
-    reference: str  # "P" or "N"
-    Q: float
-    q: float
+    Attributes:
+        experiment: What is computed.
+        chunk: Trials per unit of work (a unit is written when it completes).
+        lstm_weights: The LSTM weights file for the predicted cells; "" for the shipped one.
+    """
 
-    @property
-    def name(self) -> str:
-        return f"{self.traj}_{self.reference}"
-
-    @property
-    def horizon(self) -> int:
-        return REFERENCES[self.reference]
-
-    @property
-    def key(self) -> str:
-        return f"{self.name}_Q{self.Q:g}_q{self.q:g}"
-
-
-@dataclass(frozen=True)
-class SweepConfig:
-    """What a sweep computes; stored in ``config.json`` to refuse a mismatched resume."""
-
-    trials: int = 100
-    seed: int = 0
-    backend: str = "kinematic"
-    sigma: str = "std"
-    radius_rad: float = 0.05
-    sampling: str = "random"
+    experiment: Experiment
     chunk: int = 25
-    weights: str = ""  # LSTM weights file for the P cells; "" = the shipped one
-    trajectories: tuple[str, ...] = TRAJECTORIES
-    references: tuple[str, ...] = tuple(REFERENCES)
-    algorithms: tuple[str, ...] = ALGORITHMS
-    cells: tuple[Cell, ...] = field(init=False)
+    lstm_weights: str = ""
 
     def __post_init__(self) -> None:
-        positive_int(self.trials, "trials")
         positive_int(self.chunk, "chunk")
-        if self.backend not in BACKENDS:
-            raise UnknownNameError("backend", self.backend, list(BACKENDS))
-        if self.sigma not in SIGMA_CONVENTIONS:
-            raise UnknownNameError("sigma", self.sigma, list(SIGMA_CONVENTIONS))
-        for name in self.trajectories:
-            if name not in TRAJECTORIES:
-                raise UnknownNameError("trajectory", name, list(TRAJECTORIES))
-        for name in self.references:
-            if name not in REFERENCES:
-                raise UnknownNameError("reference", name, list(REFERENCES))
-        for name in self.algorithms:
-            Variant.parse(name)
-        cells = tuple(
-            Cell(t, r, Q, q)
-            for t in self.trajectories
-            for r in self.references
-            for Q in Q_SCALES
-            for q in QS
-        )
-        object.__setattr__(self, "cells", cells)
+
+    @property
+    def run(self) -> RunSpec:
+        return self.experiment.run
+
+    @property
+    def cells(self) -> list[Cell]:
+        return self.experiment.cells()
+
+    def cell(self, trajectory: str, reference: Reference, Q: float, q: float) -> Cell:
+        """The cell of these grid values (the figures' cell, say)."""
+        for cell in self.cells:
+            s = cell.spec
+            if (s.trajectory, s.reference, s.Q, s.q) == (trajectory, reference, Q, q):
+                return cell
+        raise KeyError((trajectory, reference, Q, q))
 
     def to_json(self) -> dict[str, Any]:
-        data = asdict(self)
-        data.pop("cells")
-        data["trajectories"] = list(self.trajectories)
-        data["references"] = list(self.references)
-        data["algorithms"] = list(self.algorithms)
-        return data
+        return {
+            "experiment": self.experiment.model_dump(mode="json"),
+            "chunk": self.chunk,
+            "lstm_weights": self.lstm_weights,
+        }
 
     def chunks(self) -> list[range]:
-        return [
-            range(i, min(i + self.chunk, self.trials)) for i in range(0, self.trials, self.chunk)
-        ]
+        trials, step = self.run.trials, min(self.chunk, self.run.trials)
+        return [range(i, min(i + step, trials)) for i in range(0, trials, step)]
 
-    def units(self) -> Iterator[tuple[Cell, str, range]]:
+    def units(self) -> Iterator[tuple[Cell, Variant, range]]:
         for cell in self.cells:
-            for algorithm in self.algorithms:
+            for algorithm in self.run.algorithms:
                 for trials in self.chunks():
                     yield cell, algorithm, trials
 
@@ -133,7 +97,7 @@ def unit_name(cell: Cell, algorithm: str, trials: range) -> str:
     return f"{cell.key}_{algorithm}_{trials.start:04d}-{trials.stop:04d}"
 
 
-# ---------------------------------------------------------------------- one unit (in a worker)
+# ---------------------------------------------------------------------- trials in process
 
 _KINEMATICS: FetchKinematics | None = None
 
@@ -145,40 +109,44 @@ def _kinematics() -> FetchKinematics:
     return _KINEMATICS
 
 
-def horizon_source(reference: str, horizon: int, weights: str) -> HorizonSource | None:
+def horizon_source(spec: RunSpec, lstm_weights: str = "") -> HorizonSource | None:
     """None (nominal, the engine's default) or the LSTM predictor."""
-    if reference == "N":
+    if spec.reference is Reference.NOMINAL:
         return None
     from cotransport.numerics.prediction import DEFAULT_WEIGHTS, LstmPredictor
 
-    return LstmPredictor(horizon=horizon, weights=Path(weights) if weights else DEFAULT_WEIGHTS)
+    weights = Path(lstm_weights) if lstm_weights else DEFAULT_WEIGHTS
+    return LstmPredictor(horizon=spec.horizon_steps, weights=weights)
 
 
-def run_unit(config: SweepConfig, cell: Cell, algorithm: str, trials: range) -> dict[str, Any]:
-    """The trials of one chunk; returns arrays to store (figures only for the figure cell)."""
-    kin = _kinematics()
-    theta0 = np.array(CARRY_POSTURE)
-    r_tilde = trajectory(cell.traj, kin.ee_pose(np.zeros(2), theta0)).poses
-    weights = CostWeights.paper(cell.Q, cell.q, sigma=config.sigma)
-    planner = PlannerConfig(
-        weights=weights,
-        variant=Variant.parse(algorithm),
-        horizon=cell.horizon,
-        radius_rad=config.radius_rad,
-        sampling=config.sampling,  # type: ignore[arg-type]
-    )
-    rnd = trial_randomness(config.seed, trials, weights.Sigma, len(r_tilde), planner.n_candidates)
-    started = time.perf_counter()
-    result = run_closed_loop(
+def run_trials(
+    spec: RunSpec,
+    variant: Variant,
+    trials: Sequence[int],
+    lstm_weights: str = "",
+    kinematics: FetchKinematics | None = None,
+) -> ClosedLoopResult:
+    """The given trials of one of ``spec``'s algorithms, in this process, in one batch."""
+    kin = kinematics or _kinematics()
+    planner = spec.planner_config(variant)
+    r_tilde = spec.nominal(kin)
+    rnd = trial_randomness(spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates)
+    return run_closed_loop(
         kin,
         planner,
         r_tilde,
-        theta0,
+        np.array(CARRY_POSTURE),
         rnd,
-        horizon_source=horizon_source(cell.reference, cell.horizon, config.weights),
-        backend=make_backend(config.backend, kin, planner.dt_s),
+        horizon_source=horizon_source(spec, lstm_weights),
+        backend=make_backend(spec.backend, kin, planner.dt_s),
     )
-    limits = kin.limits
+
+
+def run_unit(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range) -> dict[str, Any]:
+    """The trials of one chunk; returns arrays to store (figures only for the figure cell)."""
+    started = time.perf_counter()
+    result = run_trials(cell.spec, algorithm, trials, sweep.lstm_weights)
+    limits = _kinematics().limits
     bounded = np.isfinite(limits.theta_lower)
     at_limit = (
         np.isclose(result.thetas[..., bounded], limits.theta_lower[bounded], atol=1e-6)
@@ -193,16 +161,14 @@ def run_unit(config: SweepConfig, cell: Cell, algorithm: str, trials: range) -> 
         "joint_limit_fraction": at_limit.mean(axis=1),
         "seconds": np.array(time.perf_counter() - started),
     }
-    if FIGURE_CELL["Q"] == cell.Q and cell.q == FIGURE_CELL["q"]:
+    if FIGURE_CELL["Q"] == cell.spec.Q and cell.spec.q == FIGURE_CELL["q"]:
         out["ee_positions"] = result.ee_poses[..., :3].astype(np.float32)
         out["step_cost"] = result.step_cost
     return out
 
 
-def _run_and_store(
-    config: SweepConfig, cell: Cell, algorithm: str, trials: range, path: Path
-) -> str:
-    arrays = run_unit(config, cell, algorithm, trials)
+def _run_and_store(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range, path: Path) -> str:
+    arrays = run_unit(sweep, cell, algorithm, trials)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, **arrays)
     os.replace(tmp, path)  # a unit file exists only when complete
@@ -212,10 +178,11 @@ def _run_and_store(
 # ---------------------------------------------------------------------- the sweep
 
 
-def prepare(out: Path, config: SweepConfig) -> Path:
+def prepare(out: Path, sweep: Sweep) -> Path:
     """Check the weights, the output directory and the configuration before any work."""
-    if "P" in config.references:  # a missing or corrupt weights file fails now
-        horizon_source("P", REFERENCES["P"], config.weights)
+    predicted = [c for c in sweep.cells if c.spec.reference is Reference.PREDICTED]
+    if predicted:  # a missing or corrupt weights file fails now
+        horizon_source(predicted[0].spec, sweep.lstm_weights)
     units = out / "units"
     try:
         units.mkdir(parents=True, exist_ok=True)
@@ -227,28 +194,28 @@ def prepare(out: Path, config: SweepConfig) -> Path:
     stored = out / "config.json"
     if stored.exists():
         previous = json.loads(stored.read_text())
-        if previous != config.to_json():
+        if previous != sweep.to_json():
             raise ParameterError(
                 "--out",
                 "an empty directory or one holding a sweep of the same configuration",
                 f"{out} holds {previous}",
             )
     else:
-        stored.write_text(json.dumps(config.to_json(), indent=2))
+        stored.write_text(json.dumps(sweep.to_json(), indent=2))
     return units
 
 
 def run_sweep(
     out: Path,
-    config: SweepConfig,
+    sweep: Sweep,
     jobs: int | None = None,
     progress: Callable[[str], None] = print,
 ) -> dict[str, dict[str, Any]]:
     """Run (or resume) every unit; returns the loaded unit results by name."""
-    units_dir = prepare(out, config)
+    units_dir = prepare(out, sweep)
     todo = [
         (cell, alg, trials, units_dir / f"{unit_name(cell, alg, trials)}.npz")
-        for cell, alg, trials in config.units()
+        for cell, alg, trials in sweep.units()
     ]
     pending = [u for u in todo if not u[3].exists()]
     done = len(todo) - len(pending)
@@ -258,7 +225,7 @@ def run_sweep(
     jobs = jobs or os.cpu_count() or 1
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         queue = iter(pending)  # submitted lazily, two per worker in flight
-        futures = {pool.submit(_run_and_store, config, *u) for u in islice(queue, 2 * jobs)}
+        futures = {pool.submit(_run_and_store, sweep, *u) for u in islice(queue, 2 * jobs)}
         finished = 0
         while futures:
             ready, futures = wait(futures, return_when=FIRST_COMPLETED)
@@ -271,25 +238,25 @@ def run_sweep(
                     f"[{done + finished}/{len(todo)}] {name}  "
                     f"{elapsed:.0f} s elapsed, ~{eta:.0f} s left"
                 )
-                futures |= {pool.submit(_run_and_store, config, *u) for u in islice(queue, 1)}
+                futures |= {pool.submit(_run_and_store, sweep, *u) for u in islice(queue, 1)}
     return {path.stem: dict(np.load(path)) for *_, path in todo}
 
 
-def summarize(config: SweepConfig, units: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+def summarize(sweep: Sweep, units: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """Table I rows: one per (cell, algorithm), mean, std, ci95 and n of C_total."""
     rows = []
-    for cell in config.cells:
-        for algorithm in config.algorithms:
-            parts = [units[unit_name(cell, algorithm, t)] for t in config.chunks()]
+    for cell in sweep.cells:
+        for algorithm in sweep.run.algorithms:
+            parts = [units[unit_name(cell, algorithm, t)] for t in sweep.chunks()]
             cost = np.concatenate([p["cost_total"] for p in parts])
             n = len(cost)
             std = float(cost.std(ddof=1)) if n > 1 else 0.0
             rows.append(
                 {
                     "traj": cell.name,
-                    "Q": cell.Q,
-                    "q": cell.q,
-                    "algorithm": algorithm,
+                    "Q": cell.spec.Q,
+                    "q": cell.spec.q,
+                    "algorithm": algorithm.value,
                     "mean": float(cost.mean()),
                     "std": std,
                     "ci95": 1.96 * std / math.sqrt(n),

@@ -15,16 +15,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cotransport.apps.experiments import (
-    FIGURE_CELL,
-    Cell,
-    SweepConfig,
-    unit_name,
-)
+from cotransport.apps.experiments import FIGURE_CELL, Sweep, unit_name
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
+from cotransport.spec import Cell, Reference
 
 COLUMNS = ("traj", "Q", "q", "algorithm", "mean", "std", "ci95", "n")
 
@@ -49,15 +45,15 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             )
 
 
-def lower_bound(Q: float, q: float, sigma: str) -> float:
+def lower_bound(Q: float, q: float, sigma: str, n_points: int = N_POINTS) -> float:
     """E[C_total] >= (T−1)·tr(Q_pos Σ): every step's fresh disturbance is unpredictable."""
     weights = CostWeights.paper(Q, q, sigma=sigma)
-    return (N_POINTS - 1) * float(np.trace(weights.Q[:3, :3] @ weights.Sigma))
+    return (n_points - 1) * float(np.trace(weights.Q[:3, :3] @ weights.Sigma))
 
 
 def write_markdown(
     path: Path,
-    config: SweepConfig,
+    sweep: Sweep,
     rows: list[dict[str, Any]],
     seconds: float,
     units: dict[str, dict[str, Any]],
@@ -66,12 +62,13 @@ def write_markdown(
     by_cell: dict[tuple[str, float, float], dict[str, dict[str, Any]]] = {}
     for row in rows:
         by_cell.setdefault((row["traj"], row["Q"], row["q"]), {})[row["algorithm"]] = row
-    algs = list(config.algorithms)
+    run = sweep.run
+    algs = [a.value for a in run.algorithms]
     lines = [
         "# Table I: C_total, ours beside the paper's",
         "",
-        f"{config.trials} trials per entry, seed {config.seed}, {config.backend} backend, Σ read "
-        f"as `{config.sigma}`, sampling radius {config.radius_rad} rad ({config.sampling}); "
+        f"{run.trials} trials per entry, seed {run.seed}, {run.backend} backend, Σ read "
+        f"as `{run.sigma}`, sampling radius {run.radius} rad ({run.sampling}); "
         f"computed in {seconds:.0f} s. Ours: mean ± 95 % CI (paper's mean in brackets). "
         "**Bold**: the best of the row.",
         "",
@@ -92,7 +89,7 @@ def write_markdown(
             if a in theirs:
                 text += f" ({theirs[a]:.0f})"
             cells.append(text)
-        bound = lower_bound(Q, q, config.sigma)
+        bound = lower_bound(Q, q, run.sigma, run.points())
         lines.append(
             f"| {traj} | {Q:g} | {q:g} | " + " | ".join(cells) + f" | {best} | {best_paper} | "
             f"{bound:.0f} |"
@@ -114,8 +111,8 @@ def write_markdown(
         "|---|---|---|" + "---|" * (len(algs) - 1),
     ]
     tails = []
-    for cell in config.cells:
-        costs = {a: _costs(config, units, cell, a) for a in algs}
+    for cell in sweep.cells:
+        costs = {a: _figure_units(sweep, units, cell, a, "cost_total") for a in algs}
         if "PO-HU" in costs:
             diffs = []
             for a in algs:
@@ -125,7 +122,9 @@ def write_markdown(
                 ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
                 star = "*" if abs(d.mean()) > ci else ""
                 diffs.append(f"{d.mean():+.1f} ± {ci:.1f}{star}")
-            lines.append(f"| {cell.name} | {cell.Q:g} | {cell.q:g} | " + " | ".join(diffs) + " |")
+            lines.append(
+                f"| {cell.name} | {cell.spec.Q:g} | {cell.spec.q:g} | " + " | ".join(diffs) + " |"
+            )
         for a, c in costs.items():
             worst = int(np.argmax(c))
             if c[worst] > 10 * np.median(c):
@@ -155,40 +154,34 @@ def write_markdown(
         lines.append("No trial cost more than 10 times its entry's median.")
     for cell, a, worst, value, median in tails:
         lines.append(
-            f"- {cell.name}, Q = {cell.Q:g}, q = {cell.q:g}, {a}: trial {worst} cost "
+            f"- {cell.name}, Q = {cell.spec.Q:g}, q = {cell.spec.q:g}, {a}: trial {worst} cost "
             f"{value:.0f}, {value / median:.0f} times the median {median:.0f}."
         )
     path.write_text("\n".join(lines) + "\n")
 
 
-def _costs(
-    config: SweepConfig, units: dict[str, dict[str, Any]], cell: Cell, algorithm: str
-) -> np.ndarray:
-    return _figure_units(config, units, cell, algorithm, "cost_total")
-
-
 def _figure_units(
-    config: SweepConfig, units: dict[str, dict[str, Any]], cell: Cell, algorithm: str, key: str
+    sweep: Sweep, units: dict[str, dict[str, Any]], cell: Cell, algorithm: str, key: str
 ) -> np.ndarray:
     return np.concatenate(
-        [units[unit_name(cell, algorithm, t)][key] for t in config.chunks()], axis=0
+        [units[unit_name(cell, algorithm, t)][key] for t in sweep.chunks()], axis=0
     )
 
 
-def figure_paths(out: Path, config: SweepConfig, units: dict[str, dict[str, Any]]) -> Path:
+def figure_paths(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> Path:
     """Fig. 3: x-y and x-z dot clouds of the tracked paths (Q = 1000·I, q = 0.4)."""
-    names = [(t, r) for t in config.trajectories for r in config.references]
+    names = list(dict.fromkeys((c.spec.trajectory, c.spec.reference) for c in sweep.cells))
     fig, axes = plt.subplots(2, len(names), figsize=(4.5 * len(names), 7), squeeze=False)
     kin = FetchKinematics()
     start = kin.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
     for col, (traj, ref) in enumerate(names):
-        cell = Cell(traj, ref, FIGURE_CELL["Q"], FIGURE_CELL["q"])
-        nominal = trajectory(traj, start).poses
-        for algorithm in config.algorithms:
-            ee = _figure_units(config, units, cell, algorithm, "ee_positions")[:20]
+        cell = sweep.cell(traj, ref, FIGURE_CELL["Q"], FIGURE_CELL["q"])
+        nominal = trajectory(traj, start).poses[: sweep.run.points()]
+        for algorithm in sweep.run.algorithms:
+            ee = _figure_units(sweep, units, cell, algorithm, "ee_positions")[:20]
             for row, j in enumerate((1, 2)):
                 axes[row, col].scatter(
-                    ee[..., 0].ravel(), ee[..., j].ravel(), s=0.5, alpha=0.25, label=algorithm
+                    ee[..., 0].ravel(), ee[..., j].ravel(), s=0.5, alpha=0.25, label=algorithm.value
                 )
         for row, (j, label) in enumerate(((1, "y [m]"), (2, "z [m]"))):
             ax = axes[row, col]
@@ -206,24 +199,22 @@ def figure_paths(out: Path, config: SweepConfig, units: dict[str, dict[str, Any]
     return path
 
 
-def figure_accumulated_cost(
-    out: Path, config: SweepConfig, units: dict[str, dict[str, Any]]
-) -> Path:
+def figure_accumulated_cost(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> Path:
     """Fig. 4: accumulated cost over time and per-step cost, A_N, Q = 1000·I, q = 0.4."""
-    cell = Cell("A", "N", FIGURE_CELL["Q"], FIGURE_CELL["q"])
+    cell = sweep.cell("A", Reference.NOMINAL, FIGURE_CELL["Q"], FIGURE_CELL["q"])
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for algorithm in config.algorithms:
-        step_cost = _figure_units(config, units, cell, algorithm, "step_cost")
+    for algorithm in sweep.run.algorithms:
+        step_cost = _figure_units(sweep, units, cell, algorithm, "step_cost")
         t = np.arange(1, step_cost.shape[1] + 1) * 0.1
-        top.plot(t, step_cost.cumsum(axis=1).mean(axis=0), label=algorithm)
-        bottom.plot(t, step_cost.mean(axis=0), lw=0.8, label=algorithm)
+        top.plot(t, step_cost.cumsum(axis=1).mean(axis=0), label=algorithm.value)
+        bottom.plot(t, step_cost.mean(axis=0), lw=0.8, label=algorithm.value)
     top.set_ylabel("accumulated cost")
     bottom.set_ylabel("cost per step")
     bottom.set_xlabel("t [s]")
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
     top.legend()
-    top.set_title(f"A_N, Q = 1000·I, q = 0.4, mean over {config.trials} trials")
+    top.set_title(f"A_N, Q = 1000·I, q = 0.4, mean over {sweep.run.trials} trials")
     fig.tight_layout()
     path = out / "fig4_accumulated_cost.png"
     fig.savefig(path, dpi=110)

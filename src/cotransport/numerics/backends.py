@@ -13,6 +13,7 @@ Both enforce the robot's own limits on whatever they are sent, like the real rob
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Protocol
 
 import mujoco
@@ -27,7 +28,15 @@ from cotransport.numerics.kinematics import (
     FetchKinematics,
 )
 
-BACKENDS = ("kinematic", "mujoco")
+
+class BackendName(StrEnum):
+    """What executes the commands in simulation."""
+
+    KINEMATIC = "kinematic"  # exact integration of the whole-body kinematics
+    MUJOCO = "mujoco"  # MuJoCo physics
+
+
+BACKENDS = tuple(b.value for b in BackendName)
 
 
 class Backend(Protocol):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -77,7 +78,16 @@ class CostWeights:
 
 #: The paper's per-axis magnitudes of the human disturbance (x, y, z), "meters".
 PAPER_SIGMA_DIAG = (0.015, 0.025, 0.015)
-SIGMA_CONVENTIONS = ("std", "literal")
+
+
+class SigmaConvention(StrEnum):
+    """How the paper's Σ = q·diag(0.015, 0.025, 0.015) "(meters)" is read (:func:`sigma_from_q`)."""
+
+    STD = "std"  # ours: the entries are standard deviations in m
+    LITERAL = "literal"  # as printed: the entries are the covariance in m²
+
+
+SIGMA_CONVENTIONS = tuple(c.value for c in SigmaConvention)
 
 
 def sigma_from_q(q: float, convention: str = "std") -> FloatArray:

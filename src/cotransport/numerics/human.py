@@ -7,6 +7,7 @@ runs it, and every algorithm meets the same human (common random numbers).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -39,7 +40,7 @@ def candidate_noise(seed: int, trial: int, n_points: int, n_candidates: int) -> 
 
 
 def trial_randomness(
-    seed: int, trials: range | list[int], Sigma: FloatArray, n_points: int, n_candidates: int
+    seed: int, trials: Sequence[int], Sigma: FloatArray, n_points: int, n_candidates: int
 ) -> TrialRandomness:
     """Draws for the given trial indices. Trial i's numbers depend on (seed, i) only, so a
     trial gives the same result whatever batch it runs in, and every algorithm faces the

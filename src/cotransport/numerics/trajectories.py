@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -111,6 +112,13 @@ def trajectory_b(start: FloatArray) -> Trajectory:
     t = np.arange(N_POINTS) * DT_S
     height = 0.08 * (_smooth_step((t - 15.0) / 1.5) - _smooth_step((t - 35.0) / 1.5))
     return Trajectory("B", _from_heading(start, _b_heading, height), DT_S)
+
+
+class TrajectoryName(StrEnum):
+    """The built-in reference trajectories."""
+
+    A = "A"  # the smooth slalom
+    B = "B"  # the meander of sharp turns
 
 
 TRAJECTORIES: dict[str, Callable[[FloatArray], Trajectory]] = {

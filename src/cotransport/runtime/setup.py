@@ -1,23 +1,46 @@
-"""The service side of a run setup: answering the planner's query, the run's simulated human."""
+"""The service side of a run setup: the planner's query parsed, checked and answered."""
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
-import numpy as np
 import zenoh
+from pydantic import ValidationError
 
-from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
-from cotransport.numerics.dare import sigma_from_q
-from cotransport.numerics.human import human_path
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.trajectories import trajectory
+from cotransport.spec import RunSpec
 from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.services")
+
+
+class RunSetup(NamedTuple):
+    """A ``run_setup`` message, its specification validated as the planner's was."""
+
+    robot: str
+    run_id: str
+    trial: int
+    spec: RunSpec
+
+
+def parse_setup(contract: Contract, payload: bytes) -> RunSetup:
+    """Decode and validate a setup: the schema, then the whole RunSpec (cross-field rules,
+    matrices that must be positive semi-definite).
+
+    Raises:
+        BadMessage: Either check failed; ``field`` is ``spec.<name>`` for the spec's own.
+    """
+    message = contract.decode("run_setup", payload)
+    try:
+        spec = RunSpec.model_validate(message["spec"])
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(part) for part in ("spec", *error["loc"]))
+        contract.rejected["run_setup"] += 1
+        raise BadMessage("run_setup", where, str(error["msg"])) from None
+    return RunSetup(message["robot"], message["run_id"], message["trial"], spec)
 
 
 def answer_setup(
@@ -25,7 +48,7 @@ def answer_setup(
     contract: Contract,
     service: str,
     key_of: Callable[[str], str],
-    start: Callable[[dict[str, Any]], dict[str, Any]],
+    start: Callable[[RunSetup], dict[str, Any]],
 ) -> None:
     """Reply to a run setup on ``key_of(robot)``: ``start(setup)`` returns the reply's extra
     fields; a bad setup (or one ``start`` refuses) is answered ``ok: false`` with why."""
@@ -33,20 +56,16 @@ def answer_setup(
         reply: dict[str, Any] = {"ok": False, "service": service}
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            setup = contract.decode("run_setup", payload)
-            if str(query.key_expr) != key_of(setup["robot"]):
+            setup = parse_setup(contract, payload)
+            if str(query.key_expr) != key_of(setup.robot):
                 raise BadMessage("run_setup", "robot", "does not match the key")
-            reply = {"ok": True, "service": service, **start(setup)}
+            reply = {
+                "ok": True,
+                "service": service,
+                "spec_sha256": setup.spec.digest(),
+                **start(setup),
+            }
         except CotransportError as exc:
             log.warning("%s", exc)
-            reply["error"] = str(exc)
+            reply["error"] = str(exc)[:2000]
         query.reply(query.key_expr, contract.encode("setup_reply", reply))
-
-
-def setup_human_path(setup: dict[str, Any], kinematics: FetchKinematics) -> FloatArray:
-    """The run's realized human path r (T, 6): the trajectory from the carry pose and the
-    disturbance of (seed, trial), exactly as the in-process engine draws it."""
-    start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-    r_tilde = trajectory(setup["trajectory"], start).poses[: setup.get("n_points")]
-    Sigma = sigma_from_q(setup["q"], setup["sigma"])
-    return human_path(r_tilde, Sigma, setup["seed"], setup["trial"])

@@ -76,33 +76,51 @@ def parse_json(payload: bytes) -> Any:
     return json.loads(payload, parse_constant=_reject_constant, parse_float=_finite_float)
 
 
-def _inline(node: Any, common: dict[str, Any], root: dict[str, Any]) -> Any:
-    """Replace ``{"$ref": "common.json#/definitions/x"}`` and ``#/definitions/x`` refs."""
+#: Schema files generated from the library's types (a test holds them current).
+GENERATED = {"run_spec.json": "cotransport.spec:RunSpec"}
+
+
+def generated_schema(name: str) -> dict[str, Any]:
+    """The JSON Schema of a generated file, from the pydantic model it documents."""
+    from importlib import import_module
+
+    module, _, attr = GENERATED[name].partition(":")
+    model = getattr(import_module(module), attr)
+    return {
+        "$schema": "http://json-schema.org/draft-07/schema#",
+        "$id": f"cotransport:{name}",
+        **model.model_json_schema(),
+    }
+
+
+def _inline(node: Any, documents: dict[str, dict[str, Any]], root: dict[str, Any]) -> Any:
+    """Replace ``{"$ref": "other.json#/definitions/x"}`` and ``#/...`` refs by their targets."""
     if isinstance(node, list):
-        return [_inline(v, common, root) for v in node]
+        return [_inline(v, documents, root) for v in node]
     if not isinstance(node, dict):
         return node
     if "$ref" in node:
         ref = node["$ref"]
         target_doc, _, pointer = ref.partition("#")
-        doc = common if target_doc == "common.json" else root
+        doc = documents[target_doc] if target_doc else root
         target: Any = doc
-        for part in pointer.strip("/").split("/"):
+        for part in filter(None, pointer.strip("/").split("/")):
             target = target[part]
         extra = {k: v for k, v in node.items() if k != "$ref"}
-        return {**_inline(target, common, doc), **extra}
-    return {k: _inline(v, common, root) for k, v in node.items()}
+        return {**_inline(target, documents, doc), **extra}
+    return {k: _inline(v, documents, root) for k, v in node.items() if k != "$defs"}
 
 
 def load_schemas(directory: Path | None = None) -> dict[str, dict[str, Any]]:
     """Every message schema by kind, references inlined (plain draft-07 documents)."""
     directory = directory or schema_dir()
-    common = json.loads((directory / "common.json").read_text())
-    out = {}
-    for kind in KINDS:
-        schema = json.loads((directory / f"{kind}.json").read_text())
-        out[kind] = _inline(schema, common, schema)
-    return out
+    documents = {
+        path.name: json.loads(path.read_text()) for path in sorted(directory.glob("*.json"))
+    }
+    return {
+        kind: _inline(documents[f"{kind}.json"], documents, documents[f"{kind}.json"])
+        for kind in KINDS
+    }
 
 
 class Contract:
@@ -181,3 +199,23 @@ def unpack_array(
     if bad.any():
         raise BadMessage(kind, field, "non-finite values")
     return array
+
+
+def write_generated(directory: Path | None = None) -> list[Path]:
+    """Write every generated schema file (after a change of the types they document)."""
+    directory = directory or schema_dir()
+    written = []
+    for name in GENERATED:
+        path = directory / name
+        path.write_text(json.dumps(generated_schema(name), indent=2, ensure_ascii=False) + "\n")
+        written.append(path)
+    return written
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] != ["--write"]:
+        sys.exit("usage: python -m cotransport.wire.messages --write")
+    for written in write_generated():
+        print(f"wrote {written}")

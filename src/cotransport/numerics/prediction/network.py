@@ -22,7 +22,7 @@ network sees and predicts the motion in the frame of the current observation:
 
 Inputs and outputs are standardized with constants stored in the weights file. For speed,
 inference runs :class:`FusedLstm`, the same network with the standardization folded into
-the first and last layers (equal to the module within float32 rounding).
+the first and last layers, in float64 (equal to the module within float32 rounding).
 """
 
 from __future__ import annotations
@@ -106,6 +106,11 @@ class FusedLstm:
     one into the dense layer; the g gate is computed as tanh(x) = 2σ(2x) − 1 so that one
     sigmoid serves all four gates; the zero initial state skips the first recurrent
     products; layer 2 multiplies [input, state] by its stacked weights at once.
+
+    It computes in float64: a matrix product's rounding depends on how many rows it has, and
+    in float32 a trial's forecast moved by 1e-7 with the size of its batch. In float64 such
+    differences stay near 1e-16, so a trial predicted alone (a single robot through the
+    services) and in a batch of hundreds (an experiment) gives the same C_total to 1e-12.
     """
 
     def __init__(self, network: LstmNetwork) -> None:
@@ -126,6 +131,8 @@ class FusedLstm:
             self.w_out = (network.output_std[:, None] * network.dense.weight).T.contiguous()
             self.b_out = (network.output_std * network.dense.bias + network.output_mean).clone()
         self.n_inputs = N_FEATURES * network.block
+        for name in ("w1_in", "b1", "w1_rec", "w2", "w2_in", "b2", "w_out", "b_out"):
+            setattr(self, name, getattr(self, name).double())
 
     @staticmethod
     def _cell(gates: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -151,8 +158,9 @@ class FusedLstm:
         return torch.addmm(self.b_out, h2, self.w_out)
 
 
-def history_features(history: FloatArray) -> FloatArray:
-    """Network inputs (batch, window, 4) float32 from poses (batch, window, 6), current last.
+def history_features(history: FloatArray, dtype: type = np.float32) -> FloatArray:
+    """Network inputs (batch, window, 4) from poses (batch, window, 6), current last; float32
+    for training, float64 for inference (:class:`FusedLstm`).
 
     Positions relative to the current one in its heading frame (forward, left, up; m) and
     yaw relative to the current yaw, unwrapped along the window (rad).
@@ -161,7 +169,7 @@ def history_features(history: FloatArray) -> FloatArray:
     cos, sin = np.cos(now[..., 5]), np.sin(now[..., 5])  # (batch, 1)
     dx = history[..., 0] - now[..., 0]  # (batch, window)
     dy = history[..., 1] - now[..., 1]
-    features = np.empty((*history.shape[:2], N_FEATURES), dtype=np.float32)
+    features = np.empty((*history.shape[:2], N_FEATURES), dtype=dtype)
     features[..., 0] = cos * dx + sin * dy
     features[..., 1] = cos * dy - sin * dx
     features[..., 2] = history[..., 2] - now[..., 2]

@@ -69,14 +69,13 @@ class LstmPredictor:
     """The LSTM's prediction of r(step..step+H), a
     :class:`~cotransport.numerics.closed_loop.HorizonSource`.
 
-    Every call predicts all trials in one batched pass of the network (float32 inside,
-    float64 out); the result depends on the last ``window`` observations only, so it is
-    the same whatever was called before and whatever batch a trial is in.
+    Every call predicts all trials in one batched pass of the network, in float64; the
+    result depends on the last ``window`` observations only, so it is the same whatever was
+    called before, and whatever batch a trial is in to within 1e-15 (:class:`FusedLstm`).
 
     Args:
         horizon: H, the number of predicted steps (1 to the network's ``max_horizon``).
-        weights: Weights file (:func:`~cotransport.numerics.prediction.network.save_weights`); the
-            shipped one by default.
+        weights: Weights file (:func:`~.network.save_weights`); the shipped one by default.
         window: Historic poses fed to the network (τ = 0.1 s apart), a multiple of the
             network's block; the one it was trained with by default (another length runs,
             but out of the training conditions).
@@ -106,7 +105,7 @@ class LstmPredictor:
     def predict_from_history(self, history: FloatArray) -> FloatArray:
         """(batch, H+1, 6): history[:, -1], then the H predicted poses, from histories
         (batch, window, 6) of world poses, oldest first (not validated)."""
-        features = torch.from_numpy(history_features(history))
+        features = torch.from_numpy(history_features(history, np.float64))
         # The products are far too small to share among threads: with torch's default of
         # one thread per core a call was 8-20 times slower on a 2-core machine.
         threads = torch.get_num_threads()
@@ -117,7 +116,7 @@ class LstmPredictor:
         finally:
             torch.set_num_threads(threads)
         displacements = out.reshape(len(out), self.max_horizon, 4)[:, : self.horizon_steps]
-        return horizon_poses(history[:, -1], displacements.astype(np.float64))
+        return horizon_poses(history[:, -1], displacements)
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
         """r(step..step+H) expected from ``observed`` = r(0..step).

@@ -1,0 +1,367 @@
+"""The run specification: every parameter of a run, declared once, validated once.
+
+A :class:`RunSpec` is what a run is: which trajectory the human leads along, what the
+planner tracks, the algorithms compared and their trials, the cost weights and Σ, Algorithm
+1's settings, and the robot that executes. Each field carries its unit, limits and default;
+where the paper fixes a value, that value is the default and the field says so. The HTTP
+API's request body, the command lines (``cotransport run``, ``cotransport stack``,
+``cotransport-planner run``), the Table I sweep (:class:`Experiment`) and the ``run_setup``
+message are derived from it, so a new parameter is added here and where it acts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+from enum import StrEnum
+from typing import Annotated, Any, Self
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from cotransport.checks import FloatArray, symmetric_matrix
+from cotransport.errors import ParameterError
+from cotransport.numerics.backends import BackendName
+from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigma_from_q
+from cotransport.numerics.human import human_path
+from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.planning import PlannerConfig, Sampling, ScoreError, Variant
+from cotransport.numerics.trajectories import N_POINTS, TrajectoryName, trajectory
+
+#: The LSTM predicts at most this many steps (the shipped network's horizon).
+PREDICTED_MAX_HORIZON = 10
+#: The paper's horizons: H = 3 with the predicted reference, 8 with the nominal one.
+PAPER_HORIZON = {"predicted": 3, "nominal": 8}
+#: Largest seed: every integer up to 2⁵³ − 1 is exact in a double (JSON readers' numbers).
+MAX_SEED = 2**53 - 1
+
+
+class Reference(StrEnum):
+    """What the planner tracks over its horizon."""
+
+    NOMINAL = "nominal"  # the known r̃, shifted by the observed offset (paper: A_N, B_N)
+    PREDICTED = "predicted"  # the LSTM's forecast from the observed poses (paper: A_P, B_P)
+
+
+class Clock(StrEnum):
+    """How the robot side advances."""
+
+    LOCKSTEP = "lockstep"  # one period per command: experiments run as fast as they can
+    REALTIME = "realtime"  # a 10 Hz wall clock: the real robot
+
+
+#: A matrix entry: finite and bounded (weights beyond 1e9 only overflow the DARE).
+Entry = Annotated[float, Field(allow_inf_nan=False, ge=-1e9, le=1e9)]
+
+
+Row3 = Annotated[list[Entry], Field(min_length=3, max_length=3)]
+Row6 = Annotated[list[Entry], Field(min_length=6, max_length=6)]
+Row9 = Annotated[list[Entry], Field(min_length=9, max_length=9)]
+Matrix3 = Annotated[list[Row3], Field(min_length=3, max_length=3)]
+Matrix6 = Annotated[list[Row6], Field(min_length=6, max_length=6)]
+Matrix9 = Annotated[list[Row9], Field(min_length=9, max_length=9)]
+Scale = Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)]
+
+
+class RunSpec(BaseModel):
+    """One run: ``algorithms`` × ``trials`` closed-loop trials of one setting.
+
+    Trial k of every algorithm meets the same human and the same candidate draws, both
+    drawn from (seed, k), so differences between algorithms are paired.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    trajectory: TrajectoryName = Field(
+        TrajectoryName.A,
+        description="Reference trajectory: A (smooth slalom) or B (sharp turns), 500 poses "
+        "0.1 s apart from the robot's carry pose.",
+    )
+    reference: Reference = Field(
+        Reference.NOMINAL,
+        description="What the planner tracks: 'nominal' (the known r̃ shifted by the observed "
+        "offset; the paper's A_N, B_N) or 'predicted' (the LSTM's forecast; A_P, B_P).",
+    )
+    algorithms: list[Variant] = Field(
+        default_factory=lambda: [Variant.PO_HU, Variant.NPO_HU],
+        min_length=1,
+        max_length=len(Variant),
+        description="Algorithms to compare (the paper's Table I), each run for every trial; "
+        "no repeats.",
+    )
+    trials: int = Field(1, ge=1, le=1000, description="Trials per algorithm (paper: 100).")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of every random draw.")
+    Q: Scale | Matrix6 = Field(
+        1000.0,
+        description="Tracking weight (dimensionless): a scale c for Q = c·I₆ (paper: 1000 or "
+        "500), or the full symmetric positive semi-definite 6×6 Q over the pose error "
+        "[x, y, z (m), roll, pitch, yaw (rad)].",
+    )
+    R: Annotated[float, Field(gt=0, le=1e9, allow_inf_nan=False)] | Matrix9 = Field(
+        1.0,
+        description="Input weight (dimensionless): a scale c for R = c·I₉ (paper: 1), or the "
+        "full symmetric positive definite 9×9 R over u = [v (m/s), η, 7 joint rates (rad/s)].",
+    )
+    q: float = Field(
+        0.4,
+        ge=0,
+        le=10,
+        allow_inf_nan=False,
+        description="Disturbance strength q (dimensionless, paper: 0.4 or 0.7): "
+        "Σ = q·diag(0.015, 0.025, 0.015), read as `sigma` says. The simulated human is "
+        "always drawn from q.",
+    )
+    sigma: SigmaConvention = Field(
+        SigmaConvention.STD,
+        description="How q·diag(0.015, 0.025, 0.015) is read: 'std' (standard deviations in "
+        "m, Σ in m²; ours, docs/results.md) or 'literal' (the entries are the covariance in "
+        "m², as printed in the paper).",
+    )
+    Sigma: Matrix3 | None = Field(
+        None,
+        description="The symmetric positive semi-definite 3×3 covariance of ϖ (m² per step) "
+        "the planner scores with, instead of the one q gives; null: the one q gives. The "
+        "simulated human is still drawn from q.",
+    )
+    kappa: float = Field(
+        1.0,
+        ge=0,
+        le=1e9,
+        allow_inf_nan=False,
+        description="Weight κ of the pose change ‖θ̄ − θ₀‖² (per rad², paper: 1).",
+    )
+    horizon: int | None = Field(
+        None,
+        ge=1,
+        le=100,
+        description="MPC horizon H (control steps of 0.1 s); null: the paper's, 3 with the "
+        f"predicted reference and 8 with the nominal one. At most {PREDICTED_MAX_HORIZON} "
+        "with the predicted reference (the LSTM's reach).",
+    )
+    candidates: int = Field(
+        12, ge=1, le=1024, description="Candidate poses |Θ| per step, θ₀ included (paper: 12)."
+    )
+    sampling: Sampling = Field(
+        Sampling.RANDOM,
+        description="Candidate sampling: 'random' (the paper's: each coordinate of θ₀ "
+        "± U(−ρ, ρ)) or 'nullspace' (the same draws turned into the null space of J(θ₀)).",
+    )
+    radius: float = Field(
+        0.05,
+        ge=0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="Sampling radius ρ (rad): the largest change of one coordinate of θ.",
+    )
+    period: int = Field(
+        5, ge=1, le=1000, description="pPO-HU optimizes the pose every `period` steps (paper: 5)."
+    )
+    score_error: ScoreError = Field(
+        ScoreError.CANDIDATE,
+        description="Which e₀ scores a candidate: 'candidate' (ours: its own EE pose f(θ̄) − "
+        "r(0)) or 'current' (the paper's: s₀ − r(0) for every candidate).",
+    )
+    n_points: int | None = Field(
+        None,
+        ge=2,
+        le=N_POINTS,
+        description=f"Run only the first n_points poses of the trajectory (2 to {N_POINTS}); "
+        f"null: all {N_POINTS}.",
+    )
+    backend: BackendName = Field(
+        BackendName.KINEMATIC,
+        description="What executes the commands in simulation: 'kinematic' (the exact "
+        "whole-body kinematics) or 'mujoco' (MuJoCo physics).",
+    )
+    clock: Clock = Field(
+        Clock.LOCKSTEP,
+        description="'lockstep': the robot advances when a step's command arrives (as fast "
+        "as the planner); 'realtime': a 10 Hz wall clock (the real robot).",
+    )
+
+    @field_validator("algorithms", mode="before")
+    @classmethod
+    def _known_algorithms(cls, value: Any) -> Any:
+        if isinstance(value, list | tuple):  # the core's parser: one message everywhere
+            return [Variant.parse(v) if isinstance(v, str) else v for v in value]
+        return value
+
+    @field_validator("algorithms")
+    @classmethod
+    def _no_repeats(cls, value: list[Variant]) -> list[Variant]:
+        if len(set(value)) != len(value):
+            raise ValueError("an algorithm is listed twice")
+        return value
+
+    @field_validator("Q")
+    @classmethod
+    def _q_matrix(cls, value: float | list[list[float]]) -> float | list[list[float]]:
+        return _checked_matrix(value, "Q", NX, definite=False)
+
+    @field_validator("R")
+    @classmethod
+    def _r_matrix(cls, value: float | list[list[float]]) -> float | list[list[float]]:
+        return _checked_matrix(value, "R", NU, definite=True)
+
+    @field_validator("Sigma")
+    @classmethod
+    def _sigma_matrix(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+        return None if value is None else _checked_matrix(value, "Sigma", 3, definite=False)
+
+    @field_validator("horizon")
+    @classmethod
+    def _predicted_reach(cls, value: int | None, info: ValidationInfo) -> int | None:
+        predicted = info.data.get("reference") is Reference.PREDICTED
+        if predicted and value is not None and value > PREDICTED_MAX_HORIZON:
+            raise ValueError(
+                f"at most {PREDICTED_MAX_HORIZON} with reference = 'predicted' (the "
+                f"predictor's reach), got {value}"
+            )
+        return value
+
+    # ------------------------------------------------------------------ derived quantities
+
+    @property
+    def horizon_steps(self) -> int:
+        """H: the given horizon, or the paper's for the reference."""
+        return self.horizon if self.horizon is not None else PAPER_HORIZON[self.reference]
+
+    def points(self) -> int:
+        """T, the number of trajectory points a trial runs."""
+        return self.n_points if self.n_points is not None else N_POINTS
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON: services echo it, so a planner knows that they act
+        on exactly its specification."""
+        return hashlib.sha256(self.model_dump_json().encode()).hexdigest()
+
+    def steps_total(self) -> int:
+        """Control steps of the whole run: algorithms × trials × (T − 1)."""
+        return len(self.algorithms) * self.trials * (self.points() - 1)
+
+    def nominal(self, kinematics: FetchKinematics) -> FloatArray:
+        """r̃ (T, 6): the trajectory from the EE pose of the carry posture, base at the origin."""
+        start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+        return trajectory(self.trajectory, start).poses[: self.points()]
+
+    def human_path(self, trial: int, kinematics: FetchKinematics) -> FloatArray:
+        """r (T, 6): the handle the simulated human of trial ``trial`` leads along."""
+        return human_path(self.nominal(kinematics), self.human_sigma(), self.seed, trial)
+
+    def human_sigma(self) -> FloatArray:
+        """Σ of the simulated human's disturbance (m² per step), from q."""
+        return sigma_from_q(self.q, self.sigma)
+
+    def weights(self) -> CostWeights:
+        """Q, R, Σ and κ the planner scores with (PO-NHU then sets Σ = 0)."""
+        Sigma = np.asarray(self.Sigma) if self.Sigma is not None else self.human_sigma()
+        return CostWeights(
+            Q=_as_matrix(self.Q, NX), R=_as_matrix(self.R, NU), Sigma=Sigma, kappa=self.kappa
+        )
+
+    def planner_config(self, variant: Variant, weights: CostWeights | None = None) -> PlannerConfig:
+        """Algorithm 1's configuration for one of the run's algorithms."""
+        return PlannerConfig(
+            weights=weights if weights is not None else self.weights(),
+            variant=variant,
+            horizon=self.horizon_steps,
+            n_candidates=self.candidates,
+            radius_rad=self.radius,
+            sampling=self.sampling,
+            period=self.period,
+            score_error=self.score_error,
+        )
+
+
+def _as_matrix(value: float | list[list[float]], n: int) -> FloatArray:
+    return np.asarray(value, dtype=np.float64) if isinstance(value, list) else value * np.eye(n)
+
+
+def _checked_matrix(value: Any, name: str, n: int, definite: bool) -> Any:
+    if not isinstance(value, list):
+        return value
+    try:
+        symmetric_matrix(np.asarray(value, dtype=np.float64), name, n, definite=definite)
+    except ParameterError as exc:
+        raise ValueError(f"expected {exc.expected}, got {exc.got}") from None
+    return value
+
+
+class Grid(BaseModel):
+    """The values an experiment sweeps; a field left null is not swept (the run's value holds).
+
+    The defaults are the paper's Table I: trajectories A and B, the predicted and the nominal
+    reference, Q = 1000·I₆ and 500·I₆, q = 0.4 and 0.7.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    trajectory: list[TrajectoryName] | None = Field(
+        default_factory=lambda: list(TrajectoryName), min_length=1, description="Trajectories."
+    )
+    reference: list[Reference] | None = Field(
+        default_factory=lambda: [Reference.PREDICTED, Reference.NOMINAL],
+        min_length=1,
+        description="References (predicted first, as the paper's rows).",
+    )
+    Q: list[Scale] | None = Field(
+        default_factory=lambda: [1000.0, 500.0], min_length=1, description="Scales c of Q = c·I₆."
+    )
+    q: list[Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)]] | None = Field(
+        default_factory=lambda: [0.4, 0.7], min_length=1, description="Disturbance strengths q."
+    )
+
+
+class Cell(BaseModel):
+    """One grid point of an experiment: a row of Table I, run for every algorithm."""
+
+    model_config = ConfigDict(frozen=True)
+
+    spec: RunSpec
+
+    @property
+    def name(self) -> str:
+        """``A_P``, ``B_N``...: the trajectory and the reference, as the paper names rows."""
+        reference = "P" if self.spec.reference is Reference.PREDICTED else "N"
+        return f"{self.spec.trajectory.value}_{reference}"
+
+    @property
+    def key(self) -> str:
+        Q = f"Q{self.spec.Q:g}" if isinstance(self.spec.Q, float) else "Qmatrix"
+        return f"{self.name}_{Q}_q{self.spec.q:g}"
+
+
+class Experiment(BaseModel):
+    """A grid of runs: every combination of ``grid``'s values, applied to ``run``.
+
+    The default is the paper's Table I: its 16 cells × 4 algorithms × 100 trials.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    run: RunSpec = Field(
+        default_factory=lambda: RunSpec(algorithms=list(Variant), trials=100),
+        description="Every setting the grid does not sweep (algorithms, trials, seed...).",
+    )
+    grid: Grid = Field(default_factory=Grid, description="The values swept.")
+
+    @model_validator(mode="after")
+    def _cells_valid(self) -> Self:
+        self.cells()  # every combination must be a valid run (a predicted horizon, say)
+        return self
+
+    def cells(self) -> list[Cell]:
+        """The grid's runs, trajectory first, then reference, Q and q (Table I's order)."""
+        axes = {name: values for name, values in self.grid if values is not None}
+        base = self.run.model_dump()
+        return [
+            Cell(spec=RunSpec.model_validate({**base, **dict(zip(axes, combo, strict=True))}))
+            for combo in itertools.product(*axes.values())
+        ]
