@@ -1,8 +1,9 @@
-"""The wire contract: example messages of every kind against the schemas."""
+"""The wire contract: example messages of every kind against the schemas, frames' layout."""
 
 from __future__ import annotations
 
 import json
+import struct
 from typing import Any
 
 import jsonschema
@@ -10,77 +11,80 @@ import numpy as np
 import pytest
 
 from cotransport.spec import RunSpec
-from cotransport.wire.messages import (
-    KINDS,
-    MAX_PAYLOAD_BYTES,
-    BadMessage,
-    Contract,
-    load_schemas,
-    pack_array,
-    unpack_array,
-)
+from cotransport.wire import frames
+from cotransport.wire.frames import LAYOUTS
+from cotransport.wire.messages import KINDS, MAX_PAYLOAD_BYTES, BadMessage, Contract, load_schemas
 
 SPEC = RunSpec().model_dump(mode="json")
-HEAD = {"robot": "fetch0", "run_id": "run-1", "step": 3, "stamp_ns": 1_700_000_000_000_000_000}
-PROBLEM = {
-    "Q": pack_array(np.eye(6)),
-    "R": pack_array(np.eye(9)),
-    "Sigma": pack_array(0.4 * np.diag([0.015, 0.025, 0.015]) ** 2),
-    "kappa": 1.0,
-    "dt_s": 0.1,
-    "score_error": "candidate",
+HEAD = {
+    "robot": "fetch0",
+    "run_id": "run-1",
+    "step": 3,
+    "stamp_ns": 1_700_000_000_000_000_000,
+    "lanes": 2,
 }
+POSE = [0.92, 0.0, 0.91, 0.0, 0.0, 0.0]
+BAD_PROBLEM = {"kappa": 1.0, "dt_s": 0, "score_error": "candidate"}
+#: Framed kinds: the header and the arrays in layout order.
+FRAMED: dict[str, tuple[dict[str, Any], list[tuple[str, np.ndarray]]]] = {
+    "robot_state": (
+        HEAD,
+        [
+            ("base_xy", np.array([[0.1, -0.2], [0.0, 0.0]])),
+            ("theta", np.tile([0.0, 0.0, -0.6, 0.0, 1.6, 0.0, -1.0, 0.0], (2, 1))),
+            ("ee_pose", np.tile(POSE, (2, 1))),
+            ("u_executed", np.full((2, 9), 0.1)),
+        ],
+    ),
+    "human_observation": (HEAD, [("pose", np.tile(POSE, (2, 1)))]),
+    "command": (HEAD, [("u", np.full((2, 9), 0.1))]),
+    "reference_horizon": ({**HEAD, "horizon": 8}, [("poses", np.tile(POSE, (2, 9, 1)))]),
+    "candidate_request": (
+        {
+            "request_id": "r1",
+            "problems": [{"kappa": 1.0, "dt_s": 0.1, "score_error": "candidate"}],
+            "blocks": [{"problem": 0, "trials": 2, "candidates": 6, "horizon": 3}],
+        },
+        [
+            ("p0.Q", np.eye(6)),
+            ("p0.R", np.eye(9)),
+            ("p0.Sigma", 0.4 * np.diag([0.015, 0.025, 0.015]) ** 2),
+            ("b0.candidates", np.zeros((2, 6, 8))),
+            ("b0.base_xy", np.zeros((2, 2))),
+            ("b0.theta0", np.zeros((2, 8))),
+            ("b0.r_horizon", np.tile(POSE, (2, 4, 1))),
+        ],
+    ),
+    "candidate_reply": (
+        {
+            "request_id": "r1",
+            "worker": "w0",
+            "elapsed_us": 40.5,
+            "blocks": [{"trials": 1, "candidates": 3}],
+        },
+        [("b0.costs", np.array([[1.0, np.inf, 2.0]]))],
+    ),
+}
+#: JSON kinds: the message.
 EXAMPLES: dict[str, dict[str, Any]] = {
-    "robot_state": {
-        **HEAD,
-        "base_xy": [0.1, -0.2],
-        "theta": [0.0, 0.0, -0.6, 0.0, 1.6, 0.0, -1.0, 0.0],
-        "ee_pose": [0.92, 0.0, 0.91, 0.0, 0.0, 0.0],
-        "u_executed": [0.1] * 9,
-    },
-    "human_observation": {**HEAD, "pose": [0.92, 0.0, 0.91, 0.0, 0.0, 0.0]},
-    "command": {**HEAD, "u": [0.1, 0.0, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]},
-    "reference_horizon": {**HEAD, "poses": [[0.9, 0.0, 0.9, 0.0, 0.0, 0.0]] * 9},
-    "candidate_request": {
-        "request_id": "r1",
-        "problem": PROBLEM,
-        "base_xy": pack_array(np.zeros(2)),
-        "theta0": pack_array(np.zeros(8)),
-        "r_horizon": pack_array(np.tile([0.9, 0.0, 0.9, 0.0, 0.0, 0.0], (4, 1))),
-        "candidates": pack_array(np.zeros((6, 8))),
-    },
-    "candidate_reply": {
-        "request_id": "r1",
-        "worker": "w0",
-        "costs": pack_array(np.array([1.0, np.inf, 2.0])),
-        "best": 0,
-        "u0": [0.0] * 9,
-        "elapsed_us": 40.5,
-    },
     "run_setup": {
         "robot": "fetch0",
         "run_id": "run-1",
-        "trial": 2,
+        "trials": [2, 3],
         "spec": RunSpec(trajectory="B", q=0.7, seed=1, backend="mujoco", n_points=100).model_dump(
             mode="json"
         ),
     },
-    "setup_reply": {"ok": True, "service": "sim", "n_points": 500},
+    "setup_reply": {"ok": True, "service": "sim", "n_points": 500, "lanes": 2},
     "run_event": {
         "robot": "fetch0",
         "run_id": "run-1",
         "kind": "step",
         "stamp_ns": 1,
         "step": 4,
-        "record": {
-            "u": [0.0] * 9,
-            "theta_bar": [0.0] * 8,
-            "best": 3,
-            "cost": 12.5,
-            "plan_us": 800.0,
-            "sources": {"w0": [0, 1, 2], "local": [3]},
-            "deadline_met": True,
-        },
+        "lanes": 2,
+        "tick_us": 800.0,
+        "sources": {"w0": 20, "local": 2},
     },
     "estop": {"robot": "fetch0", "engaged": True, "stamp_ns": 1, "reason": "operator"},
 }
@@ -91,30 +95,51 @@ def contract() -> Contract:
     return Contract()
 
 
+def frame(kind: str, header: dict[str, Any] | None = None, **arrays: np.ndarray) -> bytes:
+    """An example frame, with fields or arrays changed (not validated on the way out)."""
+    head, layout = FRAMED[kind]
+    data = [(name, arrays.get(name.replace(".", "_"), a)) for name, a in layout]
+    return frames.pack({**head, **(header or {})}, data, lambda h: json.dumps(h).encode())
+
+
 def test_schemas_are_valid_draft7() -> None:
     for schema in load_schemas().values():
         jsonschema.Draft7Validator.check_schema(schema)
+    assert set(FRAMED) | set(EXAMPLES) == set(KINDS)
+    assert set(FRAMED) == set(LAYOUTS)
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_examples_pass_both_validators(contract: Contract, kind: str) -> None:
+@pytest.mark.parametrize("kind", sorted(EXAMPLES))
+def test_json_examples_pass_both_validators(contract: Contract, kind: str) -> None:
     message = EXAMPLES[kind]
     jsonschema.validate(message, load_schemas()[kind])
     payload = contract.encode(kind, message)
     assert contract.decode(kind, payload) == json.loads(payload)
 
 
+@pytest.mark.parametrize("kind", sorted(FRAMED))
+def test_frames_round_trip_and_headers_pass_both_validators(contract: Contract, kind: str) -> None:
+    head, layout = FRAMED[kind]
+    payload = contract.encode_frame(kind, head, layout)
+    decoded = contract.decode_frame(kind, payload)
+    jsonschema.validate(decoded.header, load_schemas()[kind])
+    assert [name for name, _ in layout] == list(decoded.arrays)
+    for name, array in layout:
+        np.testing.assert_array_equal(decoded.arrays[name], array)
+        assert not decoded.arrays[name].flags.writeable  # views of the payload, no copy
+    header_length = struct.unpack_from("<I", payload, 4)[0]
+    assert (8 + header_length + (-(8 + header_length) % 8)) % 8 == 0  # arrays 8-aligned
+
+
 @pytest.mark.parametrize(
     ("kind", "change", "field"),
     [
-        ("robot_state", {"theta": [0.0] * 7}, "theta"),
-        ("robot_state", {"robot": "a/b"}, "robot"),
-        ("command", {"u": ["x"] * 9}, "u[0]"),
-        ("command", {"step": -1}, "step"),
-        ("reference_horizon", {"poses": [[0.0] * 6]}, "poses"),
         ("run_setup", {"spec": {**SPEC, "trajectory": "C"}}, "spec.trajectory"),
         ("run_setup", {"spec": {**SPEC, "clock": "fast"}}, "spec.clock"),
-        ("candidate_request", {"problem": {**PROBLEM, "dt_s": 0}}, "problem.dt_s"),
+        ("run_setup", {"robot": "a/b"}, "robot"),
+        ("run_setup", {"trials": []}, "trials"),
+        ("estop", {"stamp_ns": -1}, "stamp_ns"),
+        ("run_event", {"kind": "step", "step": -1}, "step"),
     ],
 )
 def test_bad_fields_are_named(
@@ -128,44 +153,67 @@ def test_bad_fields_are_named(
         jsonschema.validate(json.loads(payload), load_schemas()[kind])
 
 
+@pytest.mark.parametrize(
+    ("kind", "header", "arrays", "field"),
+    [
+        ("robot_state", {"robot": "a/b"}, {}, "robot"),
+        ("command", {"step": -1}, {}, "step"),
+        ("command", {"lanes": 3}, {}, "arrays"),  # the arrays say 2
+        ("robot_state", {}, {"theta": np.zeros((2, 7))}, "arrays"),
+        ("reference_horizon", {"horizon": 9}, {}, "arrays"),
+        ("command", {}, {"u": np.full((2, 9), np.nan)}, "u"),
+        ("command", {}, {"u": np.full((2, 9), np.inf)}, "u"),
+        ("candidate_reply", {}, {"b0_costs": np.array([[1.0, np.nan, 2.0]])}, "b0.costs"),
+        ("candidate_reply", {}, {"b0_costs": np.array([[1.0, -np.inf, 2.0]])}, "b0.costs"),
+        ("candidate_request", {"problems": [BAD_PROBLEM]}, {}, "problems[0].dt_s"),
+    ],
+)
+def test_bad_frames_are_named(
+    contract: Contract, kind: str, header: dict[str, Any], arrays: dict[str, Any], field: str
+) -> None:
+    with pytest.raises(BadMessage) as info:
+        contract.decode_frame(kind, frame(kind, header, **arrays))
+    assert info.value.field == field
+
+
 def test_missing_and_extra_fields(contract: Contract) -> None:
-    message = dict(EXAMPLES["command"])
-    del message["u"]
-    with pytest.raises(BadMessage, match="u"):
-        contract.decode("command", json.dumps(message).encode())
+    head = dict(HEAD)
+    del head["step"]
+    with pytest.raises(BadMessage, match="step"):
+        contract.decode_frame("command", frames.pack(head, FRAMED["command"][1], _dumps))
     with pytest.raises(BadMessage):
-        contract.decode("command", json.dumps({**EXAMPLES["command"], "x": 1}).encode())
+        contract.decode_frame("command", frame("command", {"x": 1}))
+    with pytest.raises(BadMessage):
+        contract.decode("estop", json.dumps({**EXAMPLES["estop"], "x": 1}).encode())
 
 
 @pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e999"])
 def test_non_finite_numbers_never_pass(contract: Contract, token: str) -> None:
-    text = json.dumps(EXAMPLES["command"]).replace("0.1", token, 1)
+    text = json.dumps(EXAMPLES["run_event"]).replace("800.0", token, 1)
     with pytest.raises(BadMessage) as info:
-        contract.decode("command", text.encode())
+        contract.decode("run_event", text.encode())
     assert info.value.field == "$"
     with pytest.raises(BadMessage, match="non-finite"):
-        contract.encode("command", {**EXAMPLES["command"], "u": [float("nan")] * 9})
+        contract.encode("run_event", {**EXAMPLES["run_event"], "tick_us": float("nan")})
 
 
 def test_size_and_syntax(contract: Contract) -> None:
-    for payload in (b"", b"{", b"\xff", b"x" * (MAX_PAYLOAD_BYTES + 1)):
+    good = frame("command")
+    truncated = good[:-8]
+    longer = good + b"\0" * 8
+    bad_magic = b"CTF2" + good[4:]
+    huge_header = good[:4] + struct.pack("<I", 10**6) + good[8:]
+    for payload in (b"", b"{", b"\xff", b"x" * (MAX_PAYLOAD_BYTES + 1), truncated, longer,
+                    bad_magic, huge_header, json.dumps(HEAD).encode()):  # fmt: skip
         with pytest.raises(BadMessage):
-            contract.decode("command", payload)
-    assert contract.rejected["command"] >= 4
+            contract.decode_frame("command", payload)
+    assert contract.rejected["command"] >= 9
 
 
-def test_bulk_arrays() -> None:
-    data = np.random.default_rng(0).normal(size=(5, 8))
-    packed = pack_array(data)
-    np.testing.assert_array_equal(unpack_array(packed, "k", "candidates", (None, 8)), data)
-    with pytest.raises(BadMessage, match="shape"):
-        unpack_array(packed, "k", "candidates", (None, 9))
-    with pytest.raises(BadMessage, match="bytes"):
-        unpack_array({**packed, "shape": [6, 8]}, "k", "candidates", (None, 8))
-    with pytest.raises(BadMessage, match="base64"):
-        unpack_array({**packed, "base64": "!!!"}, "k", "candidates", (None, 8))
-    nan = pack_array(np.full((1, 8), np.nan))
-    with pytest.raises(BadMessage, match="non-finite"):
-        unpack_array(nan, "k", "candidates", (None, 8))
-    inf = pack_array(np.array([np.inf]))
-    assert np.isinf(unpack_array(inf, "k", "costs", (1,), allow_inf=True)[0])
+def test_plus_infinity_is_a_cost(contract: Contract) -> None:
+    decoded = contract.decode_frame("candidate_reply", frame("candidate_reply"))
+    assert np.isinf(decoded.arrays["b0.costs"][0, 1])
+
+
+def _dumps(header: dict[str, Any]) -> bytes:
+    return json.dumps(header).encode()

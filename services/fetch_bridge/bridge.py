@@ -1,12 +1,11 @@
-"""The bridge's control logic: runs, steps and safety between the wire contract and a robot.
+"""The bridge's control logic: the robot side of the protocol for the real Fetch, with safety.
 
-:class:`Bridge` speaks the sim's protocol (``services/sim/service.py``) for one robot: a run
-setup answers with ``setup_reply`` and publishes state and human observation 0; a command
-for step t is executed for one period τ and answered with state t + 1 (lockstep), or a
-10 Hz clock publishes the state every period (realtime); a repeated command for step t − 1
-publishes the current state again. It drives anything that implements :class:`Robot` (the
-ROS 1 Fetch in ``ros_robot.py``, an in-memory robot in the tests) and publishes through a
-callback, so it holds no Zenoh and no ROS itself.
+:class:`Bridge` is the sim's robot side (:mod:`cotransport.runtime.robot_side`, the same
+setup, commands, states and clocks) for one robot and one lane: a command of step t is
+checked and clipped, sent to the robot, executed for one period τ and answered with state
+t + 1 (lockstep), or sent at once and reported by a 10 Hz clock (realtime). It drives
+anything that implements :class:`Robot` (the ROS 1 Fetch in ``ros_robot.py``, an in-memory
+robot in the tests) and publishes through a callback, so it holds no Zenoh and no ROS.
 
 Frames: the run's world frame is the base's odometry pose when the run was set up, so a
 run starts at base (0, 0) with φ = 0 exactly as in the sim; φ is the base yaw since then,
@@ -14,8 +13,8 @@ unwrapped (it is not limited to (−π, π]).
 
 The human: a real handle tracker would publish ``cotransport/<robot>/human`` itself. Until
 one exists the bridge simulates the human exactly as the sim does, from the run setup's
-trajectory, seed and trial (:meth:`cotransport.spec.RunSpec.human_path`), so the planner, the
-predictor and the costs work unchanged against the real robot.
+trajectory, seed and trial (:meth:`cotransport.spec.RunSpec.human_path`), so the planner,
+the predictor and the costs work unchanged against the real robot.
 """
 
 from __future__ import annotations
@@ -26,19 +25,17 @@ import queue
 import re
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
-from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, FetchKinematics
-from cotransport.runtime.setup import RunSetup, parse_setup
-from cotransport.spec import Clock
-from cotransport.wire import keys
+from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, N_INPUT, FetchKinematics
+from cotransport.runtime.robot_side import DT_S, Publish, RobotRun, RobotSide
+from cotransport.runtime.setup import RunSetup
 from cotransport.wire.messages import BadMessage, Contract
 
 from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
@@ -46,7 +43,6 @@ from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
 log = logging.getLogger("cotransport.fetch_bridge")
 
 SERVICE = "fetch_bridge"
-DT_S = 0.1
 #: Duration of the goal that holds the arm where it is (s).
 HOLD_S = 0.1
 #: How often the watchdog looks (s); it fires at most this late.
@@ -154,32 +150,7 @@ class RunFrame:
         return base_xy, theta
 
 
-@dataclass
-class BridgeRun:
-    """One run: the human's path, the frame, the step, what is being executed."""
-
-    setup: RunSetup
-    human_path: FloatArray  # (T, 6)
-    frame: RunFrame
-    base_xy: FloatArray  # (2,) at `step`
-    theta: FloatArray  # (8,) at `step`
-    step: int = 0
-    u_executed: FloatArray = field(default_factory=lambda: np.zeros(9))
-    busy: bool = False  # a command for `step` is queued or executing
-    sent: FloatArray | None = None  # realtime: the command sent during this period
-    missed: int = 0
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    @property
-    def finished(self) -> bool:
-        return self.step >= len(self.human_path) - 1
-
-    @property
-    def realtime(self) -> bool:
-        return self.setup.spec.clock is Clock.REALTIME
-
-
-class Bridge:
+class Bridge(RobotSide):
     """One robot behind the wire contract, with the robot-side safety.
 
     Args:
@@ -199,27 +170,23 @@ class Bridge:
         self,
         robot: Robot,
         config: BridgeConfig,
-        publish: Callable[[str, bytes], None],
+        publish: Publish,
         contract: Contract | None = None,
         kinematics: FetchKinematics | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        super().__init__(
+            contract or Contract(), publish, kinematics or FetchKinematics(), SERVICE, config.robot
+        )
         self.robot = robot
         self.config = config
-        self.contract = contract or Contract()
-        self.kinematics = kinematics or FetchKinematics()
         self.guard = CommandGuard(self.kinematics.limits, DT_S, config.speed_scale, config.arm_only)
         self.watchdog = Watchdog(config.watchdog_s)
         self.estop = EStopLatch()
-        self.counts: Counter[str] = Counter()
-        self._publish_raw = publish
-        self._clock = clock
-        self._run: BridgeRun | None = None
-        self._runs_lock = threading.Lock()
+        self._clock_s = clock
         self._motion_lock = threading.Lock()
         self._moving = False
-        self._queue: queue.Queue[tuple[BridgeRun, int, FloatArray] | None] = queue.Queue()
-        self._closing = threading.Event()
+        self._queue: queue.Queue[tuple[RobotRun, int, FloatArray] | None] = queue.Queue()
         self._threads = [
             threading.Thread(target=self._control_loop, name="bridge-control", daemon=True),
             threading.Thread(target=self._watchdog_loop, name="bridge-watchdog", daemon=True),
@@ -233,21 +200,16 @@ class Bridge:
 
     def close(self) -> None:
         """End every run, stop the robot, end the threads."""
-        with self._runs_lock:
-            run, self._run = self._run, None
-        if run is not None:
-            with run.lock:
-                run.step = len(run.human_path)
+        super().close()
         self.stop("bridge shutting down", force=True)
-        self._closing.set()
         self._queue.put(None)
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(2.0)
 
     @property
-    def run(self) -> BridgeRun | None:
-        return self._run
+    def run(self) -> RobotRun | None:
+        return self.run_of(self.config.robot)
 
     # ------------------------------------------------------------------ motion and stops
 
@@ -287,13 +249,13 @@ class Bridge:
             self.robot.drive(float(u[0]), float(u[1]))
             self.robot.arm_goal(arm_target, u[2:], DT_S)
             self._moving = True
-            self.watchdog.feed(self._clock())
+            self.watchdog.feed(self._clock_s())
             return True
 
     def _watchdog_loop(self) -> None:
         while not self._closing.wait(WATCHDOG_POLL_S):
             with self._motion_lock:
-                now = self._clock()
+                now = self._clock_s()
                 if self.watchdog.expired(now):
                     self.counts["watchdog"] += 1
                     silence = self.watchdog.silence_s(now)
@@ -309,8 +271,9 @@ class Bridge:
         """
         reading = self.robot.read()
         if measured_after_s is not None:
-            give_up = self._clock() + SETTLE_S
-            while self._clock() - reading.age_s < measured_after_s and self._clock() < give_up:
+            now = self._clock_s
+            give_up = now() + SETTLE_S
+            while now() - reading.age_s < measured_after_s and now() < give_up:
                 self._closing.wait(SETTLE_POLL_S)
                 reading = self.robot.read()
         if not reading.age_s <= self.config.stale_s:
@@ -324,25 +287,6 @@ class Bridge:
         return reading
 
     # ------------------------------------------------------------------ setup
-
-    def handle_setup(self, payload: bytes) -> bytes:
-        """Answer a run setup (``run_setup`` → ``setup_reply``); never raises."""
-        reply: dict[str, Any] = {"ok": False, "service": SERVICE}
-        try:
-            setup = parse_setup(self.contract, payload)
-            if setup.robot != self.config.robot:
-                raise BadMessage("run_setup", "robot", f"this bridge drives {self.config.robot}")
-            run = self._start(setup)
-            reply = {
-                "ok": True,
-                "service": SERVICE,
-                "n_points": len(run.human_path),
-                "spec_sha256": setup.spec.digest(),
-            }
-        except CotransportError as exc:
-            log.warning("%s", exc)
-            reply["error"] = str(exc)[:2000]
-        return self.contract.encode("setup_reply", reply)
 
     def _check_posture(self, reading: RobotReading) -> None:
         torso_off = reading.torso_m - self.kinematics.torso_height_m
@@ -361,19 +305,15 @@ class Bridge:
                 "first (--go-to-carry)"
             )
 
-    def _start(self, setup: RunSetup) -> BridgeRun:
+    def _prepare(self, setup: RunSetup) -> tuple[FloatArray, FloatArray, RunFrame]:
+        if len(setup.trials) != 1:
+            raise SetupRefusedError(
+                f"the Fetch bridge drives one robot: a run of one lane, not {len(setup.trials)}"
+            )
         reading = self._reading()
         self._check_posture(reading)
         frame = RunFrame(reading)
         base_xy, theta = frame.express(reading)
-        run = BridgeRun(
-            setup, setup.spec.human_path(setup.trial, self.kinematics), frame, base_xy, theta
-        )
-        with self._runs_lock:
-            old, self._run = self._run, run
-        if old is not None:
-            with old.lock:
-                old.step = len(old.human_path)  # ends the old run (and its clock)
         self.stop(f"run {setup.run_id} set up")
         if self.estop.engaged:
             log.warning(
@@ -383,49 +323,49 @@ class Bridge:
                 setup.run_id,
             )
         log.info(
-            "robot %s: run %s (%s, %d points, %s clock; odometry origin %s, yaw %.3f)",
+            "robot %s: run %s: odometry origin %s, yaw %.3f",
             self.config.robot,
             setup.run_id,
-            setup.spec.trajectory,
-            len(run.human_path),
-            setup.spec.clock,
             np.round(frame.origin_xy, 3).tolist(),
             frame.origin_yaw_rad,
         )
-        with run.lock:
-            self._publish(run)
-        if run.realtime:
-            threading.Thread(target=self._clock_loop, args=(run,), daemon=True).start()
-        return run
+        return base_xy[None], theta[None], frame
 
     # ------------------------------------------------------------------ commands
 
-    def handle_command(self, payload: bytes) -> None:
-        """Take a ``command`` message; never raises."""
+    def _guarded(self, run: RobotRun, step: int, u: FloatArray) -> FloatArray | None:
+        """Check, clip and send a command from the robot's measured state; the command as
+        sent, or None (refused: the robot is stopped, or the e-stop holds it)."""
         try:
-            message = self.contract.decode("command", payload)
-            if message["robot"] != self.config.robot:
-                raise BadMessage("command", "robot", "does not match the key")
-            run = self._run
-            if run is None or message["run_id"] != run.setup.run_id:
-                raise BadMessage("command", "run_id", "no such run on this robot")
-        except BadMessage as exc:
-            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["command"])
-            return
-        step = int(message["step"])
-        with run.lock:
-            if step == run.step - 1:  # a planner that missed our state asks again
-                self._publish(run)
-                return
-            if step != run.step or run.finished:
-                log.warning(
-                    "robot %s: command for step %d at step %d", self.config.robot, step, run.step
-                )
-                return
-            if run.busy or run.sent is not None:
-                return  # the same command again while it is being executed
-            run.busy = True
-        self._queue.put((run, step, np.asarray(message["u"], dtype=np.float64)))
+            reading = self._reading()
+            guarded = self.guard.check(u, run.body.express(reading)[1])
+        except (RobotDataError, CommandRefusedError) as exc:
+            self.counts["refused"] += 1
+            log.error("robot %s: step %d: %s", self.config.robot, step, exc)
+            self.stop(str(exc))
+            return None
+        if guarded.changes:
+            self.counts["clipped"] += 1
+            log.warning(
+                "robot %s: step %d: command clipped to the limits: %s",
+                self.config.robot,
+                step,
+                ", ".join(guarded.changes),
+            )
+        if not self._send(guarded.u, guarded.arm_target):
+            self.counts["refused"] += 1
+            log.warning(
+                "robot %s: step %d: command refused, e-stop engaged (%s)",
+                self.config.robot,
+                step,
+                self.estop.reason,
+            )
+            return None
+        return guarded.u
+
+    def _execute(self, run: RobotRun, step: int, u: FloatArray) -> None:
+        # Lockstep: the period takes τ, so it runs on the control thread, not on Zenoh's.
+        self._queue.put((run, step, u[0]))
 
     def _control_loop(self) -> None:
         while True:
@@ -434,99 +374,62 @@ class Bridge:
                 return
             run, step, u = item
             try:
-                self._execute(run, step, u)
+                self._lockstep(run, step, u)
             except Exception:  # a bug here must stop the robot, not the bridge
                 log.exception("robot %s: step %d failed", self.config.robot, step)
                 self.stop("internal error", force=True)
                 with run.lock:
                     run.busy = False
 
-    def _execute(self, run: BridgeRun, step: int, u_asked: FloatArray) -> None:
-        """Execute the command of ``step``; in lockstep, then publish state ``step + 1``."""
+    def _lockstep(self, run: RobotRun, step: int, u_asked: FloatArray) -> None:
+        """Execute the command of ``step`` for one period, then publish state ``step + 1``."""
         with run.lock:
-            if self._run is not run or run.step != step:
+            if run.ended or run.step != step:
                 run.busy = False
                 return
-            try:
-                reading = self._reading()
-                guarded = self.guard.check(u_asked, run.frame.express(reading)[1])
-            except (RobotDataError, CommandRefusedError) as exc:
-                self.counts["refused"] += 1
-                log.error("robot %s: step %d: %s", self.config.robot, step, exc)
-                run.busy = False
-                self.stop(str(exc))
-                return
-            if guarded.changes:
-                self.counts["clipped"] += 1
-                log.warning(
-                    "robot %s: step %d: command clipped to the limits: %s",
-                    self.config.robot,
-                    step,
-                    ", ".join(guarded.changes),
-                )
-            sent_at = self._clock()
-            if not self._send(guarded.u, guarded.arm_target):
-                self.counts["refused"] += 1
-                log.warning(
-                    "robot %s: step %d: command refused, e-stop engaged (%s)",
-                    self.config.robot,
-                    step,
-                    self.estop.reason,
-                )
+            sent = self._guarded(run, step, u_asked)
+            if sent is None:
                 run.busy = False
                 return
-            if run.realtime:  # the clock publishes the state at the end of the period
-                run.sent = guarded.u
-                run.busy = False
-                return
-        # Lockstep: the command runs for one period, then the state it reached is published.
-        self._closing.wait(max(0.0, sent_at + DT_S - self._clock()))
+            sent_at = self._clock_s()
+        self._closing.wait(max(0.0, sent_at + DT_S - self._clock_s()))
         with run.lock:
-            run.busy = False
-            if self._run is not run or run.step != step:
+            if run.ended or run.step != step:
+                run.busy = False
                 return
             try:
                 reading = self._reading(measured_after_s=sent_at + DT_S)
             except RobotDataError as exc:
                 log.error("robot %s: after step %d: %s", self.config.robot, step, exc)
+                run.busy = False
                 self.stop(str(exc))
                 return
-            run.base_xy, run.theta = run.frame.express(reading)
-            run.u_executed = guarded.u
-            run.step += 1
-            self._publish(run)
-            finished = run.finished
-        if finished:
-            self.stop(f"run {run.setup.run_id} finished")
+            base_xy, theta = run.body.express(reading)
+            self._advance(run, base_xy[None], theta[None], sent[None])
 
-    def _clock_loop(self, run: BridgeRun) -> None:
-        """Realtime: publish the state every period; a period without a command stops."""
-        tick = self._clock()
-        while not self._closing.is_set():
-            tick += DT_S
-            self._closing.wait(max(0.0, tick - self._clock()))
-            with run.lock:
-                if self._run is not run or run.finished:
-                    return
-                u, run.sent = run.sent, None
-                if u is None:
-                    run.missed += 1
-                    self.stop(f"realtime: no command for step {run.step}")
-                    u = np.zeros(9)
-                try:
-                    reading = self._reading()
-                except RobotDataError as exc:
-                    log.error("robot %s: at step %d: %s", self.config.robot, run.step, exc)
-                    self.stop(str(exc))
-                    continue
-                run.base_xy, run.theta = run.frame.express(reading)
-                run.u_executed = u
-                run.step += 1
-                self._publish(run)
-                finished = run.finished
-            if finished:
-                self.stop(f"run {run.setup.run_id} finished")
-                return
+    def _take(self, run: RobotRun, u: FloatArray) -> None:
+        """Realtime: send the command now; the clock reports the state at the period's end."""
+        sent = self._guarded(run, run.step, u[0])
+        if sent is not None:
+            run.pending = sent[None]
+
+    def _period_end(
+        self, run: RobotRun, u: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        if u is None:
+            self.stop(f"realtime: no command for step {run.step}")
+            u = np.zeros((1, N_INPUT))
+        try:
+            reading = self._reading()
+        except RobotDataError as exc:
+            log.error("robot %s: at step %d: %s", self.config.robot, run.step, exc)
+            self.stop(str(exc))
+            return None
+        base_xy, theta = run.body.express(reading)
+        return base_xy[None], theta[None], u
+
+    def _finished(self, run: RobotRun) -> None:
+        self.stop(f"run {run.setup.run_id} finished")
 
     # ------------------------------------------------------------------ e-stop
 
@@ -594,34 +497,3 @@ class Bridge:
             "robot %s: arm to %s in %.1f s", self.config.robot, np.round(target, 3), duration_s
         )
         return duration_s
-
-    # ------------------------------------------------------------------ publishing
-
-    def _publish(self, run: BridgeRun) -> None:
-        """State and human observation of ``run.step`` (the caller holds ``run.lock``)."""
-        robot = self.config.robot
-        ee = self.kinematics.ee_pose(run.base_xy[None], run.theta[None])[0]
-        numbers = np.concatenate([run.base_xy, run.theta, ee, run.u_executed])
-        if not np.all(np.isfinite(numbers)):
-            self.counts["unpublished"] += 1
-            log.error("robot %s: non-finite state at step %d not published", robot, run.step)
-            return
-        head = {"robot": robot, "run_id": run.setup.run_id, "step": run.step}
-        head["stamp_ns"] = time.time_ns()
-        state = {
-            **head,
-            "base_xy": run.base_xy.tolist(),
-            "theta": run.theta.tolist(),
-            "ee_pose": ee.tolist(),
-            "u_executed": run.u_executed.tolist(),
-        }
-        human = {**head, "pose": run.human_path[run.step].tolist()}
-        try:
-            human_payload = self.contract.encode("human_observation", human)
-            state_payload = self.contract.encode("robot_state", state)
-        except BadMessage as exc:
-            self.counts["unpublished"] += 1
-            log.error("robot %s: step %d not published: %s", robot, run.step, exc)
-            return
-        self._publish_raw(keys.human(robot), human_payload)
-        self._publish_raw(keys.state(robot), state_payload)

@@ -25,8 +25,8 @@ import numpy as np
 
 from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
-from cotransport.runtime import zenoh_config
-from cotransport.runtime.process import stop_on_signals
+from cotransport.runtime import robot_side, zenoh_config
+from cotransport.runtime.process import exit_now, stop_on_signals
 from cotransport.wire import keys
 
 from . import ros_env
@@ -175,30 +175,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(EXIT_NO_ROBOT, str(exc))
     status = 0
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        publishers = {
-            key: zenoh_config.control_publisher(session, key)
-            for key in (keys.state(args.robot), keys.human(args.robot))
-        }
-        bridge = Bridge(
-            robot,
-            config,
-            lambda key, payload: publishers[key].put(payload),
-            kinematics=kinematics,
-        )
+        publishers = zenoh_config.Publishers(session)
+        bridge = Bridge(robot, config, publishers, kinematics=kinematics)
         bridge.start()
-
-        def on_setup(query: zenoh.Query) -> None:
-            with query:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                query.reply(query.key_expr, bridge.handle_setup(payload))
-
         # The e-stop first: it must work before anything can move the robot.
         entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
             session.declare_subscriber(
                 keys.estop(args.robot), lambda s: bridge.handle_estop(s.payload.to_bytes())
-            ),
-            session.declare_subscriber(
-                keys.command(args.robot), lambda s: bridge.handle_command(s.payload.to_bytes())
             ),
         ]
         if args.go_to_carry:
@@ -209,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 stop.wait(duration_s + 0.5)
             except (CommandRefusedError, RobotDataError) as exc:
                 log.error("robot %s: not moved to the carry posture: %s", args.robot, exc)
-        entities.append(session.declare_queryable(keys.robot_setup(args.robot), on_setup))
+        entities += robot_side.serve(session, bridge, args.robot)  # setups, then commands
         log.info(
             "fetch bridge ready: robot %s, watchdog %.3f s, speed scale %.2f%s",
             args.robot,
@@ -225,6 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for entity in entities:
             entity.undeclare()
         bridge.close()
+        publishers.close()
         time.sleep(0.1)  # let the last zero Twist and hold goal leave before ROS goes down
     robot.shutdown("cotransport fetch bridge exits")
-    return status
+    exit_now(status)  # no interpreter shutdown under live Zenoh and rospy threads

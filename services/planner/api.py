@@ -15,7 +15,7 @@ import json
 import secrets
 import time
 from collections import OrderedDict
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -28,15 +28,17 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel
 
 from cotransport import __version__ as cotransport_version
+from cotransport.apps.experiments import Sweep
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LocalScorer
 from cotransport.runtime.pool import WorkerPool
 from cotransport.wire.messages import Contract
 
 from . import artifacts
 from .executor import (
+    TABLE_JSON,
     QueueFullError,
     RunConflictError,
     RunExecutor,
@@ -48,13 +50,19 @@ from .models import (
     ArtifactPublic,
     ArtifactsPublic,
     ErrorPublic,
+    ExperimentArtifact,
+    ExperimentCreate,
+    ExperimentPublic,
+    ExperimentsPublic,
     Health,
+    JobKind,
     Progress,
     RunCreate,
     RunPublic,
     RunsPublic,
     RunState,
     TrialPublic,
+    Units,
     WorkerPublic,
     WorkersPublic,
 )
@@ -136,6 +144,7 @@ def run_public(held: Services, row: RunRow) -> RunPublic:
     trials = held.store.trials(row.id)
     live = held.executor.live(row.id) if not row.state.terminal else None
     config = row.config
+    assert isinstance(config, RunCreate)  # _row() checked the kind
     running = live is not None and row.state is RunState.RUNNING
     progress = Progress(
         steps_done=max(row.steps_done, live.steps_done if live is not None else 0),
@@ -186,11 +195,42 @@ class RunViews:
         return view
 
 
-def _row(held: Services, run_id: str) -> RunRow:
+def _row(held: Services, run_id: str, kind: JobKind = JobKind.RUN) -> RunRow:
     row = held.store.get(run_id)
-    if row is None:
+    if row is None or row.kind is not kind:
         raise UnknownRunError(run_id)
     return row
+
+
+def experiment_public(held: Services, row: RunRow) -> ExperimentPublic:
+    """An experiment as the API shows it: progress from memory while it runs, units from its
+    directory, Table I's rows once it has finished."""
+    config = row.config
+    assert isinstance(config, ExperimentCreate)  # _row() checked the kind
+    live = held.executor.live(row.id) if not row.state.terminal else None
+    running = live is not None and row.state is RunState.RUNNING
+    lanes = len(config.cells()) * len(config.run.algorithms) * config.run.trials
+    out = held.executor.run_dir(row.id)
+    units_total = len(list(Sweep(config, chunk=artifacts.EXPERIMENT_CHUNK).units()))
+    table = out / TABLE_JSON
+    rows = json.loads(table.read_text()) if row.state is RunState.FINISHED else []
+    return ExperimentPublic(
+        id=row.id,
+        state=row.state,
+        created_at=_time(row.created_ns),
+        started_at=_maybe_time(row.started_ns),
+        finished_at=_maybe_time(row.finished_ns),
+        config=config,
+        progress=Progress(
+            steps_done=max(row.steps_done, live.steps_done if live is not None else 0),
+            steps_total=config.steps_total(),
+            trials_done=live.trials_done if running and live is not None else 0,
+            trials_total=lanes,
+        ),
+        units=Units(done=len(list((out / "units").glob("*.npz"))), total=units_total),
+        table=rows,
+        error=row.error,
+    )
 
 
 # ---------------------------------------------------------------------- health
@@ -233,7 +273,7 @@ async def list_runs(
     offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip.")] = 0,
     state: Annotated[RunState | None, Query(description="Only runs in this state.")] = None,
 ) -> RunsPublic:
-    rows = held.store.page(limit, offset, state)
+    rows = held.store.page(JobKind.RUN, limit, offset, state)
     return RunsPublic(runs=[run_public(held, r) for r in rows], count=len(rows))
 
 
@@ -293,7 +333,19 @@ async def run_events(
         float, Query(gt=0, le=86400, description="Close the stream after this long (s).")
     ] = 3600.0,
 ) -> EventStreamResponse:
-    row = _row(held, run_id)
+    _row(held, run_id)
+    return progress_stream(held, run_id, lambda row: run_public(held, row), timeout_s)
+
+
+def progress_stream(
+    held: Services,
+    run_id: str,
+    final: Callable[[RunRow], BaseModel],
+    timeout_s: float,
+) -> EventStreamResponse:
+    """``progress`` events while a job is queued or running, then ``end`` with ``final``."""
+    kind = held.store.get(run_id)
+    total = kind.config.steps_total() if kind is not None else 0
 
     async def stream() -> AsyncIterator[str]:
         end = time.monotonic() + timeout_s
@@ -302,9 +354,9 @@ async def run_events(
         while time.monotonic() < end:
             live = held.executor.live(run_id)
             if live is None:  # neither queued nor running (any more)
-                final = _row(held, run_id)
-                if final.state.terminal:
-                    yield _sse("end", run_public(held, final).model_dump(mode="json"))
+                row = held.store.get(run_id)
+                if row is not None and row.state.terminal:
+                    yield _sse("end", final(row).model_dump(mode="json"))
                     return
             elif live.version != last_version:
                 last_version = live.version
@@ -312,7 +364,7 @@ async def run_events(
                 progress = {
                     "state": live.state.value,
                     "steps_done": live.steps_done,
-                    "steps_total": row.config.steps_total(),
+                    "steps_total": total,
                     "trials_done": live.trials_done,
                     "algorithm": live.algorithm.value if live.algorithm else None,
                     "trial": live.trial,
@@ -355,10 +407,11 @@ def _artifact_size(held: Services, run_id: str, name: ArtifactName) -> int | Non
 
 
 def _table(held: Services, run_id: str, name: ArtifactName) -> str:
-    row = _row(held, run_id)
+    config = _row(held, run_id).config
+    assert isinstance(config, RunCreate)  # _row() checked the kind
     trials = held.store.trials(run_id)
     if name is ArtifactName.RESULTS:
-        return artifacts.results_csv(row.config, trials)
+        return artifacts.results_csv(config, trials)
     return artifacts.trials_csv(trials)
 
 
@@ -393,6 +446,122 @@ def get_artifact(
     )
 
 
+# ---------------------------------------------------------------------- experiments
+
+ExperimentId = Annotated[str, Path(description="The experiment's id.", min_length=1, max_length=64)]
+NO_EXPERIMENT: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorPublic, "description": "No experiment with this id."}
+}
+
+experiments_router = APIRouter(
+    prefix="/experiments",
+    tags=["experiments"],
+    dependencies=[Depends(require_token)],
+    responses=UNAUTHORIZED,
+)
+
+
+@experiments_router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Submit an experiment: a grid of runs (Table I by name) through the services",
+    responses={
+        202: {"description": "Queued; Location names the experiment."},
+        400: {"model": ErrorPublic, "description": "The body is not UTF-8 (or UTF-16/32) JSON."},
+        429: {"model": ErrorPublic, "description": "Too many jobs or trial-steps queued."},
+    },
+)
+async def create_experiment(
+    config: ExperimentCreate, held: Held, response: Response
+) -> ExperimentPublic:
+    run_id = held.executor.submit(config)
+    response.headers["Location"] = f"/experiments/{run_id}"
+    return experiment_public(held, _row(held, run_id, JobKind.EXPERIMENT))
+
+
+@experiments_router.get("", summary="List experiments, newest first")
+async def list_experiments(
+    held: Held,
+    limit: Annotated[int, Query(ge=1, le=1000, description="Experiments per page.")] = 100,
+    offset: Annotated[int, Query(ge=0, le=10**9, description="Experiments to skip.")] = 0,
+) -> ExperimentsPublic:
+    rows = held.store.page(JobKind.EXPERIMENT, limit, offset)
+    items = [experiment_public(held, r) for r in rows]
+    return ExperimentsPublic(experiments=items, count=len(items))
+
+
+@experiments_router.get(
+    "/{run_id}", summary="An experiment: state, progress, Table I", responses=NO_EXPERIMENT
+)
+async def get_experiment(run_id: ExperimentId, held: Held) -> ExperimentPublic:
+    return experiment_public(held, _row(held, run_id, JobKind.EXPERIMENT))
+
+
+@experiments_router.post(
+    "/{run_id}/cancel",
+    summary="Cancel an experiment: every batch stops at its next step; finished units stay",
+    status_code=status.HTTP_202_ACCEPTED,
+    responses={
+        **NO_EXPERIMENT,
+        409: {"model": ErrorPublic, "description": "The experiment has ended already."},
+    },
+)
+async def cancel_experiment(run_id: ExperimentId, held: Held) -> ExperimentPublic:
+    _row(held, run_id, JobKind.EXPERIMENT)
+    held.executor.cancel(run_id)
+    return experiment_public(held, _row(held, run_id, JobKind.EXPERIMENT))
+
+
+@experiments_router.get(
+    "/{run_id}/events",
+    summary="Progress as server-sent events",
+    response_class=EventStreamResponse,
+    responses={
+        200: {
+            "description": "`event: progress` whenever the experiment advances (at most 10 a "
+            "second), then one `event: end` with the whole experiment.",
+            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+        },
+        **NOT_FOUND_JSON,
+    },
+)
+async def experiment_events(
+    run_id: ExperimentId,
+    held: Held,
+    timeout_s: Annotated[
+        float, Query(gt=0, le=86400, description="Close the stream after this long (s).")
+    ] = 3600.0,
+) -> EventStreamResponse:
+    _row(held, run_id, JobKind.EXPERIMENT)
+    return progress_stream(held, run_id, lambda row: experiment_public(held, row), timeout_s)
+
+
+@experiments_router.get(
+    "/{run_id}/artifacts/{name}",
+    summary="Download table1.csv, table1.md or a figure",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "The files `cotransport table1` writes, once the experiment has "
+            "finished.",
+            "content": {"text/csv": {}, "text/markdown": {}, "image/png": {}},
+        },
+        404: {"description": "No such experiment, or not (yet) this file.", "content": ERROR_JSON},
+    },
+)
+def get_experiment_artifact(
+    run_id: ExperimentId,
+    name: Annotated[ExperimentArtifact, Path(description="The file's name.")],
+    held: Held,
+) -> Response:
+    row = _row(held, run_id, JobKind.EXPERIMENT)
+    path = held.executor.run_dir(run_id) / name.value
+    if row.state is not RunState.FINISHED or not path.is_file():
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"experiment {run_id} has no {name.value}")
+    disposition = {"Content-Disposition": f'attachment; filename="{run_id}-{name.value}"'}
+    return FileResponse(path, media_type=MEDIA_TYPES[name], headers=disposition)
+
+
 # ---------------------------------------------------------------------- workers
 
 workers_router = APIRouter(
@@ -405,11 +574,17 @@ workers_router = APIRouter(
 
 @workers_router.get("", summary="The live pose-worker pool")
 async def list_workers(held: Held) -> WorkersPublic:
-    live = held.pool.live()
-    workers = [WorkerPublic(id=w, fallbacks=held.pool.fallbacks[w]) for w in live]
-    return WorkersPublic(
-        workers=workers, count=len(workers), deadline_ms=held.pool.deadline_s * 1e3
-    )
+    pool = held.pool
+    workers = []
+    for w in pool.live():
+        s = pool.stats[w]
+        workers.append(
+            WorkerPublic(
+                id=w, served=s.served, fallbacks=s.fallbacks, faults=s.faults,
+                excluded=s.faulty or None, rate=s.rate, latency_ms=s.latency_s * 1e3,
+            )
+        )  # fmt: skip
+    return WorkersPublic(workers=workers, count=len(workers), deadline_ms=pool.deadline_s * 1e3)
 
 
 # ---------------------------------------------------------------------- docs
@@ -434,9 +609,7 @@ def _open(settings: ApiSettings, conf: zenoh.Config) -> Services:
     contract = Contract()
     kinematics = FetchKinematics()
     session = zenoh.open(conf)
-    pool = WorkerPool(
-        session, contract, LocalScorer(kinematics), deadline_s=settings.worker_deadline_s
-    )
+    pool = WorkerPool(session, contract, kinematics, deadline_s=settings.worker_deadline_s)
     store = RunStore(settings.db_path)
     executor = RunExecutor(session, contract, pool, kinematics, store, settings)
     executor.start()
@@ -476,6 +649,7 @@ def create_app(settings: ApiSettings, conf: zenoh.Config) -> FastAPI:
     app.state.settings = settings
     app.include_router(health_router)
     app.include_router(runs_router)
+    app.include_router(experiments_router)
     app.include_router(workers_router)
     app.include_router(docs_router)
 

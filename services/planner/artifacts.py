@@ -2,9 +2,9 @@
 
 ``results.csv`` and ``trials.csv`` are made from the database on request (they are always
 there and always agree with ``GET /runs/{id}``); ``steps.csv``, ``paths.png`` and
-``cost.png`` are written when the run ends, from the states and human poses its trials
-published. The accumulated cost of ``steps.csv`` is recomputed from those messages with the
-same transition costs the planner sums, so its last value is the trial's C_total.
+``cost.png`` are written when the run ends, from its batches' results: the states and human
+poses the robot side published, and the transition costs the planner summed, so the last
+accumulated cost of a trial is its C_total.
 """
 
 from __future__ import annotations
@@ -23,16 +23,18 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cotransport.numerics.closed_loop import transition_costs
-from cotransport.numerics.dare import CostWeights
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.trajectories import trajectory
+from cotransport.numerics.closed_loop import ClosedLoopResult
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.runtime.remote import Lane
+from cotransport.runtime.robot_side import DT_S
 
 from .models import AlgorithmResult, ArtifactName, RunCreate
-from .runs import RunResult
 from .store import TrialRow
 
 POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+#: Trials per unit file of an experiment: the in-process sweep's default chunk, so the two
+#: write the same files.
+EXPERIMENT_CHUNK = 25
 TRIAL_COLUMNS = (
     "algorithm", "trial", "cost_total", "tracking", "input", "pose", "steps", "deadline_misses",
 )  # fmt: skip
@@ -84,48 +86,33 @@ def _num(value: float | None) -> str:
     return "" if value is None else repr(value)
 
 
-def step_table(
-    weights: CostWeights, result: RunResult, states: dict[int, Any], humans: dict[int, Any]
-) -> dict[str, np.ndarray]:
-    """Per step t: EE pose s(t), human pose r(t), the transition cost t -> t+1 and its
-    running sum (the last one is C_total); steps whose messages were lost are left out."""
-    T = result.steps + 1
-    if any(t not in states or t not in humans for t in range(T)):
-        raise KeyError("a state or human message of the trial was not received")
-    ee = np.array([states[t]["ee_pose"] for t in range(T)])  # (T, 6)
-    r = np.array([humans[t]["pose"] for t in range(T)])  # (T, 6)
-    theta = np.array([states[t]["theta"] for t in range(T)])  # (T, 8)
-    u = np.array([states[t]["u_executed"] for t in range(1, T)])  # (T-1, 9)
-    theta_bar = np.array([rec["theta_bar"] for rec in result.records])  # (T-1, 8)
-    parts = transition_costs(weights, ee[1:], r[1:], u, theta_bar, theta[:-1])
-    cost = parts[0] + parts[1] + parts[2]
+def step_table(result: ClosedLoopResult, lane: int) -> dict[str, np.ndarray]:
+    """Per step t of one lane: EE pose s(t), human pose r(t), base, the transition cost
+    t -> t+1 and its running sum (the last one is C_total), and the planning time."""
+    cost = result.step_cost[lane]
     return {
-        "ee": ee,
-        "r": r,
-        "base_xy": np.array([states[t]["base_xy"] for t in range(T)]),
+        "ee": result.ee_poses[lane],
+        "r": result.references[lane],
+        "base_xy": result.bases[lane],
         "cost": np.concatenate([[0.0], cost]),
         "accumulated": np.concatenate([[0.0], np.cumsum(cost)]),
-        "plan_us": np.array([np.nan, *(rec["plan_us"] for rec in result.records)]),
-        "deadline_met": np.array([True, *(rec["deadline_met"] for rec in result.records)]),
+        "plan_us": np.concatenate([[np.nan], result.plan_seconds * 1e6]),
+        "deadline_met": np.concatenate([[True], result.plan_seconds <= DT_S]),
     }
 
 
 def write_trial_artifacts(
     out: Path,
     config: RunCreate,
-    weights: CostWeights,
     kinematics: FetchKinematics,
-    finished: Sequence[tuple[str, int, RunResult, Any]],
+    finished: Sequence[tuple[Sequence[Lane], ClosedLoopResult]],
 ) -> list[ArtifactName]:
-    """steps.csv, paths.png and cost.png of the finished trials (none if there is none)."""
-    tables = []
-    for algorithm, trial, result, trace in finished:
-        try:
-            tables.append(
-                (algorithm, trial, step_table(weights, result, trace.states, trace.humans))
-            )
-        except KeyError:
-            continue  # a message lost to the network: that trial has no trace
+    """steps.csv, paths.png and cost.png of the finished batches (none if there is none)."""
+    tables = [
+        (lane.variant.value, lane.trial, step_table(result, i))
+        for lanes, result in finished
+        for i, lane in enumerate(lanes)
+    ]
     if not tables:
         return []
     with (out / ArtifactName.STEPS.value).open("w", newline="") as stream:
@@ -144,9 +131,7 @@ def write_trial_artifacts(
                      *table["base_xy"][t].tolist(), table["cost"][t], table["accumulated"][t],
                      "" if np.isnan(plan_us) else plan_us, bool(table["deadline_met"][t])]
                 )  # fmt: skip
-    nominal = trajectory(
-        config.trajectory.value, kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-    ).poses[: config.points()]
+    nominal = config.spec().nominal(kinematics)
     title = f"Trajectory {config.trajectory.value}, q = {config.q:g}"
     _plot_paths(out / ArtifactName.PATHS.value, nominal, tables, title)
     _plot_cost(out / ArtifactName.COST.value, tables, title)

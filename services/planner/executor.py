@@ -1,47 +1,64 @@
-"""Runs submitted over HTTP, executed in the background through the stack, one at a time.
+"""Runs and experiments submitted over HTTP, executed in the background through the stack.
 
-A run is an experiment: every algorithm × trial goes through
-:func:`~.runs.execute_run` in turn on the pose-worker pool, on the simulator or on the
-Fetch bridge (same keys). Results go to the :class:`~.store.RunStore` as each trial ends;
-progress comes from the planner's own step events on ``cotransport/<robot>/events``;
-the robot's states and the human's poses of each trial are kept for the artifacts
-(tracked paths, accumulated cost). A run with ``recording`` writes every key of its robot
-to MCAP while it executes.
+One job at a time, in submission order:
+
+* a **run** (``POST /runs``) is one batch: every algorithm × trial as a lane of one
+  lockstep batch on the simulator (on the Fetch bridge, the real robot, one lane after the
+  other). Its trials go to the :class:`~.store.RunStore` when the batch ends; its artifacts
+  come from the batch's result.
+* an **experiment** (``POST /experiments``) is a grid of runs, the Table I sweep through
+  the services: each cell's lanes go in batches of at most ``lanes_per_batch``, and
+  ``batches_in_flight`` batches run at once on robot namespaces of their own, so that one
+  batch plans while the pose workers score another's candidates. A batch writes the same
+  unit files as ``cotransport table1`` (``units/*.npz``) as it ends; the report
+  (``table1.csv``, ``table1.md``, the figures) is the same code's. An experiment cut off by
+  a stop of the API resumes from its units when the API starts again.
+
+A run with ``recording`` writes every key of its robot to MCAP while it executes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import queue
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
+import numpy as np
 import zenoh
 
+from cotransport.apps import report
+from cotransport.apps.experiments import Sweep, prepare, summarize, unit_arrays, unit_name
 from cotransport.errors import CotransportError
+from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import Variant
+from cotransport.numerics.planning import Plan, Variant
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.recording import SessionRecorder, recover_messages, repair
+from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch
+from cotransport.runtime.robot_side import DT_S
+from cotransport.spec import Cell
 from cotransport.wire import keys
-from cotransport.wire.messages import BadMessage, Contract
+from cotransport.wire.messages import Contract
 
 from . import artifacts
-from .models import ArtifactName, RunCreate, RunState, Target
-from .runs import RunResult, TrialRun, execute_run
+from .models import ArtifactName, ExperimentCreate, JobKind, RunCreate, RunState, Target
 from .settings import ApiSettings
 from .store import RunRow, RunStore, TrialRow
 
 log = logging.getLogger("cotransport.planner.executor")
 
-#: A recording stays open this long after the last trial: the messages that trial set off
-#: (the predictor's horizon for the last observation) are still on their way.
+#: Table I's rows of a finished experiment, exactly (table1.csv rounds them).
+TABLE_JSON = "table1.json"
+#: A recording stays open this long after the last step: the messages it set off (the
+#: predictor's horizon for the last observation) are still on their way.
 RECORDING_LINGER_S = 0.5
 
 
@@ -61,14 +78,14 @@ class RunConflictError(CotransportError):
 
 
 class QueueFullError(CotransportError):
-    def __init__(self, limit: int) -> None:
-        self.limit = limit
-        super().__init__(f"{limit} runs are queued already; try again later")
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"{reason}; try again later")
 
 
 @dataclass
 class LiveRun:
-    """What changes while a run is queued or running (kept in memory, not in SQLite)."""
+    """What changes while a job is queued or running (kept in memory, not in SQLite)."""
 
     state: RunState
     steps_done: int = 0
@@ -78,79 +95,25 @@ class LiveRun:
     version: int = 0
     cancel: threading.Event = field(default_factory=threading.Event)
 
-
-@dataclass
-class TrialTrace:
-    """The messages of one trial by step: robot states and human observations."""
-
-    states: dict[int, dict[str, Any]] = field(default_factory=dict)
-    humans: dict[int, dict[str, Any]] = field(default_factory=dict)
+    def add_steps(self, lock: threading.Lock, steps: int) -> None:
+        with lock:
+            self.steps_done += steps
+            self.version += 1
 
 
-class Tracer:
-    """Subscribes to a robot's state, human and event keys while a run executes: keeps each
-    trial's messages (for the artifacts) and reports step events (for progress)."""
+@dataclass(frozen=True)
+class BatchOfCell:
+    """The lanes of one experiment cell that run as one batch: every algorithm × trials."""
 
-    def __init__(
-        self,
-        session: zenoh.Session,
-        contract: Contract,
-        robot: str,
-        run_prefix: str,
-        on_step: Callable[[str, int], None],
-    ) -> None:
-        self.contract = contract
-        self.robot = robot
-        self.prefix = run_prefix
-        self.on_step = on_step
-        self.traces: dict[str, TrialTrace] = {}
-        self._arrived = threading.Condition()
-        self._subscribers = [
-            session.declare_subscriber(keys.state(robot), self._handler("robot_state")),
-            session.declare_subscriber(keys.human(robot), self._handler("human_observation")),
-            session.declare_subscriber(keys.events(robot), self._handler("run_event")),
-        ]
+    cell: Cell
+    trials: range
 
-    def _handler(self, kind: str) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                message = self.contract.decode(kind, sample.payload.to_bytes())
-            except BadMessage:
-                return  # counted by the contract; the run's own Mailbox logs it
-            run_id = message["run_id"]
-            if not run_id.startswith(self.prefix) or message["robot"] != self.robot:
-                return
-            if kind == "run_event":
-                if message["kind"] == "step":
-                    self.on_step(run_id, message["step"])
-                return
-            with self._arrived:
-                trace = self.traces.setdefault(run_id, TrialTrace())
-                box = trace.states if kind == "robot_state" else trace.humans
-                box.setdefault(message["step"], message)  # a resent message is the same
-                self._arrived.notify_all()
-
-        return on_sample
-
-    def pop(self, trial_run_id: str, n_points: int, timeout_s: float = 1.0) -> TrialTrace:
-        """The trial's messages, once all ``n_points`` states and observations are in (this
-        subscriber may hear the last ones a moment after the run's own), or at the timeout."""
-        end = time.monotonic() + timeout_s
-        with self._arrived:
-            while True:
-                trace = self.traces.get(trial_run_id, TrialTrace())
-                complete = len(trace.states) >= n_points and len(trace.humans) >= n_points
-                if complete or time.monotonic() >= end:
-                    return self.traces.pop(trial_run_id, trace)
-                self._arrived.wait(max(0.0, end - time.monotonic()))
-
-    def close(self) -> None:
-        for subscriber in self._subscribers:
-            subscriber.undeclare()
+    def lanes(self) -> list[Lane]:
+        return lanes_of(self.cell.spec, self.trials)
 
 
 class RunExecutor:
-    """The queue of runs and the thread that executes them, one at a time."""
+    """The queue of jobs and the thread that executes them, one at a time."""
 
     def __init__(
         self,
@@ -177,17 +140,19 @@ class RunExecutor:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
-        """Mark runs a stopped API left running as interrupted, queue the queued ones."""
+        """Runs a stopped API left running become interrupted (their recordings repaired);
+        experiments it left running resume from their units; queued jobs stay queued."""
         for run_id in self.store.interrupt_running():
             log.warning("run %s was running when the API stopped: interrupted", run_id)
             self._repair_recording(run_id)
-        for run_id in self.store.queued():
+        for run_id in self.store.resumable():
             self._live[run_id] = LiveRun(RunState.QUEUED)
             self._queue.put(run_id)
         self._thread.start()
 
     def stop(self, timeout_s: float = 60.0) -> None:
-        """Stop after the trial in progress is cancelled; it is left ``interrupted``."""
+        """Stop after the job in progress is cancelled at its next step: a run is left
+        ``interrupted``, an experiment ``queued`` (it resumes at the next start)."""
         self._stopping.set()
         with self._lock:
             for live in self._live.values():
@@ -216,25 +181,39 @@ class RunExecutor:
 
     # ------------------------------------------------------------------ requests
 
-    def robot_of(self, config: RunCreate) -> str:
-        if config.target is Target.FETCH:
+    def robot_of(self, config: RunCreate | ExperimentCreate) -> str:
+        if isinstance(config, RunCreate) and config.target is Target.FETCH:
             return self.settings.fetch_robot
         return self.settings.sim_robot
 
-    def submit(self, config: RunCreate) -> str:
+    def submit(self, config: RunCreate | ExperimentCreate) -> str:
+        kind = JobKind.EXPERIMENT if isinstance(config, ExperimentCreate) else JobKind.RUN
         with self._lock:
-            queued = sum(r.state is RunState.QUEUED for r in self._live.values())
-            if queued >= self.settings.max_queued_runs:
-                raise QueueFullError(self.settings.max_queued_runs)
+            queued = [r for r in self._live.values() if r.state is RunState.QUEUED]
+            if len(queued) >= self.settings.max_queued_runs:
+                raise QueueFullError(f"{self.settings.max_queued_runs} jobs are queued already")
+            pending = sum(self._steps_left(i) for i in self._live)
+            if pending + config.steps_total() > self.settings.max_queued_steps:
+                raise QueueFullError(
+                    f"{config.steps_total()} trial-steps do not fit in the queue "
+                    f"({pending} queued or running of {self.settings.max_queued_steps})"
+                )
             run_id = uuid.uuid4().hex[:16]
-            self.store.insert(run_id, self.robot_of(config), config)
+            self.store.insert(run_id, kind, self.robot_of(config), config)
             self._live[run_id] = LiveRun(RunState.QUEUED)
         self._queue.put(run_id)
-        log.info("run %s queued: %s", run_id, config.model_dump_json())
+        log.info("%s %s queued: %s", kind.value, run_id, config.model_dump_json())
         return run_id
 
+    def _steps_left(self, run_id: str) -> int:
+        row = self.store.get(run_id)
+        live = self._live.get(run_id)
+        if row is None or live is None:
+            return 0
+        return max(0, row.config.steps_total() - live.steps_done)
+
     def cancel(self, run_id: str) -> RunState:
-        """Cancel a queued run at once, a running one at its next control step."""
+        """Cancel a queued job at once, a running one at its next control step."""
         with self._lock:
             live = self._live.get(run_id)
             if live is not None and live.state is RunState.RUNNING:
@@ -250,7 +229,7 @@ class RunExecutor:
         raise RunConflictError(run_id, row.state, "cancel")
 
     def live(self, run_id: str) -> LiveRun | None:
-        """A copy of the in-memory state of a queued or running run."""
+        """A copy of the in-memory state of a queued or running job."""
         with self._lock:
             live = self._live.get(run_id)
             return dataclasses.replace(live) if live is not None else None
@@ -275,19 +254,36 @@ class RunExecutor:
                 live.version += 1
             self.running = run_id
             try:
-                self._execute(row, live)
-            except Exception:  # a bug must fail one run, not the executor
-                log.exception("run %s: unexpected error", run_id)
+                if isinstance(row.config, ExperimentCreate):
+                    self._execute_experiment(row, row.config, live)
+                else:
+                    self._execute_run(row, row.config, live)
+            except Exception:  # a bug must fail one job, not the executor
+                log.exception("%s: unexpected error", run_id)
                 self.store.finish(run_id, RunState.FAILED, live.steps_done, "internal error")
             finally:
                 self.running = None
                 with self._lock:
                     self._live.pop(run_id, None)
 
-    def _execute(self, row: RunRow, live: LiveRun) -> None:
-        config, run_id, robot = row.config, row.id, row.robot
-        spec = config.spec()
-        weights = spec.weights()
+    def _progress(self, live: LiveRun, lanes: int) -> Callable[[int, list[Plan]], None]:
+        """A batch's step callback: ``lanes`` more control steps done."""
+
+        def step_done(step: int, plans: list[Plan]) -> None:
+            live.add_steps(self._lock, lanes)
+
+        return step_done
+
+    def _ended(self, live: LiveRun, exc: CotransportError | None) -> tuple[RunState, str | None]:
+        if exc is None:
+            return RunState.FINISHED, None
+        if live.cancel.is_set():
+            stopped = self._stopping.is_set()
+            return (RunState.INTERRUPTED if stopped else RunState.CANCELLED), None
+        return RunState.FAILED, str(exc)
+
+    def _execute_run(self, row: RunRow, config: RunCreate, live: LiveRun) -> None:
+        run_id, robot, spec = row.id, row.robot, config.spec()
         out = self.run_dir(run_id)
         out.mkdir(parents=True, exist_ok=True)
         recorder = None
@@ -298,66 +294,160 @@ class RunExecutor:
                 out / ArtifactName.RECORDING.value,
                 self.contract,
             )
-        steps_per_trial = config.points() - 1
-        current = [""]
-        base = [0]
-
-        def on_step(trial_run_id: str, step: int) -> None:
-            if trial_run_id != current[0]:
-                return
-            with self._lock:
-                done = base[0] + step + 1
-                if done > live.steps_done:
-                    live.steps_done = done
-                    live.version += 1
-
-        tracer = Tracer(self.session, self.contract, robot, f"{run_id}.", on_step)
-        finished: list[tuple[str, int, RunResult, TrialTrace]] = []
-        state, error = RunState.FINISHED, None
+        lanes = lanes_of(spec)
+        # the simulator runs every lane at once; the real robot is one robot
+        batches = [[lane] for lane in lanes] if config.target is Target.FETCH else [lanes]
+        finished: list[tuple[list[Lane], ClosedLoopResult]] = []
+        failure: CotransportError | None = None
         try:
-            for algorithm in config.algorithms:
-                for trial in range(config.trials):
-                    trial_run_id = f"{run_id}.{algorithm.value}.{trial}"
-                    with self._lock:
-                        current[0] = trial_run_id
-                        base[0] = live.trials_done * steps_per_trial
-                        live.algorithm, live.trial = algorithm, trial
-                        live.version += 1
-                    trial_run = TrialRun(spec, algorithm, trial, robot, trial_run_id)
-                    result = execute_run(
-                        self.session, self.contract, trial_run, self.pool, self.kinematics,
-                        message_timeout_s=self.settings.message_timeout_s,
-                        setup_timeout_s=self.settings.setup_timeout_s,
-                        cancel=live.cancel, sources=lambda: self.pool.last_sources,
-                    )  # fmt: skip
-                    with self._lock:
-                        live.trials_done += 1
-                        live.steps_done = live.trials_done * steps_per_trial
-                        live.version += 1
-                    self.store.add_trial(
-                        run_id,
-                        TrialRow(
-                            algorithm.value, trial, result.cost_total, result.tracking,
-                            result.input, result.pose, result.steps, result.deadline_misses,
-                        ),
-                        live.steps_done,
-                    )  # fmt: skip
-                    trace = tracer.pop(trial_run_id, config.points())
-                    finished.append((algorithm.value, trial, result, trace))
+            for i, batch in enumerate(batches):
+                with self._lock:
+                    one = batch[0] if len(batch) == 1 else None
+                    live.algorithm = one.variant if one else None
+                    live.trial = one.trial if one else None
+                    live.version += 1
+                result = run_batch(
+                    self.session, self.contract, spec, batch, robot, f"{run_id}.{i}",
+                    self.pool, self.kinematics,
+                    message_timeout_s=self.settings.message_timeout_s,
+                    setup_timeout_s=self.settings.setup_timeout_s, cancel=live.cancel,
+                    on_step=self._progress(live, len(batch)),
+                )  # fmt: skip
+                misses = int(np.sum(result.plan_seconds > DT_S))
+                rows = [
+                    TrialRow(
+                        lane.variant.value, lane.trial, float(result.cost_total[j]),
+                        float(result.tracking_cost[j]), float(result.input_cost[j]),
+                        float(result.pose_cost[j]), len(result.plan_seconds), misses,
+                    )
+                    for j, lane in enumerate(batch)
+                ]  # fmt: skip
+                with self._lock:
+                    live.trials_done += len(batch)
+                    live.version += 1
+                self.store.add_trials(run_id, rows, live.steps_done)
+                finished.append((batch, result))
         except CotransportError as exc:  # RunError, or a setup the planner refused
-            if live.cancel.is_set():
-                state = RunState.INTERRUPTED if self._stopping.is_set() else RunState.CANCELLED
-            else:
-                state, error = RunState.FAILED, str(exc)
-            log.warning("run %s %s: %s", run_id, state.value, exc)
+            failure = exc
+            log.warning("run %s: %s", run_id, exc)
         finally:
-            tracer.close()
             if recorder is not None:
                 time.sleep(RECORDING_LINGER_S)
                 recorder.close()
         try:
-            artifacts.write_trial_artifacts(out, config, weights, self.kinematics, finished)
-        except (OSError, ValueError, KeyError) as exc:
+            artifacts.write_trial_artifacts(out, config, self.kinematics, finished)
+        except (OSError, ValueError) as exc:
             log.warning("run %s: artifacts not written: %s", run_id, exc)
+        state, error = self._ended(live, failure)
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("run %s %s (%d trials)", run_id, state.value, live.trials_done)
+
+    # ------------------------------------------------------------------ experiments
+
+    def _execute_experiment(self, row: RunRow, config: ExperimentCreate, live: LiveRun) -> None:
+        run_id, settings = row.id, self.settings
+        sweep = Sweep(config, chunk=artifacts.EXPERIMENT_CHUNK)
+        out = self.run_dir(run_id)
+        units_dir = prepare(out, sweep)
+        batches = experiment_batches(sweep, settings.lanes_per_batch)
+        steps = config.run.points() - 1
+        todo = []
+        for batch in batches:
+            paths = unit_paths(sweep, batch, units_dir)
+            if all(p.exists() for p in paths.values()):
+                live.add_steps(self._lock, len(batch.lanes()) * steps)  # done before a restart
+            else:
+                todo.append(batch)
+        log.info(
+            "experiment %s: %d batches of at most %d lanes, %d to run, %d at once",
+            run_id, len(batches), settings.lanes_per_batch, len(todo), settings.batches_in_flight,
+        )  # fmt: skip
+        slots: queue.Queue[str] = queue.Queue()
+        for slot in range(settings.batches_in_flight):
+            slots.put(f"{settings.sim_robot}-x{slot}")
+
+        def run_one(batch: BatchOfCell) -> None:
+            if live.cancel.is_set():
+                raise RunError("cancelled")
+            robot = slots.get()
+            started = time.perf_counter()
+            try:
+                result = run_batch(
+                    self.session, self.contract, batch.cell.spec, batch.lanes(), robot,
+                    f"{run_id}.{batch.cell.key}.{batch.trials.start}", self.pool,
+                    self.kinematics, message_timeout_s=settings.message_timeout_s,
+                    setup_timeout_s=settings.setup_timeout_s, cancel=live.cancel,
+                    on_step=self._progress(live, len(batch.lanes())),
+                )  # fmt: skip
+            finally:
+                slots.put(robot)
+            write_units(sweep, batch, result, time.perf_counter() - started, units_dir)
+            with self._lock:
+                live.trials_done += len(batch.lanes())
+                live.version += 1
+
+        failure: CotransportError | None = None
+        with ThreadPoolExecutor(max_workers=settings.batches_in_flight) as threads:
+            for future in [threads.submit(run_one, batch) for batch in todo]:
+                try:
+                    future.result()
+                except CotransportError as exc:
+                    live.cancel.set()  # the batches still queued stop too
+                    failure = failure or exc
+        if failure is None:
+            try:
+                units = {p.stem: dict(np.load(p)) for p in sorted(units_dir.glob("*.npz"))}
+                rows = summarize(sweep, units)
+                (out / TABLE_JSON).write_text(json.dumps(rows))
+                report.write_csv(out / "table1.csv", rows)
+                seconds = (time.time_ns() - (row.started_ns or time.time_ns())) / 1e9
+                report.write_markdown(out / "table1.md", sweep, rows, seconds, units)
+                report.figure_paths(out, sweep, units)
+                report.figure_accumulated_cost(out, sweep, units)
+            except (OSError, ValueError, KeyError) as exc:
+                failure = RunError(f"report not written: {exc}")
+        state, error = self._ended(live, failure)
+        if state is RunState.INTERRUPTED:
+            state = RunState.QUEUED  # its units are kept: it resumes at the next start
+        self.store.finish(run_id, state, live.steps_done, error)
+        log.info("experiment %s %s", run_id, state.value)
+
+
+def experiment_batches(sweep: Sweep, lanes_per_batch: int) -> list[BatchOfCell]:
+    """Each cell's trials in ranges of whole units, every algorithm × at most
+    ``lanes_per_batch`` lanes per batch."""
+    chunks = sweep.chunks()
+    per_batch = max(1, lanes_per_batch // (len(sweep.run.algorithms) * len(chunks[0])))
+    out = []
+    for cell in sweep.cells:
+        for i in range(0, len(chunks), per_batch):
+            group = chunks[i : i + per_batch]
+            out.append(BatchOfCell(cell, range(group[0].start, group[-1].stop)))
+    return out
+
+
+def unit_paths(
+    sweep: Sweep, batch: BatchOfCell, units_dir: Path
+) -> dict[tuple[Variant, range], Path]:
+    """The unit files a batch writes: one per algorithm and chunk of its trials."""
+    return {
+        (algorithm, chunk): units_dir / f"{unit_name(batch.cell, algorithm, chunk)}.npz"
+        for algorithm in sweep.run.algorithms
+        for chunk in sweep.chunks()
+        if batch.trials.start <= chunk.start and chunk.stop <= batch.trials.stop
+    }
+
+
+def write_units(
+    sweep: Sweep, batch: BatchOfCell, result: ClosedLoopResult, seconds: float, units_dir: Path
+) -> None:
+    """Split a batch's result into the in-process sweep's unit files (atomically each)."""
+    lanes = batch.lanes()
+    for (algorithm, chunk), path in unit_paths(sweep, batch, units_dir).items():
+        rows = np.array(
+            [i for i, lane in enumerate(lanes) if lane.variant is algorithm and lane.trial in chunk]
+        )
+        arrays = unit_arrays(batch.cell, result, rows, chunk, seconds)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, **arrays)
+        tmp.replace(path)

@@ -7,12 +7,17 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from cotransport.numerics.planning import Variant
-from cotransport.spec import Clock, RunSpec
+from cotransport.spec import Clock, Experiment, Grid, RunSpec
+
+
+class JobKind(StrEnum):
+    RUN = "run"
+    EXPERIMENT = "experiment"
 
 
 class Target(StrEnum):
@@ -42,6 +47,15 @@ class ArtifactName(StrEnum):
     RECORDING = "recording.mcap"
 
 
+class ExperimentArtifact(StrEnum):
+    """What an experiment leaves, as ``cotransport table1`` writes it."""
+
+    TABLE_CSV = "table1.csv"
+    TABLE_MD = "table1.md"
+    PATHS = "fig3_paths.png"
+    COST = "fig4_accumulated_cost.png"
+
+
 MEDIA_TYPES = {
     ArtifactName.RESULTS: "text/csv",
     ArtifactName.TRIALS: "text/csv",
@@ -49,6 +63,10 @@ MEDIA_TYPES = {
     ArtifactName.PATHS: "image/png",
     ArtifactName.COST: "image/png",
     ArtifactName.RECORDING: "application/octet-stream",
+    ExperimentArtifact.TABLE_CSV: "text/csv",
+    ExperimentArtifact.TABLE_MD: "text/markdown",
+    ExperimentArtifact.PATHS: "image/png",
+    ExperimentArtifact.COST: "image/png",
 }
 
 
@@ -105,6 +123,49 @@ class RunCreate(RunSpec):
     def spec(self) -> RunSpec:
         """The run specification alone (without where it runs)."""
         return RunSpec.model_validate(self.model_dump(include=set(RunSpec.model_fields)))
+
+
+class ExperimentCreate(Experiment):
+    """A grid of runs through the services: ``grid`` ("table1", or the values to sweep) over
+    ``run`` (every other setting). The default is the paper's Table I: 16 cells × 4
+    algorithms × 100 trials. Its table and figures are those of ``cotransport table1``, with
+    the same numbers for the same seed."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"grid": "table1", "run": {"trials": 100, "seed": 0}},
+                {
+                    "grid": {
+                        "trajectory": ["A"],
+                        "reference": ["nominal"],
+                        "Q": [1000],
+                        "q": [0.4],
+                    },
+                    "run": {"algorithms": ["PO-HU", "NPO-HU"], "trials": 20},
+                },
+            ]
+        },
+    )
+
+    grid: Grid = Field(
+        default_factory=Grid,
+        description="The values swept: 'table1' (Table I's trajectories A, B × references "
+        "predicted, nominal × Q = 1000, 500 × q = 0.4, 0.7) or lists of trajectory, "
+        "reference, Q (scales) and q; a field left out is not swept.",
+    )
+
+    @field_validator("grid", mode="before")
+    @classmethod
+    def _named(cls, value: Any) -> Any:
+        if value == "table1":
+            return Grid()
+        if isinstance(value, str):
+            raise ValueError(f"expected 'table1' or the values to sweep, got {value!r}")
+        return value
+
+    def steps_total(self) -> int:
+        return len(self.cells()) * self.run.steps_total()
 
 
 class Progress(BaseModel):
@@ -181,9 +242,18 @@ class ArtifactsPublic(BaseModel):
 
 class WorkerPublic(BaseModel):
     id: str = Field(description="The worker's id (its liveliness token).")
+    served: int = Field(ge=0, description="Requests it answered.")
     fallbacks: int = Field(
-        ge=0, description="Candidate parts it did not answer in time (scored by the planner)."
+        ge=0, description="Requests it did not answer in time or well (scored by the planner)."
     )
+    faults: int = Field(
+        ge=0, description="Costs of its that disagreed with the planner's own evaluation."
+    )
+    excluded: str | None = Field(
+        description="Why it is no longer asked (a fault), or null while it is."
+    )
+    rate: float = Field(ge=0, description="Its measured rate (candidate-steps per second).")
+    latency_ms: float = Field(ge=0, description="Its round trip beyond compute (ms).")
 
 
 class WorkersPublic(BaseModel):
@@ -200,3 +270,31 @@ class Health(BaseModel):
 
 class ErrorPublic(BaseModel):
     detail: str = Field(description="What went wrong, in words.")
+
+
+class Units(BaseModel):
+    done: int = Field(ge=0, description="Unit files written (a unit: 25 trials of an algorithm).")
+    total: int = Field(ge=0, description="Units of the whole experiment.")
+
+
+class ExperimentPublic(BaseModel):
+    id: str = Field(description="The experiment's id.")
+    state: RunState = Field(
+        description="queued → running → finished | failed | cancelled; an experiment the API "
+        "stopped is queued again and resumes from its finished units."
+    )
+    created_at: datetime = Field(description="When it was submitted (UTC).")
+    started_at: datetime | None = Field(description="When it first started (UTC).")
+    finished_at: datetime | None = Field(description="When it ended (UTC).")
+    config: ExperimentCreate = Field(description="The grid and run, as submitted.")
+    progress: Progress = Field(description="Control steps and trials (lanes) done.")
+    units: Units = Field(description="Unit files written: what a resume keeps.")
+    table: list[dict[str, Any]] = Field(
+        description="Table I's rows once finished: traj, Q, q, algorithm, mean, std, ci95, n."
+    )
+    error: str | None = Field(description="Why it failed, for state 'failed'.")
+
+
+class ExperimentsPublic(BaseModel):
+    experiments: list[ExperimentPublic] = Field(description="Experiments, newest first.")
+    count: int = Field(ge=0, description="Experiments in this page.")

@@ -15,22 +15,26 @@ import signal
 import sys
 import threading
 import uuid
+from collections import Counter
 from collections.abc import Sequence
+from typing import Any
 
+import numpy as np
 import zenoh
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.errors import CotransportError
+from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LocalScorer
+from cotransport.numerics.planning import LOCAL
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
+from cotransport.runtime.remote import Lane, lanes_of, run_batch
 from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
 
 from .bench_api import add_arguments as add_bench_arguments
 from .bench_api import run_benchmark
-from .runs import TrialRun, execute_run
 
 log = logging.getLogger("cotransport.planner")
 
@@ -38,47 +42,59 @@ log = logging.getLogger("cotransport.planner")
 GRACEFUL_SHUTDOWN_S = 3
 
 
+def trial_lines(spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult) -> list[dict[str, Any]]:
+    """One summary per lane (trial) of a batch's result."""
+    misses = int(np.sum(result.plan_seconds > spec.planner_config(lanes[0].variant).dt_s))
+    scored = Counter[str]()
+    for step in result.sources:
+        scored.update(step)
+    remote = sum(n for who, n in scored.items() if who != LOCAL) / max(sum(scored.values()), 1)
+    return [
+        {
+            "variant": lane.variant.value,
+            "trial": lane.trial,
+            "cost_total": float(result.cost_total[i]),
+            "tracking": float(result.tracking_cost[i]),
+            "input": float(result.input_cost[i]),
+            "pose": float(result.pose_cost[i]),
+            "steps": len(result.plan_seconds),
+            "deadline_misses": misses,
+            "scored_by_workers": remote,
+        }
+        for i, lane in enumerate(lanes)
+    ]
+
+
 def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
+    """Every algorithm × trial of the run as one batch of lanes through the stack."""
     spec = RunSpec.model_validate_json(args.spec_json) if args.spec_json else spec_from_args(args)
     contract = Contract()
     kinematics = FetchKinematics()
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        pool = WorkerPool(session, contract, LocalScorer(kinematics), deadline_s=args.deadline)
+        pool = WorkerPool(session, contract, kinematics, deadline_s=args.deadline)
         if args.workers and not pool.wait_for(args.workers, args.setup_timeout):
             log.warning(
                 "only %d of %d workers live; missing parts are scored locally",
                 len(pool.live()),
                 args.workers,
             )
-        for variant in spec.algorithms:
-            for trial in range(spec.trials):
-                run_id = f"{variant.value}-{trial}-{uuid.uuid4().hex[:8]}"
-                result = execute_run(
-                    session, contract, TrialRun(spec, variant, trial, args.robot, run_id),
-                    pool, kinematics, setup_timeout_s=args.setup_timeout, cancel=cancel,
-                    sources=lambda: pool.last_sources,
-                )  # fmt: skip
-                remote = sum(
-                    len(ix)
-                    for r in result.records
-                    for w, ix in r["sources"].items()
-                    if w != "local"
-                )
-                total = sum(len(ix) for r in result.records for ix in r["sources"].values())
-                if args.json:
-                    line = {"variant": variant.value, "trial": trial, **result.summary()}
-                    line["spec"] = spec.model_dump(mode="json")
-                    line["deadline_misses"] = result.deadline_misses
-                    line["scored_by_workers"] = remote / max(total, 1)
-                    print(json.dumps(line), flush=True)
-                else:
-                    print(
-                        f"{variant.value:7s} trial {trial}: C_total = {result.cost_total:9.2f} "
-                        f"({result.steps} steps, {result.deadline_misses} deadline misses, "
-                        f"{100 * remote / max(total, 1):.0f} % of candidates scored by workers)",
-                        flush=True,
-                    )
+        lanes = lanes_of(spec)
+        run_id = f"cli-{uuid.uuid4().hex[:12]}"
+        result = run_batch(
+            session, contract, spec, lanes, args.robot, run_id, pool, kinematics,
+            setup_timeout_s=args.setup_timeout, cancel=cancel,
+        )  # fmt: skip
         pool.close()
+    for line in trial_lines(spec, lanes, result):
+        if args.json:
+            print(json.dumps({**line, "spec": spec.model_dump(mode="json")}), flush=True)
+        else:
+            print(
+                f"{line['variant']:7s} trial {line['trial']}: C_total = {line['cost_total']:9.2f} "
+                f"({line['steps']} steps, {line['deadline_misses']} deadline misses, "
+                f"{100 * line['scored_by_workers']:.0f} % of candidates scored by workers)",
+                flush=True,
+            )
     return 0
 
 

@@ -56,7 +56,28 @@ class ApiSettings(BaseSettings):
         10.0, gt=0, le=600, description="How long a run waits for one step's message (s)."
     )
     max_queued_runs: int = Field(
-        32, ge=1, le=10_000, description="POST /runs answers 429 beyond this many queued runs."
+        32, ge=1, le=10_000, description="POST /runs answers 429 beyond this many queued jobs."
+    )
+    max_queued_steps: int = Field(
+        50_000_000,
+        ge=1,
+        le=10**12,
+        description="POST /runs and /experiments answer 429 when the trial-steps of the jobs "
+        "queued or running would exceed this (Table I at 100 trials: 3,193,600).",
+    )
+    lanes_per_batch: int = Field(
+        400,
+        ge=1,
+        le=10_000,
+        description="An experiment's batches hold at most this many lanes (robots stepped "
+        "together; one Table I cell at 100 trials: 400).",
+    )
+    batches_in_flight: int = Field(
+        2,
+        ge=1,
+        le=16,
+        description="Batches an experiment runs at once: one plans while the workers score "
+        "another's candidates.",
     )
 
     @model_validator(mode="after")

@@ -19,12 +19,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .models import RunCreate, RunState
+from .models import ExperimentCreate, JobKind, RunCreate, RunState
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     id TEXT PRIMARY KEY,
     seq INTEGER NOT NULL,
+    kind TEXT NOT NULL DEFAULT 'run',
     state TEXT NOT NULL,
     robot TEXT NOT NULL,
     config TEXT NOT NULL,
@@ -53,9 +54,10 @@ CREATE TABLE IF NOT EXISTS trials (
 @dataclass(frozen=True)
 class RunRow:
     id: str
+    kind: JobKind
     state: RunState
     robot: str
-    config: RunCreate
+    config: RunCreate | ExperimentCreate
     created_ns: int
     started_ns: int | None
     finished_ns: int | None
@@ -87,6 +89,9 @@ class RunStore:
         self._db.execute("PRAGMA synchronous=NORMAL")  # WAL: durable at checkpoints, fast
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.executescript(SCHEMA)
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
+        if "kind" not in columns:  # a database of a release without experiments
+            self._db.execute("ALTER TABLE runs ADD COLUMN kind TEXT NOT NULL DEFAULT 'run'")
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
@@ -109,15 +114,18 @@ class RunStore:
 
     # ------------------------------------------------------------------ writes
 
-    def insert(self, run_id: str, robot: str, config: RunCreate) -> None:
+    def insert(
+        self, run_id: str, kind: JobKind, robot: str, config: RunCreate | ExperimentCreate
+    ) -> None:
         with self._transaction() as db:
             (seq,) = db.execute("SELECT COALESCE(MAX(seq), 0) + 1 FROM runs").fetchone()
             db.execute(
-                "INSERT INTO runs (id, seq, state, robot, config, created_ns) "
-                "VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT INTO runs (id, seq, kind, state, robot, config, created_ns) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (
                     run_id,
                     seq,
+                    kind.value,
                     RunState.QUEUED.value,
                     robot,
                     config.model_dump_json(),
@@ -126,10 +134,12 @@ class RunStore:
             )
 
     def mark_running(self, run_id: str) -> bool:
-        """queued -> running; False if the run is no longer queued (cancelled meanwhile)."""
+        """queued -> running; False if the run is no longer queued (cancelled meanwhile). A
+        resumed experiment keeps the time it first started."""
         with self._transaction() as db:
             changed = db.execute(
-                "UPDATE runs SET state = ?, started_ns = ? WHERE id = ? AND state = ?",
+                "UPDATE runs SET state = ?, started_ns = COALESCE(started_ns, ?) "
+                "WHERE id = ? AND state = ?",
                 (RunState.RUNNING.value, time.time_ns(), run_id, RunState.QUEUED.value),
             ).rowcount
         return bool(changed)
@@ -153,63 +163,76 @@ class RunStore:
             ).rowcount
         return bool(changed)
 
-    def add_trial(self, run_id: str, row: TrialRow, steps_done: int) -> None:
+    def add_trials(self, run_id: str, rows: list[TrialRow], steps_done: int) -> None:
         with self._transaction() as db:
-            db.execute(
+            db.executemany(
                 "INSERT OR REPLACE INTO trials VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    run_id, row.algorithm, row.trial, row.cost_total, row.tracking,
-                    row.input, row.pose, row.steps, row.deadline_misses,
-                ),
+                [
+                    (
+                        run_id, row.algorithm, row.trial, row.cost_total, row.tracking,
+                        row.input, row.pose, row.steps, row.deadline_misses,
+                    )
+                    for row in rows
+                ],
             )  # fmt: skip
             db.execute("UPDATE runs SET steps_done = ? WHERE id = ?", (steps_done, run_id))
 
     def interrupt_running(self) -> list[str]:
-        """Mark every run left ``running`` (by a stop of the API) ``interrupted``."""
+        """Mark every run left ``running`` (by a stop of the API) ``interrupted``; an
+        experiment left running is queued again (it resumes from its units)."""
+        running, run = RunState.RUNNING.value, JobKind.RUN.value
         with self._transaction() as db:
             ids = [
                 r[0]
                 for r in db.execute(
-                    "SELECT id FROM runs WHERE state = ?", (RunState.RUNNING.value,)
+                    "SELECT id FROM runs WHERE state = ? AND kind = ?", (running, run)
                 )
             ]
             db.execute(
-                "UPDATE runs SET state = ?, finished_ns = ? WHERE state = ?",
-                (RunState.INTERRUPTED.value, time.time_ns(), RunState.RUNNING.value),
+                "UPDATE runs SET state = ?, finished_ns = ? WHERE state = ? AND kind = ?",
+                (RunState.INTERRUPTED.value, time.time_ns(), running, run),
+            )
+            db.execute(
+                "UPDATE runs SET state = ? WHERE state = ?", (RunState.QUEUED.value, running)
             )
         return ids
 
     # ------------------------------------------------------------------ reads
 
-    _COLUMNS = "id, state, robot, config, created_ns, started_ns, finished_ns, steps_done, error"
+    _COLUMNS = (
+        "id, kind, state, robot, config, created_ns, started_ns, finished_ns, steps_done, error"
+    )
 
     @staticmethod
     def _run(row: tuple[Any, ...]) -> RunRow:
-        config = RunCreate.model_validate(json.loads(row[3]))
-        return RunRow(row[0], RunState(row[1]), row[2], config, *row[4:])
+        kind = JobKind(row[1])
+        model = ExperimentCreate if kind is JobKind.EXPERIMENT else RunCreate
+        config = model.model_validate(json.loads(row[4]))
+        return RunRow(row[0], kind, RunState(row[2]), row[3], config, *row[5:])
 
     def get(self, run_id: str) -> RunRow | None:
         rows = self._query(f"SELECT {self._COLUMNS} FROM runs WHERE id = ?", (run_id,))
         return self._run(rows[0]) if rows else None
 
     def page(
-        self, limit: int = 100, offset: int = 0, state: RunState | None = None
+        self,
+        kind: JobKind,
+        limit: int = 100,
+        offset: int = 0,
+        state: RunState | None = None,
     ) -> list[RunRow]:
-        if state is None:
-            rows = self._query(
-                f"SELECT {self._COLUMNS} FROM runs ORDER BY seq DESC LIMIT ? OFFSET ?",
-                (limit, offset),
-            )
-        else:
-            rows = self._query(
-                f"SELECT {self._COLUMNS} FROM runs WHERE state = ? "
-                "ORDER BY seq DESC LIMIT ? OFFSET ?",
-                (state.value, limit, offset),
-            )
+        """Jobs of a kind, newest first (optionally in one state)."""
+        where, args = "kind = ?", [kind.value]
+        if state is not None:
+            where, args = where + " AND state = ?", [*args, state.value]
+        rows = self._query(
+            f"SELECT {self._COLUMNS} FROM runs WHERE {where} ORDER BY seq DESC LIMIT ? OFFSET ?",
+            (*args, limit, offset),
+        )
         return [self._run(r) for r in rows]
 
-    def queued(self) -> list[str]:
-        """Queued runs, oldest first."""
+    def resumable(self) -> list[str]:
+        """Queued jobs, oldest first."""
         rows = self._query(
             "SELECT id FROM runs WHERE state = ? ORDER BY seq", (RunState.QUEUED.value,)
         )

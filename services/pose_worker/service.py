@@ -9,15 +9,12 @@ any machine that reaches the router.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import socket
 import time
 from collections.abc import Sequence
-from typing import Any
 
-import numpy as np
 import zenoh
 
 from cotransport.errors import ParameterError
@@ -27,36 +24,34 @@ from cotransport.numerics.planning import ScoreError, score_candidates
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.process import serve
 from cotransport.wire import keys
-from cotransport.wire.messages import BadMessage, Contract, pack_array, unpack_array
+from cotransport.wire.frames import Frame
+from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.pose_worker")
 
 
 class PoseWorker:
-    """Scores candidate batches: the numerics of Algorithm 1, lines 4-8."""
+    """Scores candidate blocks: the numerics of Algorithm 1, lines 4-8."""
 
     def __init__(self, worker_id: str, contract: Contract | None = None) -> None:
         self.worker_id = worker_id
         self.contract = contract or Contract()
         self.kinematics = FetchKinematics()
-        self._weights: dict[str, CostWeights] = {}  # validated once per distinct problem
+        self._weights: dict[bytes, CostWeights] = {}  # validated once per distinct problem
         self.served = 0
 
-    def _problem(self, problem: dict[str, Any]) -> CostWeights:
-        """The run's weights, validated (PSD, PD) once per distinct problem."""
-        kind = "candidate_request"
-        key = json.dumps(problem, sort_keys=True)
+    def _problem(self, frame: Frame, i: int) -> CostWeights:
+        """Problem ``i``'s weights, checked (PSD, PD) once per distinct problem."""
+        kind, arrays = "candidate_request", frame.arrays
+        matrices = [arrays[f"p{i}.{name}"] for name in ("Q", "R", "Sigma")]
+        kappa = frame.header["problems"][i]["kappa"]
+        key = b"".join(m.tobytes() for m in matrices) + repr(kappa).encode()
         weights = self._weights.get(key)
         if weights is None:
             try:
-                weights = CostWeights(
-                    Q=unpack_array(problem["Q"], kind, "problem.Q", (6, 6)),
-                    R=unpack_array(problem["R"], kind, "problem.R", (9, 9)),
-                    Sigma=unpack_array(problem["Sigma"], kind, "problem.Sigma", (3, 3)),
-                    kappa=problem["kappa"],
-                )
+                weights = CostWeights(Q=matrices[0], R=matrices[1], Sigma=matrices[2], kappa=kappa)
             except ParameterError as exc:
-                raise BadMessage(kind, f"problem.{exc.name}", exc.expected) from None
+                raise BadMessage(kind, f"p{i}.{exc.name}", exc.expected) from None
             if len(self._weights) > 64:
                 self._weights.clear()
             self._weights[key] = weights
@@ -65,39 +60,34 @@ class PoseWorker:
     def evaluate(self, payload: bytes) -> bytes:
         """One request to one reply (raises BadMessage for a request that breaks the contract)."""
         started = time.perf_counter()
-        kind = "candidate_request"
-        request = self.contract.decode(kind, payload)
-        weights = self._problem(request["problem"])
-        candidates = unpack_array(request["candidates"], kind, "candidates", (None, 8))
-        if candidates.shape[0] == 0:
-            raise BadMessage(kind, "candidates", "empty batch")
-        r_horizon = unpack_array(request["r_horizon"], kind, "r_horizon", (None, 6))
-        if not 2 <= len(r_horizon) <= 101:
-            raise BadMessage(kind, "r_horizon", f"{len(r_horizon)} poses, expected 2 to 101")
-        scores = score_candidates(
-            self.kinematics,
-            weights,
-            candidates[None],
-            unpack_array(request["base_xy"], kind, "base_xy", (2,))[None],
-            unpack_array(request["theta0"], kind, "theta0", (8,))[None],
-            r_horizon[None],
-            request["problem"]["dt_s"],
-            ScoreError(request["problem"]["score_error"]),
-        )
-        best = int(np.argmin(scores.cost[0]))
+        frame = self.contract.decode_frame("candidate_request", payload)
+        problems = frame.header["problems"]
+        weights = [self._problem(frame, i) for i in range(len(problems))]
+        costs = []
+        for j, block in enumerate(frame.header["blocks"]):
+            index = block["problem"]
+            if index >= len(problems):
+                raise BadMessage("candidate_request", f"blocks.{j}.problem", "no such problem")
+            a = frame.arrays
+            scores = score_candidates(
+                self.kinematics,
+                weights[index],
+                a[f"b{j}.candidates"],
+                a[f"b{j}.base_xy"],
+                a[f"b{j}.theta0"],
+                a[f"b{j}.r_horizon"],
+                problems[index]["dt_s"],
+                ScoreError(problems[index]["score_error"]),
+            )
+            costs.append((f"b{j}.costs", scores.cost))
         self.served += 1
-        return self.contract.encode(
-            "candidate_reply",
-            {
-                "request_id": request["request_id"],
-                "worker": self.worker_id,
-                "costs": pack_array(scores.cost[0]),
-                "best": best,
-                "u0": scores.u0[0, best].tolist(),
-                "elapsed_us": (time.perf_counter() - started) * 1e6,
-            },
-            check=False,
-        )
+        header = {
+            "request_id": frame.header["request_id"],
+            "worker": self.worker_id,
+            "elapsed_us": (time.perf_counter() - started) * 1e6,
+            "blocks": [{"trials": c.shape[0], "candidates": c.shape[1]} for _, c in costs],
+        }
+        return self.contract.encode_frame("candidate_reply", header, costs, check=False)
 
     def on_query(self, query: zenoh.Query) -> None:
         with query:  # always finalized: the planner must not wait for a timeout

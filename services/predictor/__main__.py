@@ -1,5 +1,5 @@
-import sys
+"""``python -m cotransport.services.predictor``."""
 
-from .service import main
+from cotransport.runtime.process import run_main
 
-sys.exit(main())
+run_main("cotransport.services.predictor.service")

@@ -14,7 +14,7 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,7 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.process import serve
 from cotransport.runtime.setup import RunSetup, answer_setup
-from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.runtime.zenoh_config import Publishers
 from cotransport.spec import Reference, RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
@@ -47,20 +47,24 @@ def horizon_source(spec: RunSpec, kinematics: FetchKinematics) -> HorizonSource:
 
 @dataclass
 class PredictorRun:
+    """One run's horizon source and what has been observed of its lanes."""
+
     setup: RunSetup
     source: HorizonSource
-    observed: list[FloatArray] = field(default_factory=list)
+    observed: FloatArray  # (lanes, T, 6) the observations so far, in their rows
+    steps: int = 0  # observations received
 
 
 class Predictor:
-    """Horizon streams of every robot this process serves."""
+    """Horizon streams of every robot this process serves: one frame per observation frame,
+    every lane's horizon from one batched call."""
 
     def __init__(self, session: zenoh.Session, contract: Contract | None = None) -> None:
         self.session = session
         self.contract = contract or Contract()
         self.kinematics = FetchKinematics()
         self.runs: dict[str, PredictorRun] = {}
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publish = Publishers(session)
         self._lock = threading.Lock()
         self._entities: list[zenoh.Queryable[None] | zenoh.Subscriber[None]] = [
             session.declare_queryable(keys.predictor_setup("*"), self._on_setup),
@@ -70,53 +74,52 @@ class Predictor:
     def close(self) -> None:
         for entity in self._entities:
             entity.undeclare()
+        self._publish.close()
 
     def _on_setup(self, query: zenoh.Query) -> None:
         answer_setup(query, self.contract, SERVICE, keys.predictor_setup, self._start)
 
     def _start(self, setup: RunSetup) -> dict[str, Any]:
-        robot = setup.robot
-        run = PredictorRun(setup, horizon_source(setup.spec, self.kinematics))
+        spec = setup.spec
+        observed = np.zeros((len(setup.trials), spec.points(), 6))
+        run = PredictorRun(setup, horizon_source(spec, self.kinematics), observed)
         with self._lock:
-            self.runs[robot] = run
-            if robot not in self._publishers:
-                self._publishers[robot] = control_publisher(self.session, keys.horizon(robot))
+            self.runs[setup.robot] = run
         log.info(
-            "robot %s: run %s, %s horizon H = %d",
-            robot, setup.run_id, setup.spec.reference, setup.spec.horizon_steps,
+            "robot %s: run %s, %d lane(s), %s horizon H = %d",
+            setup.robot, setup.run_id, len(setup.trials), spec.reference, spec.horizon_steps,
         )  # fmt: skip
-        return {}
+        return {"lanes": len(setup.trials)}
 
     def _on_human(self, sample: zenoh.Sample) -> None:
+        kind = "human_observation"
         try:
-            message = self.contract.decode("human_observation", sample.payload.to_bytes())
-            robot = message["robot"]
-            if str(sample.key_expr) != keys.human(robot):
-                raise BadMessage("human_observation", "robot", "does not match the key")
-            run = self.runs.get(robot)
-            if run is None or message["run_id"] != run.setup.run_id:
-                raise BadMessage("human_observation", "run_id", "no such run on this robot")
-            step = message["step"]
-            if step not in (len(run.observed), len(run.observed) - 1):
-                raise BadMessage("human_observation", "step", f"expected {len(run.observed)}")
+            frame = self.contract.decode_frame(kind, sample.payload.to_bytes())
+            head = frame.header
+            if str(sample.key_expr) != keys.human(head["robot"]):
+                raise BadMessage(kind, "robot", "does not match the key")
+            run = self.runs.get(head["robot"])
+            if run is None or head["run_id"] != run.setup.run_id:
+                raise BadMessage(kind, "run_id", "no such run on this robot")
+            step, lanes = head["step"], len(run.observed)
+            if head["lanes"] != lanes:
+                raise BadMessage(kind, "lanes", f"the run has {lanes}")
+            if step not in (run.steps, run.steps - 1) or step >= run.observed.shape[1]:
+                raise BadMessage(kind, "step", f"expected {run.steps}")
         except BadMessage as exc:
-            log.warning(
-                "%s (rejected so far: %d)", exc, self.contract.rejected["human_observation"]
-            )
+            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected[kind])
             return
-        if step == len(run.observed):
-            run.observed.append(np.asarray(message["pose"], dtype=np.float64))
+        if step == run.steps:
+            run.observed[:, step] = frame.arrays["pose"]
+            run.steps += 1
         # else the sim sent the last observation again: its horizon was lost, send it again
-        history = np.asarray(run.observed[: step + 1])[None]  # (1, t+1, 6)
-        poses = run.source.horizon(step, history)[0]
-        out = {
-            "robot": robot,
-            "run_id": message["run_id"],
-            "step": message["step"],
-            "stamp_ns": time.time_ns(),
-            "poses": poses.tolist(),
-        }
-        self._publishers[robot].put(self.contract.encode("reference_horizon", out))
+        poses = run.source.horizon(step, run.observed[:, : step + 1])
+        header = {**{k: head[k] for k in ("robot", "run_id", "step", "lanes")}}
+        header |= {"stamp_ns": time.time_ns(), "horizon": poses.shape[1] - 1}
+        payload = self.contract.encode_frame(
+            "reference_horizon", header, [("poses", poses)], check=False
+        )
+        self._publish(keys.horizon(head["robot"]), payload)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -92,9 +92,11 @@ class ApiServer:
 
     def events(self, run_id: str, timeout_s: float = 120.0) -> Iterator[tuple[str, Any]]:
         """The server-sent events of a run: (event, data) pairs."""
-        with self.client.stream(
-            "GET", f"/runs/{run_id}/events", params={"timeout_s": timeout_s}
-        ) as response:
+        return self.events_of(f"/runs/{run_id}/events", timeout_s)
+
+    def events_of(self, path: str, timeout_s: float = 120.0) -> Iterator[tuple[str, Any]]:
+        """The server-sent events of a stream: (event, data) pairs."""
+        with self.client.stream("GET", path, params={"timeout_s": timeout_s}) as response:
             assert response.status_code == 200, response.read()
             assert response.headers["content-type"].startswith("text/event-stream")
             event = None

@@ -84,6 +84,12 @@ def test_openapi_document_is_complete(bare_api: ApiServer) -> None:
         ("GET", "/runs/{run_id}/artifacts"),
         ("GET", "/runs/{run_id}/artifacts/{name}"),
         ("GET", "/workers"),
+        ("POST", "/experiments"),
+        ("GET", "/experiments"),
+        ("GET", "/experiments/{run_id}"),
+        ("POST", "/experiments/{run_id}/cancel"),
+        ("GET", "/experiments/{run_id}/events"),
+        ("GET", "/experiments/{run_id}/artifacts/{name}"),
     }
     for key, op in operations.items():
         assert op.get("summary"), key
@@ -146,7 +152,7 @@ def hypothesis_home(tmp_path: Path) -> Iterator[None]:
 def test_schemathesis_finds_no_server_error(bare_api: ApiServer) -> None:
     schema = schemathesis.openapi.from_url(f"{bare_api.base_url}/openapi.json")
     operations = [r.ok() for r in schema.get_all_operations() if isinstance(r, Ok)]
-    assert len(operations) == 9
+    assert len(operations) == 15
     calls: Counter[str] = Counter()
     for operation in operations:
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):

@@ -30,7 +30,8 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.wire.messages import load_schemas
+from cotransport.wire.frames import PER_LANE, json_form_schema
+from cotransport.wire.messages import Contract, load_schemas
 from stack.helpers import Planner
 
 from .helpers import SHORT, ApiServer
@@ -72,14 +73,38 @@ def test_quaternion_of_zyx_euler_angles() -> None:
         assert np.allclose(rotation_quaternion(q), rotation_rpy(roll, pitch, yaw), atol=1e-12)
 
 
+CONTRACT = Contract()
+
+
 def state_message(robot: str, step: int) -> bytes:
-    return json.dumps(
-        {
-            "robot": robot, "run_id": "unit", "step": step, "stamp_ns": 17 * 10**17 + step,
-            "base_xy": [0.01 * step, 0.0], "theta": [0.1] * 8,
-            "ee_pose": [1.0, 0.0, 0.9, 0.0, 0.2, 0.01 * step], "u_executed": [0.0] * 9,
-        }
-    ).encode()  # fmt: skip
+    head = {"robot": robot, "run_id": "unit", "step": step, "stamp_ns": 17 * 10**17 + step}
+    arrays = [
+        ("base_xy", np.array([[0.01 * step, 0.0]])),
+        ("theta", np.full((1, 8), 0.1)),
+        ("ee_pose", np.array([[1.0, 0.0, 0.9, 0.0, 0.2, 0.01 * step]])),
+        ("u_executed", np.zeros((1, 9))),
+    ]
+    return CONTRACT.encode_frame("robot_state", {**head, "lanes": 1}, arrays)
+
+
+def recorded_form(key: str, payload: bytes) -> bytes:
+    """What a recording holds for a published payload: a frame as its JSON form."""
+    kind = KIND_OF_KEY[key.rsplit("/", 1)[1]]
+    if kind not in PER_LANE:
+        return payload
+    form = CONTRACT.decode_frame(kind, payload).json_form()
+    return json.dumps(form, separators=(",", ":")).encode()
+
+
+def published(listener: Listener, key: str) -> list[bytes]:
+    return [recorded_form(key, p) for p in listener.payloads(key)]
+
+
+def schema_documents() -> dict[str, Any]:
+    """A recording's channel schemas by name: frames' JSON forms, messages', Foxglove's."""
+    schemas = load_schemas()
+    forms = {kind: json_form_schema(kind, schemas[kind]) for kind in PER_LANE}
+    return {**schemas, **forms, **FOXGLOVE_SCHEMAS}
 
 
 def test_a_file_cut_anywhere_gives_back_a_prefix(tmp_path: Path) -> None:
@@ -171,8 +196,7 @@ def by_topic(messages: list[RecordedMessage]) -> dict[str, list[RecordedMessage]
 
 def check_typed(messages: list[RecordedMessage], robot: str) -> None:
     """Every channel has its schema, inlined, and every message validates against it."""
-    schemas = load_schemas()
-    documents = {**schemas, **FOXGLOVE_SCHEMAS}
+    documents = schema_documents()
     topics = by_topic(messages)
     for topic, recorded in topics.items():
         suffix = topic.removeprefix(f"cotransport/{robot}/")
@@ -189,7 +213,7 @@ def check_typed(messages: list[RecordedMessage], robot: str) -> None:
     poses = [m.json() for m in topics[f"cotransport/{robot}/state/ee_pose"]]
     assert len(states) == len(poses)
     for state, pose in zip(states, poses, strict=True):
-        x, y, z, roll, pitch, yaw = state["ee_pose"]
+        x, y, z, roll, pitch, yaw = state["ee_pose"][0]  # the first lane is drawn
         position = pose["pose"]["position"]
         assert [position["x"], position["y"], position["z"]] == [x, y, z]
         rotation = rotation_quaternion(pose["pose"]["orientation"])
@@ -219,13 +243,14 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
     topics = by_topic(messages)
     for name in KIND_OF_KEY:  # exactly what was published, in order
         key = f"cotransport/{ROBOT}/{name}"
-        assert [m.data for m in topics.get(key, [])] == listener.payloads(key), key
-    trials, T = 2, SHORT  # and that is, from first principles:
-    assert len(topics[f"cotransport/{ROBOT}/state"]) == trials * T
-    assert len(topics[f"cotransport/{ROBOT}/human"]) == trials * T
-    assert len(topics[f"cotransport/{ROBOT}/horizon"]) == trials * T
-    assert len(topics[f"cotransport/{ROBOT}/command"]) == trials * (T - 1)
-    assert len(topics[f"cotransport/{ROBOT}/events"]) == trials * (T + 1)  # started, steps, end
+        assert [m.data for m in topics.get(key, [])] == published(listener, key), key
+    T = SHORT  # and that is, from first principles (both trials in one batch, one frame a step):
+    assert len(topics[f"cotransport/{ROBOT}/state"]) == T
+    assert len(topics[f"cotransport/{ROBOT}/human"]) == T
+    assert len(topics[f"cotransport/{ROBOT}/horizon"]) == T
+    assert len(topics[f"cotransport/{ROBOT}/command"]) == T - 1
+    assert len(topics[f"cotransport/{ROBOT}/events"]) == T + 1  # started, steps, finished
+    assert {len(m.json()["theta"]) for m in topics[f"cotransport/{ROBOT}/state"]} == {2}
     for suffix in FOXGLOVE_CHANNELS:
         source = suffix.split("/")[0]
         assert len(topics[f"cotransport/{ROBOT}/{suffix}"]) == len(
@@ -234,12 +259,12 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
     check_typed(messages, ROBOT)
     # the schema records hold the project's schemas, inlined, and Foxglove's by their names
     schemas = {s.name: s for s in recover_messages(path).schemas.values()}
-    project = load_schemas()
+    documents = schema_documents()
     assert set(schemas) == {m.schema for m in messages}
     assert set(schemas) >= {*FOXGLOVE_CHANNELS.values(), "robot_state", "run_event", "command"}
     for name, record in schemas.items():
         assert record.encoding == "jsonschema"
-        assert json.loads(record.data) == project.get(name, FOXGLOVE_SCHEMAS.get(name))
+        assert json.loads(record.data) == documents[name]
     for recorded in topics.values():  # Unix-epoch nanoseconds, in order
         times = [m.log_time_ns for m in recorded]
         assert times == sorted(times)
@@ -286,7 +311,7 @@ def test_recorder_service_stopped_normally(
     topics = by_topic(messages)
     for name in KIND_OF_KEY:
         key = f"cotransport/{ROBOT}/{name}"
-        assert [m.data for m in topics.get(key, [])] == listener.payloads(key), key
+        assert [m.data for m in topics.get(key, [])] == published(listener, key), key
     assert len(topics[f"cotransport/{ROBOT}/state"]) == SHORT
     assert len(topics[f"cotransport/{ROBOT}/events"]) == SHORT + 1
     check_typed(messages, ROBOT)
@@ -322,7 +347,7 @@ def test_recorder_service_killed_mid_run(
     topics = by_topic(recovered.messages)
     for name in KIND_OF_KEY:
         key = f"cotransport/{ROBOT}/{name}"
-        heard = listener.payloads(key)
+        heard = published(listener, key)
         kept = [m.data for m in topics.get(key, [])]
         assert kept == heard[: len(kept)], key  # a prefix of what was published
         # everything well before the kill is there (the recorder flushes every 0.2 s)

@@ -208,5 +208,5 @@ def step_sources(recording: bytes, tmp_path: Path, robot: str) -> list[tuple[int
             continue
         event = message.json()
         if event["kind"] == "step":
-            steps.append((message.log_time_ns, event["run_id"], set(event["record"]["sources"])))
+            steps.append((message.log_time_ns, event["run_id"], set(event["sources"])))
     return steps

@@ -2,7 +2,7 @@
 
 ``python -m tests.deploy.netns_planner --connect EP --workers N [--spec JSON]`` waits for N
 pose workers and prints the live ones as JSON; with ``--spec`` it then runs that trial
-through the stack (services/planner/runs.py, the pose-worker pool with its deadline and
+through the stack (runtime/remote.py, the pose-worker pool with its deadline and
 local fallback) and prints ``progress <step>`` lines while it runs, then one JSON line with
 the result and, per step, when it was planned, who scored its candidates and whether it
 met its deadline (and its planning time).
@@ -14,16 +14,19 @@ import argparse
 import json
 import sys
 import time
+import uuid
 from collections.abc import Sequence
 from typing import Any
 
 import zenoh
 
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LocalScorer
+from cotransport.numerics.planning import Plan, Variant
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
-from cotransport.services.planner.runs import execute_run, trial_run
+from cotransport.runtime.remote import Lane, run_batch
+from cotransport.runtime.robot_side import DT_S
+from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
 
 
@@ -32,40 +35,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     zenoh_config.add_arguments(parser)
     parser.add_argument("--workers", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=30.0, help="for the workers (s)")
-    parser.add_argument("--spec", help="a RunSpec's fields as JSON (robot and run_id given)")
+    parser.add_argument(
+        "--spec", help="a batch as JSON: RunSpec fields, variant, lanes (trials 0.., robot fetch0)"
+    )
     parser.add_argument("--progress-every", type=int, default=10)
     args = parser.parse_args(argv)
     contract = Contract()
     kinematics = FetchKinematics()
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        pool = WorkerPool(session, contract, LocalScorer(kinematics))
+        pool = WorkerPool(session, contract, kinematics)
         pool.wait_for(args.workers, args.timeout)
         print(json.dumps({"live": pool.live()}), flush=True)
         if args.spec:
+            fields = json.loads(args.spec)
+            variant, lanes = fields.pop("variant", "PO-HU"), fields.pop("lanes", 1)
+            spec = RunSpec(algorithms=[variant], trials=lanes, **fields)
             planned: list[tuple[int, list[str]]] = []
 
-            def sources() -> dict[str, list[int]]:
+            def on_step(step: int, plans: list[Plan]) -> None:
                 """Called once per step, when the step is planned."""
-                planned.append((time.time_ns(), sorted(pool.last_sources)))
+                who = sorted({w for plan in plans for w in plan.sources})
+                planned.append((time.time_ns(), who))
                 if len(planned) % args.progress_every == 0:
                     print(f"progress {len(planned)}", flush=True)
-                return pool.last_sources
 
-            run = trial_run("fetch0", **json.loads(args.spec))
-            result = execute_run(
-                session, contract, run, pool, kinematics,
-                message_timeout_s=30.0, sources=sources,
+            batch = [Lane(Variant.parse(variant), trial) for trial in range(lanes)]
+            result = run_batch(
+                session, contract, spec, batch, "fetch0", uuid.uuid4().hex, pool, kinematics,
+                message_timeout_s=30.0, on_step=on_step,
             )  # fmt: skip
             steps: list[dict[str, Any]] = [
                 {
                     "t_ns": t_ns,
                     "sources": who,
-                    "deadline_met": record["deadline_met"],
-                    "plan_us": record["plan_us"],
+                    "deadline_met": bool(seconds <= DT_S),
+                    "plan_us": float(seconds * 1e6),
                 }
-                for (t_ns, who), record in zip(planned, result.records, strict=True)
+                for (t_ns, who), seconds in zip(planned, result.plan_seconds, strict=True)
             ]
-            print(json.dumps({"result": result.summary(), "steps": steps}), flush=True)
+            summary = {"cost_total": result.cost_total.tolist(), "steps": len(steps)}
+            print(json.dumps({"result": summary, "steps": steps}), flush=True)
         pool.close()
     return 0
 

@@ -166,16 +166,14 @@ def test_an_experiment_over_the_api(compose: Compose, api: Api, tmp_path: Path) 
     steps = step_sources(
         api.request("GET", f"/runs/{run['id']}/artifacts/recording.mcap"), tmp_path, ROBOT
     )
-    assert len(steps) == 2 * 149
+    assert len(steps) == 149  # both trials step together, as one batch of two lanes
     workers = {w["id"] for w in api.request("GET", "/workers")["workers"]}
     assert len(workers) == WORKERS
-    # PO-HU (run first) splits its 12 candidates over all workers, NPO-HU's one candidate
-    # goes to one; a part late past the deadline is scored in the planner instead
+    # a step's 12 PO-HU candidates go to one worker, the workers taking turns; NPO-HU's θ₀
+    # alone is the planner's; a part late past the deadline is scored in the planner too
     assert all(sources <= workers | {"local"} for _, _, sources in steps)
-    po_hu = [sources for _, trial, sources in steps if trial == steps[0][1]]
-    assert len(po_hu) == 149
     for worker in workers:
-        assert sum(worker in sources for sources in po_hu) >= 0.9 * len(po_hu)
+        assert sum(worker in sources for _, _, sources in steps) >= 0.3 * len(steps)
     compose.timings["experiment_steps_with_a_local_part"] = sum(
         "local" in sources for _, _, sources in steps
     )
@@ -242,4 +240,4 @@ def test_the_recorder_file_and_sigterm_everywhere(compose: Compose, api: Api) ->
         m for m in messages
         if m.topic.endswith("/events") and m.json()["kind"] == "finished"
     ]  # fmt: skip
-    assert len(finished) >= 4  # the first command's run, 2 of the experiment, the fault run
+    assert len(finished) >= 3  # the first command's run, the experiment (one batch), the fault run

@@ -122,7 +122,9 @@ def test_remote_workers_join_over_mutual_tls_and_do_the_work(
     )
     assert len(steps) == 79
     assert all(sources <= remote | {"local"} for _, _, sources in steps)
-    assert sum(sources == remote for _, _, sources in steps) >= 0.9 * len(steps)
+    # one robot's candidates go to one worker a step, the remote workers taking turns
+    for worker in remote:
+        assert sum(worker in sources for _, _, sources in steps) >= 0.3 * len(steps)
 
 
 def test_only_the_tls_port_faces_the_network_by_default(deployment: Deployment) -> None:

@@ -226,7 +226,7 @@ def live_workers(
 
 def same_as_in_process(result: dict[str, Any], spec: dict[str, Any]) -> bool:
     expected = in_process_cost({"variant": "PO-HU", **spec})
-    return bool(abs(result["cost_total"] - expected) <= 1e-9 * expected)
+    return bool(abs(result["cost_total"][0] - expected) <= 1e-9 * expected)
 
 
 def test_workers_on_two_hosts_join_and_do_the_work(stack: Stack, hosts: Hosts) -> None:
@@ -237,8 +237,27 @@ def test_workers_on_two_hosts_join_and_do_the_work(stack: Stack, hosts: Hosts) -
     assert done.result is not None
     assert done.result["steps"] == 149
     assert same_as_in_process(done.result, spec)
-    assert all(step["sources"] == ["w-b", "w-c"] for step in done.steps)
+    # one robot's 12 candidates go to one worker a step, the two taking turns
+    for worker in ("w-b", "w-c"):
+        assert sum(worker in step["sources"] for step in done.steps) >= 0.3 * len(done.steps)
     assert all(step["deadline_met"] for step in done.steps)
+
+
+def test_an_experiment_with_workers_on_two_hosts(stack: Stack, hosts: Hosts) -> None:
+    """A batch of 100 trials: every step's candidates split between both hosts' workers,
+    every trial's C_total that of the in-process engine."""
+    spec = {"trajectory": "B", "n_points": 60, "lanes": 100}
+    planner(stack, hosts, "plan-batch", spec)
+    done = finished(stack, "plan-batch")
+    assert done.result is not None
+    costs = done.result["cost_total"]
+    assert len(costs) == 100
+    for trial in (0, 37, 99):
+        expected = in_process_cost({"variant": "PO-HU", "trajectory": "B", "n_points": 60,
+                                    "trial": trial})  # fmt: skip
+        assert abs(costs[trial] - expected) <= 1e-9 * expected
+    both = [s for s in done.steps if {"w-b", "w-c"} <= set(s["sources"])]
+    assert len(both) >= 0.5 * len(done.steps)
     # the router's plain listener is on A's loopback only: not reachable from B
     probe = "import socket; socket.create_connection(('10.213.1.1', 7447), 2)"
     proc = subprocess.run([*hosts.on("b"), sys.executable, "-c", probe], capture_output=True)

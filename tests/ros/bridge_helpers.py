@@ -12,13 +12,12 @@ import numpy as np
 import zenoh
 
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LocalScorer
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
-from cotransport.services.planner.runs import RunResult, execute_run, trial_run
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
+from stack.helpers import TrialOutcome, one_trial
 
 ROBOT = "fetch0"
 BRIDGE_MODULE = "cotransport.services.fetch_bridge"
@@ -56,7 +55,7 @@ class Wire:
         store = self.states if kind == "robot_state" else self.humans
 
         def on_sample(sample: zenoh.Sample) -> None:
-            message = self.contract.decode(kind, sample.payload.to_bytes())
+            message = self.contract.decode_frame(kind, sample.payload.to_bytes()).lane(0)
             with self._ready:
                 store[(message["run_id"], message["step"])] = message
                 if kind == "robot_state":
@@ -80,15 +79,8 @@ class Wire:
 
     def command(self, run_id: str, step: int, u: list[float]) -> float:
         """Send a command; returns the time it was sent (Unix seconds)."""
-        message = {
-            "robot": self.robot,
-            "run_id": run_id,
-            "step": step,
-            "stamp_ns": time.time_ns(),
-            "u": u,
-        }
         sent = time.time()
-        self._commands.put(self.contract.encode("command", message))
+        self._commands.put(command_frame(self.contract, self.robot, run_id, step, u))
         return sent
 
     def raw_command(self, payload: bytes) -> None:
@@ -142,37 +134,35 @@ class Wire:
         self.session.close()
 
 
+def command_frame(
+    contract: Contract, robot: str, run_id: str, step: int, u: list[float] | Any
+) -> bytes:
+    """A one-lane ``command`` frame."""
+    head = {"robot": robot, "run_id": run_id, "step": step, "stamp_ns": time.time_ns(), "lanes": 1}
+    return contract.encode_frame("command", head, [("u", np.array([u], dtype=np.float64))])
+
+
 def setup_message(robot: str, run_id: str, trial: int = 0, **spec: Any) -> dict[str, Any]:
-    """A ``run_setup``: the default RunSpec with ``spec``'s fields (not validated here, so a
-    test can send what the robot side must refuse)."""
+    """A ``run_setup`` of one lane: the default RunSpec with ``spec``'s fields (not validated
+    here, so a test can send what the robot side must refuse)."""
     return {
         "robot": robot,
         "run_id": run_id,
-        "trial": trial,
+        "trials": [trial],
         "spec": {**RunSpec().model_dump(mode="json"), **spec},
     }
 
 
 class PlannerClient(Wire):
-    """A :class:`Wire` that also plans: a pose-worker pool and ``execute_run``."""
+    """A :class:`Wire` that also plans: a pose-worker pool and one-lane batches."""
 
     def __init__(self, endpoint: str, robot: str = ROBOT) -> None:
         super().__init__(endpoint, robot)
-        self.pool = WorkerPool(self.session, self.contract, LocalScorer(KIN))
+        self.pool = WorkerPool(self.session, self.contract, KIN)
 
-    def run(self, **spec: Any) -> tuple[str, RunResult]:
-        run = trial_run(self.robot, **spec)
-        result = execute_run(
-            self.session,
-            self.contract,
-            run,
-            self.pool,
-            KIN,
-            message_timeout_s=30.0,
-            setup_timeout_s=60.0,
-            sources=lambda: self.pool.last_sources,
-        )
-        return run.run_id, result
+    def run(self, **spec: Any) -> tuple[str, TrialOutcome]:
+        run_id = uuid.uuid4().hex
+        return run_id, one_trial(self.session, self.contract, self.pool, self.robot, run_id, **spec)
 
     def close(self) -> None:
         self.pool.close()

@@ -18,12 +18,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-import zenoh
 
 from cotransport.checks import FloatArray
 from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.runtime import zenoh_config
 from cotransport.runtime.setup import RunSetup
 from cotransport.services.fetch_bridge.bridge import (
     Bridge,
@@ -39,10 +37,11 @@ from cotransport.services.fetch_bridge.safety import (
 )
 from cotransport.services.sim.service import Simulator
 from cotransport.spec import RunSpec
-from cotransport.wire import keys
+from cotransport.wire import frames, keys
+from cotransport.wire.frames import Frame
 from cotransport.wire.messages import Contract
 
-from .bridge_helpers import setup_message
+from .bridge_helpers import command_frame, setup_message
 
 KIN = FetchKinematics()
 ROBOT = "fetch0"
@@ -123,10 +122,11 @@ class Outbox:
     def __call__(self, key: str, payload: bytes) -> None:
         with self.cond:
             if key == keys.state(ROBOT):
-                self.states.append(self.contract.decode("robot_state", payload))
+                self.states.append(self.contract.decode_frame("robot_state", payload).lane(0))
             else:
                 assert key == keys.human(ROBOT)
-                self.humans.append(self.contract.decode("human_observation", payload))
+                frame = self.contract.decode_frame("human_observation", payload)
+                self.humans.append(frame.lane(0))
             self.cond.notify_all()
 
     def state(self, step: int, timeout_s: float = 2.0, count: int = 1) -> dict[str, Any] | None:
@@ -157,15 +157,8 @@ class Harness:
         return self.contract.decode("setup_reply", reply)
 
     def command(self, step: int, u: list[float] | FloatArray) -> float:
-        message = {
-            "robot": ROBOT,
-            "run_id": self.run_id,
-            "step": step,
-            "stamp_ns": time.time_ns(),
-            "u": [float(x) for x in u],
-        }
         sent = time.monotonic()
-        self.bridge.handle_command(self.contract.encode("command", message))
+        self.bridge.handle_command(command_frame(self.contract, ROBOT, self.run_id, step, u))
         return sent
 
     def estop(self, engaged: bool, stamp_ns: int | None = None) -> float:
@@ -302,22 +295,26 @@ def test_non_finite_command_never_reaches_the_robot(
 ) -> None:
     h = make()
     assert h.setup()["ok"]
-    # The JSON decoder refuses NaN, Infinity and overflowing numbers ...
-    message = {"robot": ROBOT, "run_id": h.run_id, "step": 0, "stamp_ns": 1, "u": [0.0] * 9}
-    text = json.dumps(message)
-    for token in ("NaN", "Infinity", "-Infinity", "1e999"):
-        h.bridge.handle_command(text.replace("0.0]", f"{token}]").encode())
+    # The frame decoder refuses NaN and infinities in a command ...
+    for bad in (math.nan, math.inf, -math.inf, 1e308 * 10):
+        h.bridge.handle_command(
+            frames.pack(
+                {"robot": ROBOT, "run_id": h.run_id, "step": 0, "stamp_ns": 1, "lanes": 1},
+                [("u", np.array([u_of(pan=bad)]))],
+                lambda header: json.dumps(header).encode(),
+            )
+        )
     assert h.bridge.contract.rejected["command"] == 4
     # ... and should one get past it, the guard refuses it before the robot sees it.
-    real_decode = h.bridge.contract.decode
+    real_decode = h.bridge.contract.decode_frame
 
-    def leaky_decode(kind: str, payload: bytes) -> dict[str, Any]:
+    def leaky_decode(kind: str, payload: bytes) -> Frame:
         decoded = real_decode(kind, payload)
         if kind == "command":
-            decoded["u"] = u_of(v=math.nan, pan=0.1)
+            return Frame(decoded.header, {"u": np.array([u_of(v=math.nan, pan=0.1)])})
         return decoded
 
-    monkeypatch.setattr(h.bridge.contract, "decode", leaky_decode)
+    monkeypatch.setattr(h.bridge.contract, "decode_frame", leaky_decode)
     h.command(0, u_of(v=0.1))
     assert h.out.state(1, timeout_s=0.5) is None
     drives = [args for _, args in h.robot.of("drive")]
@@ -521,13 +518,11 @@ def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
     setup: dict[str, Any] = {"trajectory": "B", "q": 0.7, "seed": 4, "trial": 9, "n_points": 60}
     h = make()
     assert h.setup(**setup)["ok"]
-    bridge_path = h.bridge.run.human_path if h.bridge.run is not None else None
-    # The sim, in a Zenoh session of its own that reaches nobody.
-    conf = zenoh_config.config("peer")
-    with zenoh.open(conf) as session:
-        sim = Simulator(session)
-        trial = setup.pop("trial")
-        sim_run = sim._start(RunSetup(ROBOT, "x", trial, RunSpec(**setup)))
-        sim.close()
+    bridge_path = h.bridge.run.human if h.bridge.run is not None else None
+    # The sim, publishing to nobody.
+    sim = Simulator(Contract(), lambda key, payload: None)
+    trial = setup.pop("trial")
+    sim_run = sim._start(RunSetup(ROBOT, "x", [trial], RunSpec(**setup)))
+    sim.close()
     assert bridge_path is not None
-    np.testing.assert_array_equal(bridge_path, sim_run.human_path)
+    np.testing.assert_array_equal(bridge_path, sim_run.human)

@@ -3,19 +3,71 @@
 from __future__ import annotations
 
 import time
-from typing import Any
+import uuid
+from typing import Any, NamedTuple
 
+import numpy as np
 import zenoh
 
 from cotransport.apps.experiments import run_trials
+from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LocalScorer
+from cotransport.numerics.planning import Variant
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
-from cotransport.services.planner.runs import RunResult, execute_run, trial_run
+from cotransport.runtime.remote import Lane, run_batch
+from cotransport.runtime.robot_side import DT_S
+from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
 
 KIN = FetchKinematics()
+
+
+class TrialOutcome(NamedTuple):
+    """One lane of a batch: its costs and how each of its steps was planned."""
+
+    cost_total: float
+    steps: int
+    deadline_misses: int
+    records: list[dict[str, Any]]  # per step: sources (who scored how many), deadline_met, u
+
+    def summary(self) -> dict[str, Any]:
+        return {"cost_total": self.cost_total, "steps": self.steps}
+
+
+def outcome(result: ClosedLoopResult, lane: int = 0) -> TrialOutcome:
+    met = result.plan_seconds <= DT_S
+    records = [
+        {"sources": sources, "deadline_met": bool(ok), "plan_us": float(s * 1e6), "u": u.tolist()}
+        for sources, ok, s, u in zip(
+            result.sources, met, result.plan_seconds, result.commands[lane], strict=True
+        )
+    ]
+    return TrialOutcome(float(result.cost_total[lane]), len(records), int(np.sum(~met)), records)
+
+
+def trial_spec(variant: str = "PO-HU", trial: int = 0, **spec: Any) -> tuple[RunSpec, Lane]:
+    """A one-algorithm run of the given fields, and the lane of one of its trials."""
+    return RunSpec(algorithms=[variant], trials=trial + 1, **spec), Lane(
+        Variant.parse(variant), trial
+    )
+
+
+def one_trial(
+    session: zenoh.Session,
+    contract: Contract,
+    pool: WorkerPool,
+    robot: str,
+    run_id: str | None = None,
+    **fields: Any,
+) -> TrialOutcome:
+    """One trial through the stack, as a batch of one lane."""
+    spec, lane = trial_spec(**fields)
+    result = run_batch(
+        session, contract, spec, [lane], robot, run_id or uuid.uuid4().hex, pool, KIN,
+        message_timeout_s=30.0, setup_timeout_s=60.0,
+    )  # fmt: skip
+    return outcome(result)
 
 
 class Planner:
@@ -24,23 +76,20 @@ class Planner:
     def __init__(self, endpoint: str) -> None:
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
         self.contract = Contract()
-        self.pool = WorkerPool(self.session, self.contract, LocalScorer(KIN))
+        self.pool = WorkerPool(self.session, self.contract, KIN)
 
-    def run(self, robot: str = "fetch0", **spec: Any) -> RunResult:
-        return execute_run(
-            self.session, self.contract, trial_run(robot, **spec), self.pool, KIN,
-            message_timeout_s=30.0, sources=lambda: self.pool.last_sources,
-        )  # fmt: skip
+    def run(self, robot: str = "fetch0", **spec: Any) -> TrialOutcome:
+        return one_trial(self.session, self.contract, self.pool, robot, **spec)
 
     def close(self) -> None:
         self.pool.close()
         self.session.close()
 
 
-def in_process_cost(spec: dict[str, Any]) -> float:
+def in_process_cost(fields: dict[str, Any]) -> float:
     """C_total of the same trial by the in-process engine."""
-    run = trial_run("x", **spec)
-    return float(run_trials(run.spec, run.variant, [run.trial], kinematics=KIN).cost_total[0])
+    spec, lane = trial_spec(**fields)
+    return float(run_trials(spec, lane.variant, [lane.trial], kinematics=KIN).cost_total[0])
 
 
 def wait_until(predicate: object, timeout_s: float = 10.0) -> bool:

@@ -103,7 +103,7 @@ def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list
         )
         planner = [
             sys.executable, "-m", "cotransport.services.planner", "run", "--json",
-            "--connect", stack.endpoint, "--workers", str(workers),
+            *stack.zenoh_args(), "--workers", str(workers),
             "--spec-json", spec.model_dump_json(),
         ]  # fmt: skip
         proc = subprocess.Popen(planner, stdout=subprocess.PIPE, text=True)
@@ -201,10 +201,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
-def cmd_bench_distributed(args: argparse.Namespace) -> int:
-    from cotransport.apps.bench_distributed import run
+def cmd_bench_experiments(args: argparse.Namespace) -> int:
+    from cotransport.apps.bench_experiments import run
 
-    run(Path(args.json) if args.json else None, repeats=args.repeats)
+    run(Path(args.json) if args.json else None, repeats=args.repeats, n_points=args.n_points)
     return 0
 
 
@@ -250,12 +250,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=300, help="timed repetitions")
     bench.set_defaults(func=cmd_bench)
 
-    distributed = sub.add_parser(
-        "bench-distributed", help="planning step over Zenoh with 1 and 2 pose workers"
+    experiments = sub.add_parser(
+        "bench-experiments",
+        help="trial-steps per second in process and through a local stack (1, 2 workers)",
     )
-    distributed.add_argument("--json", help="also write the figures to this file")
-    distributed.add_argument("--repeats", type=int, default=400)
-    distributed.set_defaults(func=cmd_bench_distributed)
+    experiments.add_argument("--json", help="also write the figures to this file")
+    experiments.add_argument("--repeats", type=int, default=3, help="medians of this many")
+    experiments.add_argument("--n-points", type=int, default=500, help="trajectory points")
+    experiments.set_defaults(func=cmd_bench_experiments)
 
     from cotransport.numerics.prediction import add_subcommands
 

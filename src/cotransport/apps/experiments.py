@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from cotransport.checks import positive_int
 from cotransport.errors import ParameterError
@@ -142,29 +143,43 @@ def run_trials(
     )
 
 
-def run_unit(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range) -> dict[str, Any]:
-    """The trials of one chunk; returns arrays to store (figures only for the figure cell)."""
-    started = time.perf_counter()
-    result = run_trials(cell.spec, algorithm, trials, sweep.lstm_weights)
+def unit_arrays(
+    cell: Cell,
+    result: ClosedLoopResult,
+    rows: NDArray[np.intp] | slice,
+    trials: range,
+    seconds: float,
+) -> dict[str, Any]:
+    """What a unit file holds, from the rows of a result that are its trials (in process,
+    the whole result; through the services, some lanes of a batch). The tracked paths and
+    per-step costs are kept for the figures' cell only."""
     limits = _kinematics().limits
     bounded = np.isfinite(limits.theta_lower)
+    thetas = result.thetas[rows][..., bounded]
     at_limit = (
-        np.isclose(result.thetas[..., bounded], limits.theta_lower[bounded], atol=1e-6)
-        | np.isclose(result.thetas[..., bounded], limits.theta_upper[bounded], atol=1e-6)
+        np.isclose(thetas, limits.theta_lower[bounded], atol=1e-6)
+        | np.isclose(thetas, limits.theta_upper[bounded], atol=1e-6)
     ).any(axis=-1)
     out: dict[str, Any] = {
         "trials": np.arange(trials.start, trials.stop),
-        "cost_total": result.cost_total,
-        "tracking": result.tracking_cost,
-        "input": result.input_cost,
-        "pose": result.pose_cost,
+        "cost_total": result.cost_total[rows],
+        "tracking": result.tracking_cost[rows],
+        "input": result.input_cost[rows],
+        "pose": result.pose_cost[rows],
         "joint_limit_fraction": at_limit.mean(axis=1),
-        "seconds": np.array(time.perf_counter() - started),
+        "seconds": np.array(seconds),
     }
     if FIGURE_CELL["Q"] == cell.spec.Q and cell.spec.q == FIGURE_CELL["q"]:
-        out["ee_positions"] = result.ee_poses[..., :3].astype(np.float32)
-        out["step_cost"] = result.step_cost
+        out["ee_positions"] = result.ee_poses[rows][..., :3].astype(np.float32)
+        out["step_cost"] = result.step_cost[rows]
     return out
+
+
+def run_unit(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range) -> dict[str, Any]:
+    """The trials of one chunk, in this process."""
+    started = time.perf_counter()
+    result = run_trials(cell.spec, algorithm, trials, sweep.lstm_weights)
+    return unit_arrays(cell, result, slice(None), trials, time.perf_counter() - started)
 
 
 def _run_and_store(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range, path: Path) -> str:

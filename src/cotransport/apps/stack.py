@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
+#: Where a peer of a local stack listens for the others (a free port on loopback).
+PEER_LISTEN = "tcp/127.0.0.1:0"
 
 
 def free_port() -> int:
@@ -40,7 +42,15 @@ class Stack:
 
     endpoint: str
     log_dir: Path
+    mode: str = "client"
     processes: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+
+    def zenoh_args(self) -> list[str]:
+        """The Zenoh options of a process of this stack."""
+        args = ["--connect", self.endpoint]
+        if self.mode == "peer":
+            args += ["--mode", "peer", "--listen", PEER_LISTEN]
+        return args
 
     def start(
         self, name: str, module: str, *args: str, connect: bool = True, prefix: Sequence[str] = ()
@@ -49,7 +59,7 @@ class Stack:
         goes before the interpreter (``ip netns exec NS`` starts it on another "host")."""
         argv = [*prefix, sys.executable, "-m", module, *args]
         if connect:
-            argv += ["--connect", self.endpoint]
+            argv += self.zenoh_args()
         log = (self.log_dir / f"{name}.log").open("wb")
         self.processes[name] = subprocess.Popen(
             argv, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
@@ -83,11 +93,18 @@ def local_stack(
     workers: int = 2,
     port: int | None = None,
     services: Sequence[str] = ("sim", "predictor"),
+    mode: str = "client",
 ) -> Iterator[Stack]:
-    """Router on 127.0.0.1, the given services and ``workers`` pose workers."""
+    """Router on 127.0.0.1, the given services and ``workers`` pose workers.
+
+    Args:
+        mode: ``client``: every message goes through the router; ``peer``: the services
+            are peers that find each other through the router and then talk directly
+            (:data:`PEER_LISTEN`, the router for discovery only).
+    """
     log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{port or free_port()}"
-    stack = Stack(endpoint, log_dir)
+    stack = Stack(endpoint, log_dir, mode)
     try:
         stack.start("router", "cotransport.apps.router", "--listen", endpoint, connect=False)
         for name in services:

@@ -15,9 +15,12 @@ robot executed (pose change included) and θ̄(t) the pose selected at step t.
 from __future__ import annotations
 
 import time
+from collections import Counter
+from collections.abc import Callable, Sequence
 from typing import NamedTuple, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from cotransport.checks import FloatArray, positive_int
 from cotransport.numerics.backends import Backend, KinematicBackend
@@ -25,7 +28,7 @@ from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.disturbance import realized_reference
 from cotransport.numerics.human import TrialRandomness
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import Planner, PlannerConfig
+from cotransport.numerics.planning import Plan, Planner, PlannerConfig, Scorer, plan_lanes
 from cotransport.numerics.pose import pose_error
 
 
@@ -64,9 +67,12 @@ class ClosedLoopResult(NamedTuple):
     pose_cost: FloatArray  # (trials,) Σ κ‖θ̄ − θ‖²
     step_cost: FloatArray  # (trials, T−1) cost of each transition t → t+1
     ee_poses: FloatArray  # (trials, T, 6) the tracked path s(t)
+    bases: FloatArray  # (trials, T, 2) the base positions (m)
     thetas: FloatArray  # (trials, T, 8) the poses θ(t)
     references: FloatArray  # (trials, T, 6) the realized reference r(t)
-    plan_seconds: FloatArray  # (T−1,) wall time of each batched planning call
+    commands: FloatArray  # (trials, T−1, 9) the commands u(t) the planner sent
+    plan_seconds: FloatArray  # (T−1,) wall time of each step's planning, scoring included
+    sources: list[dict[str, int]]  # (T−1,) who scored how many candidates at each step
 
 
 def transition_costs(
@@ -88,6 +94,149 @@ def transition_costs(
     )
 
 
+class Observation(NamedTuple):
+    """What the planner knows of every lane (trial) at one step."""
+
+    base_xy: FloatArray  # (lanes, 2) base positions (m, world)
+    theta: FloatArray  # (lanes, 8)
+    ee_pose: FloatArray  # (lanes, 6) the EE pose s, from the full forward kinematics
+    u_executed: FloatArray  # (lanes, 9) the command the robot executed to get here
+    human: FloatArray  # (lanes, 6) the observed handle r(t)
+
+
+class World(Protocol):
+    """What the planner acts on: robots that execute commands, and the human it observes.
+
+    In process it is a backend and the simulated human (:class:`SimulatedWorld`); through
+    the services it is the sim or the Fetch bridge and the predictor (``runtime.remote``).
+    """
+
+    def start(self) -> Observation:
+        """The lanes at step 0, at rest."""
+        ...
+
+    def horizon(self, step: int, observed: FloatArray) -> FloatArray:
+        """r(step..step+H) (lanes, H+1, 6) given ``observed`` = r(0..step) (lanes, step+1, 6)."""
+        ...
+
+    def step(self, step: int, u: FloatArray) -> Observation:
+        """Apply the commands u (lanes, 9) of ``step`` for one period; the lanes after it."""
+        ...
+
+
+class SimulatedWorld:
+    """A backend's robots at the carry posture and the human of eq. 1, in this process."""
+
+    def __init__(
+        self,
+        kinematics: FetchKinematics,
+        backend: Backend,
+        human: FloatArray,
+        theta_start: FloatArray,
+        horizon_source: HorizonSource,
+    ) -> None:
+        self.kinematics = kinematics
+        self.backend = backend
+        self.human = human  # (lanes, T, 6)
+        self.theta_start = theta_start
+        self.source = horizon_source
+
+    def _observe(
+        self, step: int, base: FloatArray, theta: FloatArray, u: FloatArray
+    ) -> Observation:
+        ee = self.kinematics.ee_pose(base, theta)
+        return Observation(base, theta, ee, u, self.human[:, step])
+
+    def start(self) -> Observation:
+        lanes = len(self.human)
+        base, theta = np.zeros((lanes, 2)), np.tile(self.theta_start, (lanes, 1))
+        self.backend.reset(base, theta)
+        return self._observe(0, base, theta, np.zeros((lanes, 9)))
+
+    def horizon(self, step: int, observed: FloatArray) -> FloatArray:
+        return self.source.horizon(step, observed)
+
+    def step(self, step: int, u: FloatArray) -> Observation:
+        base, theta, executed = self.backend.step(u)
+        return self._observe(step + 1, base, theta, executed)
+
+
+#: A lane group: one algorithm's planner and the lanes it plans for.
+LaneGroup = tuple[Planner, slice | NDArray[np.intp]]
+
+
+def run_lanes(
+    groups: Sequence[LaneGroup],
+    world: World,
+    weights: CostWeights,
+    candidate_noise: FloatArray,
+    scorer: Scorer | None = None,
+    on_step: Callable[[int, list[Plan]], None] | None = None,
+) -> ClosedLoopResult:
+    """The closed loop of a batch of lanes, every algorithm's lanes planned in one call.
+
+    Args:
+        groups: Each algorithm's planner and its lanes (together: every lane once).
+        world: What executes and what is observed.
+        weights: The true cost's Q, R and κ (Σ plays no part in C_total).
+        candidate_noise: (lanes, T−1, N−1, 8) the lanes' candidate draws.
+        scorer: Who scores candidate sets (every group's planner's own by default).
+        on_step: Called after each step with its plans (progress, records).
+    """
+    scorer = scorer or groups[0][0].scorer
+    lanes, steps = candidate_noise.shape[:2]
+    obs = world.start()
+    ee = np.empty((lanes, steps + 1, 6))
+    bases = np.empty((lanes, steps + 1, 2))
+    thetas = np.empty((lanes, steps + 1, obs.theta.shape[1]))
+    references = np.empty((lanes, steps + 1, 6))
+    ee[:, 0], thetas[:, 0], references[:, 0] = obs.ee_pose, obs.theta, obs.human
+    bases[:, 0] = obs.base_xy
+    costs = np.zeros((3, lanes, steps))
+    commands = np.empty((lanes, steps, 9))
+    plan_seconds = np.empty(steps)
+    sources: list[dict[str, int]] = []
+    for t in range(steps):
+        horizon = world.horizon(t, references[:, : t + 1])
+        started = time.perf_counter()
+        u, plans = plan_lanes(
+            groups, scorer, obs.base_xy, obs.theta, horizon, candidate_noise[:, t], t
+        )
+        plan_seconds[t] = time.perf_counter() - started
+        theta_bar = np.empty_like(obs.theta)
+        for (_, group), plan in zip(groups, plans, strict=True):
+            theta_bar[group] = plan.theta_bar
+        commands[:, t] = u
+        nxt = world.step(t, u)
+        ee[:, t + 1], thetas[:, t + 1], references[:, t + 1] = nxt.ee_pose, nxt.theta, nxt.human
+        bases[:, t + 1] = nxt.base_xy
+        costs[:, :, t] = transition_costs(
+            weights, nxt.ee_pose, nxt.human, nxt.u_executed, theta_bar, obs.theta
+        )
+        step_sources: Counter[str] = Counter()
+        for plan in plans:
+            step_sources.update(plan.sources)
+        sources.append(dict(step_sources))
+        if on_step is not None:
+            on_step(t, plans)
+        obs = nxt
+    step_cost = costs.sum(axis=0)
+    return ClosedLoopResult(
+        cost_total=step_cost.sum(axis=1),
+        tracking_cost=costs[0].sum(axis=1),
+        input_cost=costs[1].sum(axis=1),
+        pose_cost=costs[2].sum(axis=1),
+        step_cost=step_cost,
+        ee_poses=ee,
+        bases=bases,
+        thetas=thetas,
+        references=references,
+        commands=commands,
+        plan_seconds=plan_seconds,
+        sources=sources,
+    )
+
+
 def run_closed_loop(
     kinematics: FetchKinematics,
     config: PlannerConfig,
@@ -105,48 +254,16 @@ def run_closed_loop(
         r_tilde: (T, 6) nominal trajectory; r_tilde[0] should be the EE pose at
             ``theta_start`` with the base at the origin.
         theta_start: (8,) initial θ; the base starts at (0, 0).
-        randomness: Per-trial draws (:func:`trial_randomness`).
+        randomness: Per-trial draws (:func:`~cotransport.numerics.human.trial_randomness`).
         horizon_source: Horizon provider; nominal (:class:`NominalHorizon`) by default.
         backend: What executes the commands; the exact kinematics by default.
     """
-    planner = Planner(kinematics, config)
-    source = horizon_source or NominalHorizon(r_tilde, config.horizon)
-    robot = backend or KinematicBackend(kinematics, config.dt_s)
-    trials, n_points = randomness.disturbance.shape[:2]
-    W = config.weights  # the true cost uses Σ-independent terms only
-    r = realized_reference(r_tilde, randomness.disturbance)  # (trials, T, 6)
-    base: FloatArray = np.zeros((trials, 2))
-    theta: FloatArray = np.tile(theta_start, (trials, 1))
-    ee = np.empty((trials, n_points, 6))
-    ee[:, 0] = kinematics.ee_pose(base, theta)
-    thetas = np.empty((trials, n_points, theta.shape[1]))
-    thetas[:, 0] = theta
-    robot.reset(base, theta)
-    tracking = np.zeros((trials, n_points - 1))
-    inputs = np.zeros_like(tracking)
-    pose = np.zeros_like(tracking)
-    plan_seconds = np.empty(n_points - 1)
-    for t in range(n_points - 1):
-        started = time.perf_counter()
-        horizon = source.horizon(t, r[:, : t + 1])
-        plan = planner.plan(base, theta, horizon, randomness.candidate_noise[:, t], t)
-        plan_seconds[t] = time.perf_counter() - started
-        theta_before = theta
-        base, theta, u = robot.step(plan.u)
-        ee[:, t + 1] = kinematics.ee_pose(base, theta)
-        thetas[:, t + 1] = theta
-        tracking[:, t], inputs[:, t], pose[:, t] = transition_costs(
-            W, ee[:, t + 1], r[:, t + 1], u, plan.theta_bar, theta_before
-        )
-    step_cost = tracking + inputs + pose
-    return ClosedLoopResult(
-        cost_total=step_cost.sum(axis=1),
-        tracking_cost=tracking.sum(axis=1),
-        input_cost=inputs.sum(axis=1),
-        pose_cost=pose.sum(axis=1),
-        step_cost=step_cost,
-        ee_poses=ee,
-        thetas=thetas,
-        references=r,
-        plan_seconds=plan_seconds,
+    world = SimulatedWorld(
+        kinematics,
+        backend or KinematicBackend(kinematics, config.dt_s),
+        realized_reference(r_tilde, randomness.disturbance),
+        theta_start,
+        horizon_source or NominalHorizon(r_tilde, config.horizon),
     )
+    planner = Planner(kinematics, config)
+    return run_lanes([(planner, slice(None))], world, config.weights, randomness.candidate_noise)

@@ -99,12 +99,21 @@ class Limits:
 
     def clip_command(self, u: FloatArray, theta: FloatArray, dt_s: float) -> FloatArray:
         """u (..., 9) within the speed limits, and slowed so that θ + τ·u[1:] stays within
-        the position limits (θ (..., 8) inside them)."""
-        low = np.maximum(-self.u_max[1:], (self.theta_lower - theta) / dt_s)
-        high = np.minimum(self.u_max[1:], (self.theta_upper - theta) / dt_s)
-        out = np.empty_like(u)
-        np.clip(u[..., 0], -self.u_max[0], self.u_max[0], out=out[..., 0])
-        np.clip(u[..., 1:], low, high, out=out[..., 1:])
+        the position limits, whatever u and θ (..., 8) hold.
+
+        A joint outside its limits may only move back towards them (at most at its speed
+        limit); a non-finite θ stops its joint; a non-finite entry of u is 0 (NaN) or the
+        limit of its sign (±inf). The result is always finite and within ±u_max.
+        """
+        u_max = self.u_max[1:]
+        with np.errstate(invalid="ignore"):  # inf - inf where a θ is infinite
+            low = np.clip((self.theta_lower - theta) / dt_s, -u_max, u_max)
+            high = np.clip((self.theta_upper - theta) / dt_s, -u_max, u_max)
+        low = np.nan_to_num(low, nan=0.0)
+        high = np.nan_to_num(high, nan=0.0)
+        out = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=0.0, posinf=1e300, neginf=-1e300)
+        np.clip(out[..., 0], -self.u_max[0], self.u_max[0], out=out[..., 0])
+        np.clip(out[..., 1:], low, high, out=out[..., 1:])
         return out
 
 

@@ -16,6 +16,7 @@ All functions take a leading trial axis, so independent trials advance in one ca
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import NamedTuple, Protocol
@@ -137,6 +138,7 @@ class Plan(NamedTuple):
     candidates: FloatArray  # (trials, N, 8) the candidate set Θ (index 0 is θ₀)
     costs: FloatArray  # (trials, N) J* per candidate; inf where refused (gimbal lock)
     best: NDArray[np.intp]  # (trials,) index of θ̄* in the candidate set
+    sources: dict[str, int]  # who scored how many of the candidates ("local": the planner)
 
 
 class CandidateScores(NamedTuple):
@@ -186,54 +188,81 @@ def score_candidates(
     return CandidateScores(cost, u0, pose, status.view(np.bool_))
 
 
-class Selection(NamedTuple):
-    """What a scorer returns: every candidate's J* and the best one's u*(0)."""
+class Block(NamedTuple):
+    """One scoring problem: the candidate sets of k trials that share weights and H."""
 
-    costs: FloatArray  # (trials, N); inf where refused
-    best: NDArray[np.intp]  # (trials,)
-    u0: FloatArray  # (trials, 9) u*(0) of the best candidate
+    weights: CostWeights  # Q, R, Σ, κ the candidates are scored with (Σ = 0 for PO-NHU)
+    candidates: FloatArray  # (k, n, 8) candidate poses θ̄, θ₀ first
+    base_xy: FloatArray  # (k, 2) base positions (m, world)
+    theta0: FloatArray  # (k, 8) current poses
+    r_horizon: FloatArray  # (k, H+1, 6) horizon references
+    dt_s: float
+    score_error: ScoreError
+
+    def rows(self, rows: slice | NDArray[np.intp]) -> Block:
+        """The same problem for some of its trials."""
+        return self._replace(
+            candidates=self.candidates[rows],
+            base_xy=self.base_xy[rows],
+            theta0=self.theta0[rows],
+            r_horizon=self.r_horizon[rows],
+        )
+
+
+class BlockScores(NamedTuple):
+    """What a scorer returns for one block.
+
+    ``u0`` is there only where the candidates were scored in this process; a command is
+    never taken from elsewhere (the planner computes the winner's u*(0) itself).
+    ``origin`` says who scored each candidate, as an index into ``origins``.
+    """
+
+    costs: FloatArray  # (k, n) J*; +inf where refused (gimbal lock)
+    u0: FloatArray | None  # (k, n, 9) u*(0), or None
+    origin: NDArray[np.intp]  # (k, n) index into origins
+    origins: tuple[str, ...]
+
+
+LOCAL = "local"
 
 
 class Scorer(Protocol):
-    """Scores candidate sets: in process, or spread over pose workers."""
+    """Scores blocks of candidate sets: in this process, or spread over pose workers."""
 
-    def __call__(
-        self,
-        weights: CostWeights,
-        candidates: FloatArray,
-        base_xy: FloatArray,
-        theta0: FloatArray,
-        r_horizon: FloatArray,
-        dt_s: float,
-        score_error: ScoreError,
-    ) -> Selection: ...
+    def __call__(self, blocks: Sequence[Block]) -> list[BlockScores]: ...
+
+    def fault(self, origin: str, reason: str) -> None:
+        """A cost from ``origin`` disagreed with the planner's own evaluation."""
+        ...
 
 
 class LocalScorer:
-    """:func:`score_candidates` in this process."""
+    """:func:`score_candidates` in this process, block by block."""
 
     def __init__(self, kinematics: FetchKinematics) -> None:
         self.kinematics = kinematics
 
-    def __call__(
-        self,
-        weights: CostWeights,
-        candidates: FloatArray,
-        base_xy: FloatArray,
-        theta0: FloatArray,
-        r_horizon: FloatArray,
-        dt_s: float,
-        score_error: ScoreError,
-    ) -> Selection:
-        scores = score_candidates(
-            self.kinematics, weights, candidates, base_xy, theta0, r_horizon, dt_s, score_error
-        )
-        best = np.argmin(scores.cost, axis=1)
-        return Selection(scores.cost, best, scores.u0[np.arange(len(best)), best])
+    def score(self, block: Block) -> CandidateScores:
+        return score_candidates(self.kinematics, *block)
+
+    def __call__(self, blocks: Sequence[Block]) -> list[BlockScores]:
+        out = []
+        for block in blocks:
+            scores = self.score(block)
+            origin = np.zeros(scores.cost.shape, dtype=np.intp)
+            out.append(BlockScores(scores.cost, scores.u0, origin, (LOCAL,)))
+        return out
+
+    def fault(self, origin: str, reason: str) -> None:
+        raise AssertionError(f"the planner disagrees with itself: {reason}")  # a bug
+
+
+#: A remote J* must equal the planner's own evaluation of the same pose to this (relative).
+COST_TOLERANCE = 1e-9
 
 
 class Planner:
-    """Algorithm 1 on the Fetch model; stateless between steps.
+    """Algorithm 1 on the Fetch model for one algorithm; stateless between steps.
 
     Args:
         kinematics: The robot model.
@@ -246,7 +275,8 @@ class Planner:
     ) -> None:
         self.kinematics = kinematics
         self.config = config
-        self.scorer = scorer or LocalScorer(kinematics)
+        self.local = LocalScorer(kinematics)
+        self.scorer = scorer or self.local
 
     def candidate_set(self, theta0: FloatArray, noise: FloatArray | None) -> FloatArray:
         """Θ for each trial, (trials, N, 8): θ₀ first, then samples inside the joint limits.
@@ -275,6 +305,69 @@ class Planner:
         )
         return projected * scale
 
+    def block(
+        self,
+        base_xy: FloatArray,
+        theta0: FloatArray,
+        r_horizon: FloatArray,
+        noise: FloatArray | None,
+        step: int,
+    ) -> Block:
+        """Algorithm 1, line 3: the step's candidate sets as a scoring block."""
+        cfg = self.config
+        candidates = self.candidate_set(theta0, noise if cfg.optimizes_at(step) else None)
+        return Block(
+            cfg.scoring_weights, candidates, base_xy, theta0, r_horizon, cfg.dt_s, cfg.score_error
+        )
+
+    def select(self, block: Block, scores: BlockScores, scorer: Scorer) -> Plan:
+        """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command.
+
+        Costs that came from elsewhere only rank the candidates: the winner's J* and u*(0)
+        are computed here, and a winner whose J* disagrees is reported to ``scorer`` as a
+        fault and its trial scored again here.
+
+        Raises:
+            GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
+        """
+        costs, u0 = scores.costs.copy(), scores.u0
+        best = np.argmin(costs, axis=1)
+        rows = np.arange(len(best))
+        if u0 is None:
+            winners = block._replace(candidates=block.candidates[rows, best][:, None])
+            own = self.local.score(winners)
+            claimed = costs[rows, best]
+            wrong = ~np.isclose(own.cost[:, 0], claimed, rtol=COST_TOLERANCE, atol=COST_TOLERANCE)
+            wrong &= np.isfinite(own.cost[:, 0]) | np.isfinite(claimed)
+            for row in np.flatnonzero(wrong):
+                who = scores.origins[scores.origin[row, best[row]]]
+                scorer.fault(
+                    who, f"J* {claimed[row]!r} where the planner finds {own.cost[row, 0]!r}"
+                )
+            u0_best = own.u0[:, 0]
+            if wrong.any():  # the wrong trials' candidate sets, scored here
+                again = self.local.score(block.rows(np.flatnonzero(wrong)))
+                costs[wrong] = again.cost
+                best[wrong] = np.argmin(again.cost, axis=1)
+                u0_best[wrong] = again.u0[np.arange(len(again.cost)), best[wrong]]
+        else:
+            u0_best = u0[rows, best]
+        cfg, theta0 = self.config, block.theta0
+        if not np.all(np.isfinite(costs[:, 0])):  # θ₀ itself refused
+            pitch = self.kinematics.evaluate(theta0, cfg.dt_s).ee_pose_xi[:, 4]
+            raise GimbalLockError(
+                float(pitch[~np.isfinite(costs[:, 0])][0]), GIMBAL_LOCK_MARGIN_RAD
+            )
+        theta_bar = block.candidates[rows, best]
+        u = u0_best.copy()
+        u[:, 1:] += (theta_bar - theta0) / cfg.dt_s
+        u = self.kinematics.limits.clip_command(u, theta0, cfg.dt_s)
+        labels, counts = np.unique(scores.origin, return_counts=True)
+        sources = {scores.origins[i]: int(c) for i, c in zip(labels, counts, strict=True)}
+        if u0 is None and wrong.any():
+            sources[LOCAL] = sources.get(LOCAL, 0) + int(wrong.sum()) * costs.shape[1]
+        return Plan(u, theta_bar, block.candidates, costs, best, sources)
+
     def plan(
         self,
         base_xy: FloatArray,
@@ -297,18 +390,49 @@ class Planner:
         Raises:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
         """
-        cfg = self.config
-        candidates = self.candidate_set(theta0, noise if cfg.optimizes_at(step) else None)
-        chosen = self.scorer(
-            cfg.scoring_weights, candidates, base_xy, theta0, r_horizon, cfg.dt_s, cfg.score_error
+        return plan_lanes(
+            [(self, slice(None))], self.scorer, base_xy, theta0, r_horizon, noise, step
+        )[1][0]
+
+
+def plan_lanes(
+    groups: Sequence[tuple[Planner, slice | NDArray[np.intp]]],
+    scorer: Scorer,
+    base_xy: FloatArray,
+    theta0: FloatArray,
+    r_horizon: FloatArray,
+    noise: FloatArray | None,
+    step: int,
+) -> tuple[FloatArray, list[Plan]]:
+    """One control step for lanes of several algorithms: every group's candidate sets go to
+    ``scorer`` in one call (one request per pose worker), each group then selects.
+
+    A candidate set of θ₀ alone (NPO-HU, or pPO-HU between its optimizing steps) is scored
+    here: its u*(0) is needed anyway, so sending it out would only add a round trip.
+
+    Args:
+        groups: (planner, its lanes) pairs; the lanes index the arrays below.
+        scorer: Who scores the sets of more than one candidate.
+        base_xy, theta0, r_horizon, noise: as :meth:`Planner.plan`, for every lane.
+
+    Returns:
+        u (lanes, 9), the command of every lane, and each group's plan.
+    """
+    blocks = [
+        planner.block(
+            base_xy[lanes], theta0[lanes], r_horizon[lanes],
+            None if noise is None else noise[lanes], step,
         )
-        if not np.all(np.isfinite(chosen.costs[:, 0])):  # θ₀ itself refused
-            pitch = self.kinematics.evaluate(theta0, cfg.dt_s).ee_pose_xi[:, 4]
-            raise GimbalLockError(
-                float(pitch[~np.isfinite(chosen.costs[:, 0])][0]), GIMBAL_LOCK_MARGIN_RAD
-            )
-        theta_bar = candidates[np.arange(len(theta0)), chosen.best]
-        u = chosen.u0.copy()
-        u[:, 1:] += (theta_bar - theta0) / cfg.dt_s
-        u = self.kinematics.limits.clip_command(u, theta0, cfg.dt_s)
-        return Plan(u, theta_bar, candidates, chosen.costs, chosen.best)
+        for planner, lanes in groups
+    ]  # fmt: skip
+    remote = [i for i, b in enumerate(blocks) if b.candidates.shape[1] > 1]
+    scores: dict[int, BlockScores] = dict(
+        zip(remote, scorer([blocks[i] for i in remote]), strict=True)
+    )
+    plans = []
+    u = np.empty((len(theta0), N_INPUT))
+    for i, ((planner, lanes), block) in enumerate(zip(groups, blocks, strict=True)):
+        plan = planner.select(block, scores.get(i) or planner.local([block])[0], scorer)
+        u[lanes] = plan.u
+        plans.append(plan)
+    return u, plans

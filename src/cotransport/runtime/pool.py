@@ -1,10 +1,22 @@
-"""The pose-worker pool seen from the planner: discovery, partitioning, deadline, fallback.
+"""The pose-worker pool seen from the planner: discovery, balancing, deadline, fallback, trust.
 
 Zenoh has no load balancing among queryables, so the planner tracks the live workers by
-their liveliness tokens and splits each candidate set into one contiguous part per worker,
-queried concurrently. A part whose reply has not arrived by the deadline (a dead, slow or
-misbehaving worker) is scored in this process instead: no control step waits longer than
-the deadline for the pool.
+their liveliness tokens and splits each call's candidate sets into one contiguous share
+per worker, one request each, queried concurrently:
+
+* **balance**: shares are sized by each worker's measured rate (candidate-steps per
+  second, from its round trips: compute and transfer), and only as many workers are used
+  as pay for their round trip: a step of one robot goes to one worker (the workers taking
+  turns), an experiment's step of hundreds of trials to all of them;
+* **deadline**: a share whose reply has not come in time (five times its predicted time,
+  but at least ``deadline_s`` and at most ``max_deadline_s``: a step never waits past τ) is
+  scored in this process; a worker that was late twice in a row, gone or wrong is left out
+  for a while (1 s, doubling to 30 s) and then tried again;
+* **trust**: only workers with a liveliness token are asked, on their own key; a reply is
+  taken only if it answers the request it was sent for, with the shapes that were sent.
+  Costs only rank candidates: the planner evaluates each winner itself
+  (:meth:`~cotransport.numerics.planning.Planner.select`) and reports a disagreement here
+  as a fault, which excludes the worker for good (counted, shown in ``GET /workers``).
 """
 
 from __future__ import annotations
@@ -13,33 +25,132 @@ import logging
 import threading
 import time
 import uuid
-from collections import Counter
-from typing import Any
+from collections import Counter, defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 import zenoh
 
 from cotransport.checks import FloatArray
 from cotransport.numerics.dare import CostWeights
-from cotransport.numerics.planning import LocalScorer, ScoreError, Selection
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LOCAL, Block, BlockScores, LocalScorer, ScoreError
 from cotransport.wire import keys
-from cotransport.wire.messages import BadMessage, Contract, pack_array, unpack_array
+from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.planner.workers")
 
-LOCAL = "local"
+#: A share's reply may take this many times its predicted time before it is scored here.
+DEADLINE_FACTOR = 5.0
+#: How long a late or vanished worker is left out: first, and at most (s).
+BACKOFF_S = (1.0, 30.0)
+#: Asking one more worker costs this fraction of a round trip (fan-out measured on the
+#: 2-core machines: 2 workers' replies take 1.6-1.8 times one worker's).
+FANOUT_COST = 0.7
+#: Before a worker has replied: its assumed rate (candidate-steps per second) and latency,
+#: on the slow side (a first request also pays for the worker's first validation).
+DEFAULT_RATE = 1e6
+DEFAULT_LATENCY_S = 2e-3
+#: A late worker's deadlines grow by a factor up to this (what it was late for was its own
+#: slowness or a moment's load, not a fault).
+MAX_SLACK = 8.0
+#: Weight of a new measurement in a worker's running estimates.
+EWMA = 0.2
+#: The request a joining worker gets first: one candidate, H = 1, trivial weights.
+PROBE = Block(
+    CostWeights(Q=np.eye(6), R=np.eye(9), Sigma=np.zeros((3, 3))),
+    np.zeros((1, 1, 8)), np.zeros((1, 2)), np.zeros((1, 8)), np.zeros((1, 2, 6)),
+    0.1, ScoreError.CANDIDATE,
+)  # fmt: skip
+PROBE_TIMEOUT_S = 5.0
+
+
+def unit_work(block: Block) -> float:
+    """Work of one candidate of a block: the kernel's cost grows with H + 2 (FK and B, then
+    one recursion step per horizon step)."""
+    return float(block.r_horizon.shape[1] + 1)
+
+
+#: Rows of at most this many candidates are never split between workers.
+SPLIT_ROWS_ABOVE = 64
+
+
+@dataclass
+class WorkerStats:
+    """What the pool knows of one worker."""
+
+    rate: float = DEFAULT_RATE  # candidate-steps per second a share moves at
+    latency_s: float = DEFAULT_LATENCY_S  # a request's fixed cost: the round trip of a small one
+    served: int = 0  # requests answered
+    fallbacks: int = 0  # requests scored here instead (late, gone, or a bad reply)
+    faults: int = 0  # costs that disagreed with the planner's evaluation
+    misses: int = 0  # requests in a row it was late for or failed
+    slack: float = 1.0  # its deadlines' factor: doubled when it was late, 1 when in time
+    benched_until: float = 0.0  # monotonic time until which it is left out
+    backoff_s: float = BACKOFF_S[0]
+    faulty: str = ""  # why it is excluded for good (empty: it is not)
+    probed: threading.Event = field(default_factory=threading.Event)  # first round trip done
+
+
+class Piece(NamedTuple):
+    """Candidates ``cands`` of rows ``rows`` of block ``block``."""
+
+    block: int
+    rows: slice
+    cands: slice
+
+    def of(self, blocks: Sequence[Block]) -> Block:
+        block = blocks[self.block].rows(self.rows)
+        return block._replace(candidates=block.candidates[:, self.cands])
+
+    def work(self, blocks: Sequence[Block]) -> float:
+        block = self.of(blocks)
+        return block.candidates.shape[0] * block.candidates.shape[1] * unit_work(block)
+
+
+def pieces_between(blocks: Sequence[Block], start: float, end: float) -> list[Piece]:
+    """The pieces of the work range [start, end) of the blocks laid end to end (in units of
+    :func:`unit_work`), cut at candidate boundaries, at row boundaries for small rows."""
+    out, offset = [], 0.0
+    for i, block in enumerate(blocks):
+        k, n = block.candidates.shape[:2]
+        unit = unit_work(block)
+        size = k * n * unit
+        lo, hi = max(start, offset) - offset, min(end, offset + size) - offset
+        offset += size
+        if lo >= hi:
+            continue
+        step = unit if n > SPLIT_ROWS_ABOVE else n * unit  # one candidate or one row
+        first, last = round(lo / step), round(hi / step)
+        if n <= SPLIT_ROWS_ABOVE:
+            if first < last:
+                out.append(Piece(i, slice(first, last), slice(None)))
+            continue
+        while first < last:  # candidate indices first..last-1 of the flattened block
+            row, col = divmod(first, n)
+            stop = min(last, (row + 1) * n)
+            whole = col == 0 and stop - first == n
+            rows_end = row + 1 + (0 if not whole else (last - stop) // n)
+            if whole:
+                out.append(Piece(i, slice(row, rows_end), slice(None)))
+                first = rows_end * n
+            else:
+                out.append(Piece(i, slice(row, row + 1), slice(col, stop - row * n)))
+                first = stop
+    return out
 
 
 class WorkerPool:
-    """A :class:`~cotransport.numerics.planning.Scorer` that spreads candidates over pose workers.
+    """A :class:`~cotransport.numerics.planning.Scorer` that spreads blocks over pose workers.
 
     Args:
         session: An open Zenoh session.
         contract: Message validation.
-        local: The in-process scorer used for parts no worker answered in time.
-        deadline_s: How long a step waits for the workers (s), well inside τ.
-        min_per_worker: Do not split below this many candidates per worker (tiny parts
-            cost more in messaging than they save).
+        kinematics: The model for scoring here (shares no worker answered in time).
+        deadline_s: The least time a share may take before it is scored here (s).
+        max_deadline_s: The most (s): inside τ, with room for scoring the share here.
         max_workers: Use at most this many of the live workers (None: all).
     """
 
@@ -47,168 +158,296 @@ class WorkerPool:
         self,
         session: zenoh.Session,
         contract: Contract,
-        local: LocalScorer,
+        kinematics: FetchKinematics,
         deadline_s: float = 0.03,
-        min_per_worker: int = 1,
+        max_deadline_s: float = 0.08,
         max_workers: int | None = None,
     ) -> None:
         self.session = session
         self.contract = contract
-        self.local = local
+        self.local = LocalScorer(kinematics)
         self.deadline_s = deadline_s
-        self.min_per_worker = min_per_worker
+        self.max_deadline_s = max(max_deadline_s, deadline_s)
         self.max_workers = max_workers
+        self.stats: dict[str, WorkerStats] = {}
+        self.local_parts = 0  # shares scored here because no worker was usable
         self._live: set[str] = set()
-        self._queriers: dict[str, zenoh.Querier] = {}
-        self._problem_cache: tuple[object, object, dict[str, Any]] = (None, None, {})
+        self._busy: dict[str, float] = defaultdict(float)  # work in flight per worker
+        self._turn = 0
         self._lock = threading.Lock()
-        self.fallbacks: Counter[str] = Counter()  # worker -> parts scored locally instead
-        self.last_sources: dict[str, list[int]] = {}
-        self.last_deadline_met = True
         self._tokens = session.liveliness().declare_subscriber(
             keys.WORKERS, self._on_token, history=True
         )
 
+    # ------------------------------------------------------------------ discovery
+
     def _on_token(self, sample: zenoh.Sample) -> None:
         worker = keys.worker_id_of(str(sample.key_expr))
+        joined = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
+            if joined:
                 self._live.add(worker)
+                stats = self.stats.setdefault(worker, WorkerStats())
+                stats.benched_until, stats.backoff_s = 0.0, BACKOFF_S[0]
+                stats.probed = threading.Event()
             else:
                 self._live.discard(worker)
-                self._queriers.pop(worker, None)
-        log.info(
-            "worker %s %s", worker, "joined" if sample.kind == zenoh.SampleKind.PUT else "left"
-        )
+        log.info("worker %s %s", worker, "joined" if joined else "left")
+        if joined:
+            threading.Thread(target=self._probe, args=(worker, stats), daemon=True).start()
 
-    def _problem(
-        self, weights: CostWeights, dt_s: float, score_error: ScoreError
-    ) -> dict[str, Any]:
-        """The request's ``problem``, built once per run (the weights do not change)."""
-        key = (dt_s, score_error)
-        cached_weights, cached_key, _ = self._problem_cache
-        if cached_weights is not weights or cached_key != key:
-            problem = {
-                "Q": pack_array(weights.Q),
-                "R": pack_array(weights.R),
-                "Sigma": pack_array(weights.Sigma),
-                "kappa": weights.kappa,
-                "dt_s": dt_s,
-                "score_error": score_error.value,
-            }
-            self._problem_cache = (weights, key, problem)
-        return self._problem_cache[2]
-
-    def _querier(self, worker: str) -> zenoh.Querier:
-        """A querier per worker: the key and the deadline are resolved once, not per step."""
-        querier = self._queriers.get(worker)
-        if querier is None:
-            querier = self.session.declare_querier(
-                keys.worker_evaluate(worker), timeout=self.deadline_s
-            )
-            self._queriers[worker] = querier
-        return querier
+    def _probe(self, worker: str, stats: WorkerStats) -> None:
+        """A first request of one candidate: it opens the route to the worker (a new
+        route's first request can take tens of ms) and measures its round trip."""
+        one = [PROBE]
+        pieces = [Piece(0, slice(None), slice(None))]
+        try:
+            request_id, sent_at, replies = self._send(worker, one, pieces, PROBE_TIMEOUT_S)
+            self._collect(worker, one, pieces, request_id, sent_at, replies)
+        except zenoh.ZError as exc:
+            log.warning("worker %s: probe not sent: %s", worker, exc)
+        finally:
+            stats.probed.set()
 
     def live(self) -> list[str]:
+        """Workers with a liveliness token, by id."""
         with self._lock:
             return sorted(self._live)
 
+    def usable(self) -> list[str]:
+        """Live workers that are neither faulty nor benched, the one that would be free
+        first first (what it has in flight over its rate; equals take turns)."""
+        now = time.monotonic()
+        with self._lock:
+            ok = sorted(
+                w
+                for w in self._live
+                if not self.stats[w].faulty and self.stats[w].benched_until <= now
+            )
+            self._turn += 1
+            if ok:
+                turn = self._turn % len(ok)
+                ok = ok[turn:] + ok[:turn]
+            ok.sort(key=lambda w: self._busy[w] / self.stats[w].rate)  # stable: turns stay
+        return ok[: self.max_workers]
+
     def wait_for(self, n: int, timeout_s: float) -> bool:
-        """Wait until at least n workers are live."""
+        """Wait until at least n workers are live, and their first round trips are done."""
         end = time.monotonic() + timeout_s
         while len(self.live()) < n:
             if time.monotonic() > end:
                 return False
             time.sleep(0.01)
-        return True
+        with self._lock:
+            probes = [self.stats[w].probed for w in self._live]
+        return all(p.wait(max(0.0, end - time.monotonic())) for p in probes)
 
     def close(self) -> None:
         self._tokens.undeclare()
-        for querier in self._queriers.values():
-            querier.undeclare()
-        self._queriers.clear()
 
-    def __call__(
-        self,
-        weights: CostWeights,
-        candidates: FloatArray,
-        base_xy: FloatArray,
-        theta0: FloatArray,
-        r_horizon: FloatArray,
-        dt_s: float,
-        score_error: ScoreError,
-    ) -> Selection:
-        """Score one trial's candidates (trials = 1) on the pool."""
-        started = time.monotonic()
-        n = candidates.shape[1]
-        workers = self.live()[: max(1, n // self.min_per_worker)][: self.max_workers]
-        parts = [p for p in np.array_split(np.arange(n), max(1, len(workers))) if len(p)]
-        if not workers:
-            self.last_sources = {LOCAL: list(range(n))}
-            self.last_deadline_met = True
-            return self.local(weights, candidates, base_xy, theta0, r_horizon, dt_s, score_error)
-        common: dict[str, Any] = {
-            "problem": self._problem(weights, dt_s, score_error),
-            "base_xy": pack_array(base_xy[0]),
-            "theta0": pack_array(theta0[0]),
-            "r_horizon": pack_array(r_horizon[0]),
-        }
-        pending = []
-        for worker, part in zip(workers, parts, strict=False):
-            request_id = uuid.uuid4().hex
-            payload = self.contract.encode(
-                "candidate_request",
-                {**common, "request_id": request_id, "candidates": pack_array(candidates[0, part])},
-                check=False,
-            )
-            replies = self._querier(worker).get(payload=payload)
-            pending.append((worker, part, request_id, replies))
+    # ------------------------------------------------------------------ trust
 
-        costs = np.empty(n)
-        best_u0: dict[int, FloatArray] = {}
-        sources: dict[str, list[int]] = {}
-        missed: list[tuple[str, np.ndarray]] = []
-        for worker, part, request_id, replies in pending:
-            answer = self._collect(worker, part, request_id, replies)
+    def fault(self, origin: str, reason: str) -> None:
+        """The planner's evaluation disagreed with a cost from ``origin``: exclude it."""
+        with self._lock:
+            stats = self.stats.get(origin)
+            if stats is None:
+                return
+            stats.faults += 1
+            stats.faulty = reason[:200]
+        log.error("worker %s excluded: %s", origin, reason)
+
+    # ------------------------------------------------------------------ scoring
+
+    def __call__(self, blocks: Sequence[Block]) -> list[BlockScores]:
+        """Every block's costs, from the workers where they answer in time, else from here."""
+        costs = [np.empty(b.candidates.shape[:2]) for b in blocks]
+        origin = [np.zeros(b.candidates.shape[:2], dtype=np.intp) for b in blocks]
+        origins = [LOCAL]
+        shares = self._shares(blocks)
+        pending = [(w, pieces, *self._send(w, blocks, pieces, self._deadline(t)))
+                   for w, pieces, t in shares]  # fmt: skip
+        missed: list[Piece] = []
+        for worker, pieces, request_id, sent_at, replies in pending:
+            answer = self._collect(worker, blocks, pieces, request_id, sent_at, replies)
             if answer is None:
-                missed.append((worker, part))
+                missed += pieces
                 continue
-            part_costs, best, u0 = answer
-            costs[part] = part_costs
-            best_u0[int(part[best])] = u0
-            sources[worker] = part.tolist()
-        for worker, part in missed:  # late, dead or wrong: score here, this step still counts
-            self.fallbacks[worker] += 1
-            local = self.local(
-                weights, candidates[:, part], base_xy, theta0, r_horizon, dt_s, score_error
+            origins.append(worker)
+            for piece, part in zip(pieces, answer, strict=True):
+                costs[piece.block][piece.rows, piece.cands] = part
+                origin[piece.block][piece.rows, piece.cands] = len(origins) - 1
+        if not shares:  # no worker to ask
+            self.local_parts += 1
+            missed = [Piece(i, slice(None), slice(None)) for i in range(len(blocks))]
+        for piece in missed:  # late, gone or wrong: scored here, the step still counts
+            costs[piece.block][piece.rows, piece.cands] = self.local.score(piece.of(blocks)).cost
+        return [BlockScores(c, None, o, tuple(origins)) for c, o in zip(costs, origin, strict=True)]
+
+    def _deadline(self, predicted_s: float) -> float:
+        return min(max(self.deadline_s, DEADLINE_FACTOR * predicted_s), self.max_deadline_s)
+
+    def _shares(self, blocks: Sequence[Block]) -> list[tuple[str, list[Piece], float]]:
+        """(worker, pieces, predicted seconds) for the workers worth asking."""
+        workers = self.usable()
+        if not workers:
+            return []
+        with self._lock:
+            stats = [self.stats[w] for w in workers]
+        total = sum(b.candidates.shape[0] * b.candidates.shape[1] * unit_work(b) for b in blocks)
+        # as many workers as pay: each adds a fraction of a round trip, takes a share of work
+        best_m, best_t = 1, float("inf")
+        for m in range(1, len(workers) + 1):
+            rate = sum(s.rate for s in stats[:m])
+            t = max(s.latency_s for s in stats[:m]) * (1 + FANOUT_COST * (m - 1)) + total / rate
+            if t < best_t * 0.95:  # a worker more must save 5 %
+                best_m, best_t = m, t
+        rates = np.array([s.rate for s in stats[:best_m]])
+        bounds = np.concatenate([[0.0], np.cumsum(rates / rates.sum()) * total])
+        bounds[-1] = total
+        out = []
+        for worker, s, start, end in zip(workers, stats, bounds[:-1], bounds[1:], strict=False):
+            pieces = pieces_between(blocks, float(start), float(end))
+            if pieces:
+                share = sum(p.work(blocks) for p in pieces)
+                out.append((worker, pieces, s.slack * (s.latency_s + share / s.rate)))
+        return out
+
+    def _send(
+        self, worker: str, blocks: Sequence[Block], pieces: list[Piece], timeout_s: float
+    ) -> tuple[str, float, Any]:
+        request_id = uuid.uuid4().hex
+        problems: list[tuple[CostWeights, float, str]] = []
+        header_blocks, arrays = [], []
+        for j, piece in enumerate(pieces):
+            block = piece.of(blocks)
+            problem = (block.weights, block.dt_s, block.score_error.value)
+            index = next((i for i, p in enumerate(problems) if _same(p, problem)), len(problems))
+            if index == len(problems):
+                problems.append(problem)
+            k, n = block.candidates.shape[:2]
+            header_blocks.append(
+                {
+                    "problem": index,
+                    "trials": k,
+                    "candidates": n,
+                    "horizon": block.r_horizon.shape[1] - 1,
+                }
             )
-            costs[part] = local.costs[0]
-            best_u0[int(part[local.best[0]])] = local.u0[0]
-            sources.setdefault(LOCAL, []).extend(part.tolist())
-        best = int(np.argmin(costs))
-        self.last_sources = sources
-        self.last_deadline_met = time.monotonic() - started <= self.deadline_s + 0.05
-        return Selection(costs[None], np.array([best]), best_u0[best][None])
+            arrays += [
+                (f"b{j}.candidates", block.candidates),
+                (f"b{j}.base_xy", block.base_xy),
+                (f"b{j}.theta0", block.theta0),
+                (f"b{j}.r_horizon", block.r_horizon),
+            ]
+        head = [
+            (f"p{i}.{name}", matrix)
+            for i, (w, _, _) in enumerate(problems)
+            for name, matrix in (("Q", w.Q), ("R", w.R), ("Sigma", w.Sigma))
+        ]
+        header = {
+            "request_id": request_id,
+            "problems": [
+                {"kappa": w.kappa, "dt_s": dt_s, "score_error": error}
+                for w, dt_s, error in problems
+            ],
+            "blocks": header_blocks,
+        }
+        payload = self.contract.encode_frame(
+            "candidate_request", header, [*head, *arrays], check=False
+        )
+        with self._lock:
+            self._busy[worker] += sum(p.work(blocks) for p in pieces)
+        sent_at = time.monotonic()
+        key = keys.worker_evaluate(worker)
+        replies = self.session.get(key, payload=payload, timeout=timeout_s)
+        return request_id, sent_at, replies
 
     def _collect(
-        self, worker: str, part: np.ndarray, request_id: str, replies: Any
-    ) -> tuple[FloatArray, int, FloatArray] | None:
-        """The reply of one worker, or None (no reply before the deadline, an error, a reply
-        that breaks the contract)."""
-        for reply in replies:  # ends at the worker's reply or at the deadline
+        self,
+        worker: str,
+        blocks: Sequence[Block],
+        pieces: list[Piece],
+        request_id: str,
+        sent_at: float,
+        replies: Any,
+    ) -> list[FloatArray] | None:
+        """The costs of each piece from one worker's reply, or None (none in time, an error,
+        a reply that breaks the contract or answers another request)."""
+        answer, why, elapsed_s, late = None, "gone (no reply)", 0.0, False
+        for reply in replies:  # ends at the worker's reply or at the timeout
             if reply.ok is None:
-                log.warning("worker %s: %s", worker, reply.err.payload.to_bytes()[:200])
-                return None
+                error = reply.err.payload.to_bytes()[:200]
+                late = error == b"Timeout"
+                why = "no reply in time" if late else f"error reply {error!r}"
+                break
             try:
-                message = self.contract.decode("candidate_reply", reply.ok.payload.to_bytes())
-                part_costs = unpack_array(
-                    message["costs"], "candidate_reply", "costs", (len(part),), allow_inf=True
-                )
-                if message["request_id"] != request_id or message["best"] >= len(part):
-                    raise BadMessage("candidate_reply", "request_id", "does not match the request")
+                frame = self.contract.decode_frame("candidate_reply", reply.ok.payload.to_bytes())
+                if frame.header["request_id"] != request_id:
+                    raise BadMessage("candidate_reply", "request_id", "not the request's")
+                shapes = [p.of(blocks).candidates.shape[:2] for p in pieces]
+                got = [(b["trials"], b["candidates"]) for b in frame.header["blocks"]]
+                if got != shapes:
+                    raise BadMessage("candidate_reply", "blocks", f"{got}, sent {shapes}")
+                answer = [frame.arrays[f"b{j}.costs"] for j in range(len(pieces))]
+                elapsed_s = frame.header["elapsed_us"] * 1e-6
             except BadMessage as exc:
-                log.warning("worker %s: %s", worker, exc)
-                return None
-            return part_costs, int(message["best"]), np.asarray(message["u0"], dtype=np.float64)
-        log.warning("worker %s: no reply within %.0f ms", worker, self.deadline_s * 1e3)
-        return None
+                why = str(exc)
+            break
+        round_trip_s = time.monotonic() - sent_at
+        outcome = "ok" if answer is not None else "late" if late else "failed"
+        self._account(worker, outcome, round_trip_s, blocks, pieces, elapsed_s)
+        if answer is None:
+            log.warning("worker %s: %s; its share is scored here", worker, why)
+        return answer
+
+    def _account(
+        self,
+        worker: str,
+        outcome: str,
+        round_trip_s: float,
+        blocks: Sequence[Block],
+        pieces: list[Piece],
+        elapsed_s: float,
+    ) -> None:
+        """Update what is known of a worker after a request: ``ok``, ``late`` (its next
+        share's deadline doubles, up to ``max_deadline_s``) or ``failed`` (gone, a bad
+        reply). A failed worker, or one late twice in a row, is left out for a while; one
+        late reply alone (a cold start, a busy moment) is not."""
+        done = sum(p.work(blocks) for p in pieces)
+        with self._lock:
+            self._busy[worker] -= done
+            stats = self.stats.setdefault(worker, WorkerStats())
+            if outcome != "ok":
+                stats.fallbacks += 1
+                stats.misses += 1
+                if outcome == "late":  # its next share gets a longer deadline
+                    stats.slack = min(2 * stats.slack, MAX_SLACK)
+                if outcome == "failed" or stats.misses >= 2:  # once late is a cold start
+                    stats.benched_until = time.monotonic() + stats.backoff_s
+                    stats.backoff_s = min(2 * stats.backoff_s, BACKOFF_S[1])
+                return
+            stats.misses, stats.slack = 0, 1.0
+            stats.served += 1
+            stats.backoff_s = BACKOFF_S[0]
+            # A round trip is a fixed latency (learnt from small requests: the probe, one
+            # robot's steps) plus what grows with the share: the worker's compute and the
+            # bytes both ways. The rate is the share over the latter, so it is the rate a
+            # share of this size gets, not the kernel's alone.
+            if done < stats.rate * stats.latency_s:  # small: mostly latency
+                stats.latency_s += EWMA * (round_trip_s - stats.latency_s)
+            growing = max(round_trip_s - stats.latency_s, elapsed_s, 1e-6)
+            stats.rate += EWMA * (done / growing - stats.rate)
+
+    def counts(self) -> dict[str, Counter[str]]:
+        """Per worker: requests served, fallbacks and faults."""
+        with self._lock:
+            return {
+                w: Counter(served=s.served, fallbacks=s.fallbacks, faults=s.faults)
+                for w, s in self.stats.items()
+            }
+
+
+def _same(a: tuple[CostWeights, float, str], b: tuple[CostWeights, float, str]) -> bool:
+    """One problem: the same weights object, period and e₀ rule."""
+    return a[0] is b[0] and a[1:] == b[1:]

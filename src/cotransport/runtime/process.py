@@ -2,16 +2,35 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import logging
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable
-from typing import Protocol
+from types import FrameType
+from typing import TYPE_CHECKING, NoReturn, Protocol, TypeVar
 
-import zenoh
+if TYPE_CHECKING:  # imported by serve(): a service's start imports nothing heavy before it
+    import zenoh
 
 log = logging.getLogger("cotransport.services")
+T = TypeVar("T")
+
+
+def run_main(module: str) -> NoReturn:
+    """``python -m cotransport.services.<name>``: SIGTERM and SIGINT end the process with
+    status 0 even while it still imports (as PID 1 of a container it would ignore them, and
+    be killed after the grace period), then the service module's ``main()`` runs."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _exit_while_starting)
+    sys.exit(importlib.import_module(module).main())
+
+
+def _exit_while_starting(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(0)
 
 
 def stop_on_signals() -> threading.Event:
@@ -32,37 +51,52 @@ def serve(
     name: str,
     build: Callable[[zenoh.Session], Service],
     close_timeout_s: float = 3.0,
-) -> int:
+) -> NoReturn:
     """The life of a service process: open the session, build the service on it, serve
-    until SIGTERM or SIGINT, undeclare, close the session.
+    until SIGTERM or SIGINT, undeclare, close the session, exit with status 0.
 
     Zenoh can block where a signal cannot interrupt it: ``zenoh.open`` waiting for a router
-    that is not up, a close whose router is gone. Both run in a helper thread, so the
-    process still exits promptly with status 0 on SIGTERM (a container runtime would
-    otherwise SIGKILL it after its grace period).
+    that is not up, a declaration or a close whose router is gone. Opening, building and
+    closing run in helper threads, so the process still exits promptly with status 0 on
+    SIGTERM (a container runtime would otherwise SIGKILL it after its grace period); an
+    error while opening or building ends it with status 1.
     """
+    import zenoh
+
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     stop = stop_on_signals()
-    sessions: list[zenoh.Session] = []
-    opened = _in_thread(lambda: sessions.append(zenoh.open(conf)))
-    while opened.is_alive():
-        if stop.wait(0.1):
-            log.info("%s: stopped before reaching the Zenoh network", name)
-            _exit_now()
-    service = build(sessions[0])
+    session = _interruptibly(stop, name, "reaching the Zenoh network", lambda: zenoh.open(conf))
+    service = _interruptibly(stop, name, "starting", lambda: build(session))
     log.info("%s ready", name)
     stop.wait()
 
     def close() -> None:
         service.close()
-        sessions[0].close()
+        session.close()
 
     closing = _in_thread(close)
     closing.join(close_timeout_s)
     if closing.is_alive():
         log.warning("%s: Zenoh did not close within %.0f s; exiting", name, close_timeout_s)
-        _exit_now()
-    return 0
+    log.info("%s stopped", name)
+    # No interpreter shutdown: Zenoh's callback threads may still wake up holding objects
+    # it is tearing down (seen as SIGSEGV or SIGABRT at exit). Everything is closed.
+    exit_now()
+
+
+def _interruptibly(stop: threading.Event, name: str, what: str, work: Callable[[], T]) -> T:
+    """``work()`` in a helper thread while the main thread waits where signals reach it:
+    a stop exits at once (status 0), a failure (its traceback printed) with status 1."""
+    done: list[T] = []
+    thread = _in_thread(lambda: done.append(work()))
+    while thread.is_alive():
+        if stop.wait(0.1):
+            log.info("%s: stopped before %s", name, what)
+            exit_now()
+    if not done:
+        log.error("%s: failed while %s", name, what)
+        exit_now(1)
+    return done[0]
 
 
 def _in_thread(work: Callable[[], object]) -> threading.Thread:
@@ -71,7 +105,10 @@ def _in_thread(work: Callable[[], object]) -> threading.Thread:
     return thread
 
 
-def _exit_now() -> None:
-    """Exit 0 without waiting for Zenoh's runtime threads (they may be stuck)."""
-    logging.shutdown()
-    os._exit(0)
+def exit_now(status: int = 0) -> NoReturn:
+    """Exit without waiting for Zenoh's runtime threads (they may be stuck). The streams
+    are flushed, not the logging handlers: a stuck thread may hold a handler's lock."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(status)

@@ -43,6 +43,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import BadMessage, Contract, parse_json
 
 log = logging.getLogger("cotransport.runtime.recording")
@@ -162,8 +163,11 @@ def foxglove_pose(pose: Sequence[float]) -> dict[str, Any]:
 
 
 def foxglove_views(kind: str, message: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
-    """The Foxglove messages drawn from one project message: (topic suffix, schema, data)."""
+    """The Foxglove messages drawn from one project message: (topic suffix, schema, data).
+    Of a frame of several lanes (an experiment's robots), the first lane is drawn."""
     stamp = foxglove_time(message["stamp_ns"])
+    if kind in PER_LANE:
+        message = {k: v[0] if isinstance(v, list) else v for k, v in message.items()}
     if kind == "robot_state":
         x, y = message["base_xy"]
         heading = float(message["theta"][0])
@@ -254,6 +258,8 @@ class McapRecorder:
         if name not in self._schema_ids:
             if name in FOXGLOVE_SCHEMAS:
                 document = FOXGLOVE_SCHEMAS[name]
+            elif name in PER_LANE:
+                document = json_form_schema(name, self.contract.schemas[name])
             else:
                 document = self.contract.schemas[name]
             data = json.dumps(document, separators=(",", ":")).encode()
@@ -281,7 +287,10 @@ class McapRecorder:
         log_time_ns = time.time_ns() if log_time_ns is None else log_time_ns
         kind = kind_of_key(key)
         try:
-            if kind is not None:
+            if kind in PER_LANE:  # a frame: recorded as its JSON form
+                message = self.contract.decode_frame(kind, payload).json_form()
+                payload = json.dumps(message, separators=(",", ":")).encode()
+            elif kind is not None:
                 message = self.contract.decode(kind, payload)
             else:
                 message = parse_json(payload)

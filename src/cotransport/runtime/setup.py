@@ -21,7 +21,7 @@ class RunSetup(NamedTuple):
 
     robot: str
     run_id: str
-    trial: int
+    trials: list[int]  # the lanes: one robot per entry, each the trial it runs
     spec: RunSpec
 
 
@@ -40,7 +40,7 @@ def parse_setup(contract: Contract, payload: bytes) -> RunSetup:
         where = ".".join(str(part) for part in ("spec", *error["loc"]))
         contract.rejected["run_setup"] += 1
         raise BadMessage("run_setup", where, str(error["msg"])) from None
-    return RunSetup(message["robot"], message["run_id"], message["trial"], spec)
+    return RunSetup(message["robot"], message["run_id"], list(message["trials"]), spec)
 
 
 def answer_setup(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import threading
 from collections.abc import Sequence
 
 import zenoh
@@ -71,3 +72,25 @@ def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
         priority=zenoh.Priority.REAL_TIME,
         express=True,
     )
+
+
+class Publishers:
+    """``publish(key, payload)`` on control publishers declared once per key."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                publisher = self._publishers[key] = control_publisher(self.session, key)
+        publisher.put(payload)
+
+    def close(self) -> None:
+        with self._lock:
+            for publisher in self._publishers.values():
+                publisher.undeclare()
+            self._publishers.clear()

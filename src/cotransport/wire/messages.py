@@ -17,7 +17,7 @@ import base64
 import json
 import math
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,8 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
+from cotransport.wire import frames
+from cotransport.wire.frames import Frame
 
 #: Largest payload accepted on any key (bytes); bulk candidate batches are the big ones.
 MAX_PAYLOAD_BYTES = 4_000_000
@@ -155,6 +157,47 @@ class Contract:
         except BadMessage:
             self.rejected[kind] += 1
             raise
+
+    def decode_frame(self, kind: str, payload: bytes) -> Frame:
+        """A frame (:mod:`~cotransport.wire.frames`): size, header JSON and schema, arrays.
+        Raises BadMessage (and counts it)."""
+        try:
+            if len(payload) > MAX_PAYLOAD_BYTES:
+                raise BadMessage(kind, "$", f"{len(payload)} bytes, over {MAX_PAYLOAD_BYTES}")
+            try:
+                text, offset = frames.split(payload)
+                header = self.validate(kind, parse_json(text))
+                return Frame(header, frames.arrays_of(kind, header, payload, offset))
+            except frames.FrameError as exc:
+                raise BadMessage(kind, exc.field, exc.reason) from None
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise BadMessage(kind, "$", f"header not JSON: {exc}") from None
+        except BadMessage:
+            self.rejected[kind] += 1
+            raise
+
+    def encode_frame(
+        self,
+        kind: str,
+        header: dict[str, Any],
+        arrays: Sequence[tuple[str, FloatArray]],
+        check: bool = True,
+    ) -> bytes:
+        """A frame of ``header``'s fields and ``arrays`` (their layout must be the kind's;
+        with ``check`` the header is validated first, like :meth:`encode`)."""
+        payload = frames.pack(header, arrays, self._dumps(kind))
+        if check:
+            self.decode_frame(kind, payload)
+        return payload
+
+    def _dumps(self, kind: str) -> Callable[[dict[str, Any]], bytes]:
+        def dumps(message: dict[str, Any]) -> bytes:
+            try:
+                return json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+            except ValueError:
+                raise BadMessage(kind, "$", "non-finite number (refused on the way out)") from None
+
+        return dumps
 
     def encode(self, kind: str, message: dict[str, Any], check: bool = True) -> bytes:
         """Serialize a message, validated first unless ``check`` is False (the per-step

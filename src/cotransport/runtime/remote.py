@@ -1,0 +1,356 @@
+"""The planner's half of the protocol: a run's robots and human through the services.
+
+:class:`RemoteWorld` is a :class:`~cotransport.numerics.closed_loop.World`: it sets the run
+up on the predictor and on the robot side (sim or Fetch bridge), and each step publishes
+the command frame and waits for the state, human and horizon frames of the next step. The
+in-process engine and the services run the same loop (``run_lanes``) with the same seeded
+draws, so they give the same C_total.
+
+Robustness: a message that does not come within ``nudge_after_s`` makes the planner publish
+its last command again, which the robot side answers by publishing its state again and the
+predictor its horizon. Trust: only frames of this run, from its robot's keys, with its lane
+count are taken; and the robot must have executed what it was sent, or less of it (a robot
+may slow a command down, never speed it up or turn it): anything else means someone else
+is commanding it, and the run stops.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+import zenoh
+
+from cotransport.checks import FloatArray
+from cotransport.errors import CotransportError
+from cotransport.numerics.closed_loop import ClosedLoopResult, Observation, run_lanes
+from cotransport.numerics.human import candidate_noise
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import Plan, Planner, Scorer, Variant
+from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.spec import RunSpec
+from cotransport.wire import keys
+from cotransport.wire.frames import Frame
+from cotransport.wire.messages import BadMessage, Contract
+
+log = logging.getLogger("cotransport.planner.runs")
+
+#: An executed command may exceed the one sent by this much (float rounding of a clip).
+EXECUTED_TOLERANCE = 1e-9
+
+
+class RunError(CotransportError):
+    """A run could not go on (a service did not answer, a message never came)."""
+
+
+class Mailbox:
+    """The frames of one run by (kind, step); the run waits on what it needs next."""
+
+    KINDS: ClassVar[dict[str, str]] = {
+        "state": "robot_state",
+        "human": "human_observation",
+        "horizon": "reference_horizon",
+    }
+
+    def __init__(
+        self, session: zenoh.Session, contract: Contract, robot: str, run_id: str, lanes: int
+    ) -> None:
+        self.contract = contract
+        self.robot = robot
+        self.run_id = run_id
+        self.lanes = lanes
+        self._frames: dict[tuple[str, int], Frame] = {}
+        self._consumed: dict[str, int] = dict.fromkeys(self.KINDS, -1)
+        self._ready = threading.Condition()
+        key_of = {"state": keys.state, "human": keys.human, "horizon": keys.horizon}
+        self._subscribers = [
+            session.declare_subscriber(key_of[name](robot), self._handler(name))
+            for name in self.KINDS
+        ]
+
+    def _handler(self, name: str) -> Callable[[zenoh.Sample], None]:
+        kind = self.KINDS[name]
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                frame = self.contract.decode_frame(kind, sample.payload.to_bytes())
+                head = frame.header
+                if head["robot"] != self.robot:
+                    raise BadMessage(kind, "robot", "does not match the key")
+                if head["run_id"] != self.run_id:
+                    return  # another run on this robot (an earlier one finishing)
+                if head["lanes"] != self.lanes:
+                    raise BadMessage(kind, "lanes", f"the run has {self.lanes}")
+            except BadMessage as exc:
+                log.warning("%s (rejected so far: %d)", exc, self.contract.rejected[kind])
+                return
+            with self._ready:
+                step = head["step"]
+                if step > self._consumed[name] and (name, step) not in self._frames:
+                    self._frames[(name, step)] = frame  # the first one of a step counts
+                    self._ready.notify_all()
+
+        return on_sample
+
+    def wait(
+        self,
+        name: str,
+        step: int,
+        timeout_s: float,
+        nudge: Callable[[], None] | None = None,
+        nudge_after_s: float = 0.5,
+    ) -> Frame:
+        """The ``name`` frame of ``step``; calls ``nudge`` every ``nudge_after_s`` while it
+        is missing (a message lost to a network fault is asked for again)."""
+        end = time.monotonic() + timeout_s
+        next_nudge = time.monotonic() + nudge_after_s
+        with self._ready:
+            while (name, step) not in self._frames:
+                now = time.monotonic()
+                if now >= end:
+                    raise RunError(f"no {name} message for step {step} within {timeout_s} s")
+                if nudge is not None and now >= next_nudge:
+                    nudge()
+                    next_nudge = now + nudge_after_s
+                self._ready.wait(min(end, next_nudge) - now)
+            self._consumed[name] = step
+            for key in [k for k in self._frames if k[0] == name and k[1] < step]:
+                del self._frames[key]  # bounded: nothing older than what was consumed
+            return self._frames.pop((name, step))
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+
+
+def setup_service(
+    session: zenoh.Session,
+    contract: Contract,
+    key: str,
+    message: dict[str, Any],
+    spec: RunSpec,
+    timeout_s: float,
+) -> dict[str, Any]:
+    """Get on a setup queryable until a service answers (it may still be starting); the
+    service must act on exactly the run's specification."""
+    payload = contract.encode("run_setup", message)
+    end = time.monotonic() + timeout_s
+    while True:
+        for reply in session.get(key, payload=payload, timeout=min(2.0, timeout_s)):
+            if reply.ok is not None:
+                answer = contract.decode("setup_reply", reply.ok.payload.to_bytes())
+                if not answer["ok"]:
+                    raise RunError(f"{key}: {answer.get('error', 'refused')}")
+                if answer.get("spec_sha256") != spec.digest():
+                    raise RunError(f"{key}: {answer['service']} acts on another specification")
+                return answer
+        if time.monotonic() > end:
+            raise RunError(f"{key}: no service answered within {timeout_s} s")
+        time.sleep(0.1)
+
+
+def explained(sent: FloatArray, executed: FloatArray) -> bool:
+    """Whether the robot executed ``sent`` or less of it, entry by entry (slowed down, never
+    sped up or reversed)."""
+    tolerance = EXECUTED_TOLERANCE * np.maximum(1.0, np.abs(sent))
+    within = np.abs(executed) <= np.abs(sent) + tolerance
+    same_way = executed * sent >= -tolerance
+    return bool(np.all(within & same_way))
+
+
+class RemoteWorld:
+    """A run's lanes on a robot side and a predictor, as the planner sees them.
+
+    Args:
+        session: An open Zenoh session.
+        contract: Message validation.
+        robot: The robot namespace (a sim serves any; a bridge its own).
+        run_id: The run's id, in every message.
+        trials: The run's lanes: the trial index each one runs.
+        spec: The run's specification, sent whole to the services.
+        message_timeout_s: How long a step waits for one message before the run fails.
+        setup_timeout_s: How long the setup waits for the services.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        contract: Contract,
+        robot: str,
+        run_id: str,
+        trials: list[int],
+        spec: RunSpec,
+        message_timeout_s: float = 10.0,
+        setup_timeout_s: float = 30.0,
+    ) -> None:
+        self.session = session
+        self.contract = contract
+        self.robot = robot
+        self.run_id = run_id
+        self.trials = trials
+        self.spec = spec
+        self.message_timeout_s = message_timeout_s
+        self.setup_timeout_s = setup_timeout_s
+        self.n_points = 0
+        self._mailbox = Mailbox(session, contract, robot, run_id, len(trials))
+        self._commands = control_publisher(session, keys.command(robot))
+        self._last: tuple[bytes, FloatArray] | None = None
+
+    def setup(self) -> int:
+        """Set the run up on the predictor, then on the robot side; returns T."""
+        message = {
+            "robot": self.robot,
+            "run_id": self.run_id,
+            "trials": self.trials,
+            "spec": self.spec.model_dump(mode="json"),
+        }
+        timeout, spec = self.setup_timeout_s, self.spec
+        setup_service(
+            self.session, self.contract, keys.predictor_setup(self.robot), message, spec, timeout
+        )
+        answer = setup_service(
+            self.session, self.contract, keys.robot_setup(self.robot), message, spec, timeout
+        )
+        self.n_points = int(answer["n_points"])
+        return self.n_points
+
+    def _resend(self) -> None:
+        """The robot side answers a repeated command with its current state again."""
+        if self._last is not None:
+            self._commands.put(self._last[0])
+
+    def _observe(self, step: int) -> Observation:
+        wait = self._mailbox.wait
+        state = wait("state", step, self.message_timeout_s, self._resend).arrays
+        human = wait("human", step, self.message_timeout_s, self._resend).arrays
+        return Observation(
+            np.array(state["base_xy"]),
+            np.array(state["theta"]),
+            np.array(state["ee_pose"]),
+            np.array(state["u_executed"]),
+            np.array(human["pose"]),
+        )
+
+    def start(self) -> Observation:
+        return self._observe(0)
+
+    def horizon(self, step: int, observed: FloatArray) -> FloatArray:
+        frame = self._mailbox.wait("horizon", step, self.message_timeout_s, self._resend)
+        return np.array(frame.arrays["poses"])
+
+    def step(self, step: int, u: FloatArray) -> Observation:
+        header = {
+            "robot": self.robot,
+            "run_id": self.run_id,
+            "step": step,
+            "stamp_ns": time.time_ns(),
+            "lanes": len(u),
+        }
+        payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
+        self._last = (payload, u)
+        self._commands.put(payload)
+        observed = self._observe(step + 1)
+        if not explained(u, observed.u_executed):
+            raise RunError(
+                f"step {step}: the robot executed {observed.u_executed.tolist()[:3]}..., not "
+                "what it was sent or less: another participant is commanding it"
+            )
+        return observed
+
+    def close(self) -> None:
+        self._mailbox.close()
+        self._commands.undeclare()
+
+
+class Lane(NamedTuple):
+    """One lane of a batch: the algorithm it runs and its trial."""
+
+    variant: Variant
+    trial: int
+
+
+def lanes_of(spec: RunSpec, trials: Sequence[int] | None = None) -> list[Lane]:
+    """Every algorithm × trial of a run (or of some of its trials), algorithm by algorithm."""
+    chosen = range(spec.trials) if trials is None else trials
+    return [Lane(variant, trial) for variant in spec.algorithms for trial in chosen]
+
+
+def run_batch(
+    session: zenoh.Session,
+    contract: Contract,
+    spec: RunSpec,
+    lanes: Sequence[Lane],
+    robot: str,
+    run_id: str,
+    scorer: Scorer,
+    kinematics: FetchKinematics,
+    *,
+    message_timeout_s: float = 10.0,
+    setup_timeout_s: float = 30.0,
+    cancel: threading.Event | None = None,
+    on_step: Callable[[int, list[Plan]], None] | None = None,
+) -> ClosedLoopResult:
+    """Run a batch of lanes through the services, every lane in lockstep with the others:
+    the in-process engine's loop (:func:`~cotransport.numerics.closed_loop.run_lanes`) with
+    the robot side and the predictor as its world and ``scorer`` (the pool) scoring.
+
+    Raises:
+        RunError: A service refused the setup, a message did not come in time, the robot did
+            something it was not told, or ``cancel`` was set (then the message is
+            "cancelled").
+    """
+    world = RemoteWorld(
+        session, contract, robot, run_id, [lane.trial for lane in lanes], spec,
+        message_timeout_s, setup_timeout_s,
+    )  # fmt: skip
+    events = session.declare_publisher(
+        keys.events(robot),
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.DATA_LOW,
+    )
+
+    def event(kind: str, **fields: Any) -> None:
+        message = {"robot": robot, "run_id": run_id, "kind": kind, "stamp_ns": time.time_ns()}
+        events.put(contract.encode("run_event", {**message, **fields}))
+
+    groups = []
+    for variant in dict.fromkeys(lane.variant for lane in lanes):
+        rows = np.array([i for i, lane in enumerate(lanes) if lane.variant is variant])
+        groups.append((Planner(kinematics, spec.planner_config(variant), scorer), rows))
+    last = [time.perf_counter()]
+
+    def step_done(step: int, plans: list[Plan]) -> None:
+        now = time.perf_counter()
+        sources: Counter[str] = Counter()
+        for plan in plans:
+            sources.update(plan.sources)
+        event("step", step=step, lanes=len(lanes), tick_us=(now - last[0]) * 1e6,
+              sources=dict(sources))  # fmt: skip
+        last[0] = now
+        if on_step is not None:
+            on_step(step, plans)
+        if cancel is not None and cancel.is_set():
+            event("cancelled", step=step)
+            raise RunError("cancelled")
+
+    try:
+        n_points = world.setup()
+        noise = np.stack(
+            [candidate_noise(spec.seed, lane.trial, n_points, spec.candidates) for lane in lanes]
+        )
+        event("started", lanes=len(lanes))
+        result = run_lanes(groups, world, spec.weights(), noise, scorer, step_done)
+        event("finished", lanes=len(lanes), steps=n_points - 1)
+        return result
+    except CotransportError as exc:
+        if str(exc) != "cancelled":
+            event("failed", error=str(exc)[:2000])
+        raise
+    finally:
+        world.close()
+        events.undeclare()

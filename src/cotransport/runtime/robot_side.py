@@ -1,0 +1,315 @@
+"""The robot's half of the protocol, one implementation for the sim and the Fetch bridge.
+
+A run on a robot namespace is set up by a get on ``cotransport/<robot>/robot/setup``: the
+robot side makes one robot per lane (each lane a trial of the setup), answers with the
+trajectory's length, the lanes and the digest of the specification, and publishes state
+and human observation 0. Then, for every step t:
+
+* ``lockstep``: the command of step t executes for one period, then state t + 1 is
+  published (experiments run as fast as the planner);
+* ``realtime``: a clock publishes state t + 1 one period after state t; a period whose
+  command did not come runs with the robot stopped (the robot-side watchdog) and counts
+  as missed.
+
+A command for step t − 1 asks for state t again (the planner missed it); a command for any
+other step is dropped. Every message is checked against the contract first; a bad one is
+counted and dropped, never executed. This module holds no Zenoh: payloads come in through
+:meth:`RobotSide.handle_setup` and :meth:`RobotSide.handle_command`, and go out through
+the ``publish`` callback (:func:`serve` wires both to a session).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from cotransport.checks import FloatArray
+from cotransport.errors import CotransportError
+from cotransport.numerics.kinematics import N_INPUT, FetchKinematics
+from cotransport.runtime.setup import RunSetup, parse_setup
+from cotransport.spec import Clock
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
+
+log = logging.getLogger("cotransport.robot")
+
+#: The control period τ (s): the trajectories' spacing.
+DT_S = 0.1
+
+#: ``publish(key, payload)``: how a robot side puts a message on the wire.
+Publish = Callable[[str, bytes], None]
+
+
+@dataclass
+class RobotRun:
+    """One run on one robot namespace: its lanes' human paths and their state at ``step``."""
+
+    setup: RunSetup
+    human: FloatArray  # (lanes, T, 6) the handle each lane's human leads along
+    base_xy: FloatArray  # (lanes, 2) at `step`
+    theta: FloatArray  # (lanes, 8) at `step`
+    step: int = 0
+    u_executed: FloatArray = field(default_factory=lambda: np.zeros((1, N_INPUT)))
+    pending: FloatArray | None = None  # realtime: the command taken during this period
+    busy: bool = False  # lockstep: the command of `step` is executing
+    missed: int = 0
+    ended: bool = False  # superseded by another run, or the service closed
+    body: Any = None  # what the robot side keeps of the run (a backend, a frame)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def lanes(self) -> int:
+        return len(self.human)
+
+    @property
+    def finished(self) -> bool:
+        return self.ended or self.step >= self.human.shape[1] - 1
+
+    @property
+    def realtime(self) -> bool:
+        return self.setup.spec.clock is Clock.REALTIME
+
+
+class RobotSide:
+    """The robot side of every run on the robot namespaces it serves.
+
+    Subclasses say where a run's lanes start (:meth:`_prepare`) and how a command is
+    executed (:meth:`_execute` in lockstep, :meth:`_take` and :meth:`_period_end` in
+    realtime).
+
+    Args:
+        contract: The message validators.
+        publish: ``publish(key, payload)`` puts a message on the wire.
+        kinematics: The Fetch model (EE poses, the simulated human's start).
+        service: The name setup replies give.
+        namespace: The one robot namespace served, or None for any.
+    """
+
+    def __init__(
+        self,
+        contract: Contract,
+        publish: Publish,
+        kinematics: FetchKinematics,
+        service: str,
+        namespace: str | None = None,
+    ) -> None:
+        self.contract = contract
+        self.kinematics = kinematics
+        self.service = service
+        self.namespace = namespace
+        self.counts: Counter[str] = Counter()
+        self._publish_raw = publish
+        self._runs: dict[str, RobotRun] = {}
+        self._runs_lock = threading.Lock()
+        self._closing = threading.Event()
+
+    # ------------------------------------------------------------------ hooks
+
+    def _prepare(self, setup: RunSetup) -> tuple[FloatArray, FloatArray, Any]:
+        """Where the run's lanes start, base (lanes, 2) and θ (lanes, 8) at rest, and what
+        the subclass keeps of the run (``RobotRun.body``).
+
+        Raises:
+            CotransportError: The run cannot start (the setup is refused with why).
+        """
+        raise NotImplementedError
+
+    def _execute(self, run: RobotRun, step: int, u: FloatArray) -> None:
+        """Lockstep: execute the command of ``step`` (the caller holds ``run.lock`` and has
+        marked ``run.busy``); end by :meth:`_advance` or by clearing ``run.busy``."""
+        raise NotImplementedError
+
+    def _take(self, run: RobotRun, u: FloatArray) -> None:
+        """Realtime: a command arrived during the period (the caller holds ``run.lock``)."""
+        run.pending = u
+
+    def _period_end(
+        self, run: RobotRun, u: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """Realtime: the period ended with the command taken (None: none came). Returns
+        base, θ and u as executed, or None to publish nothing this period."""
+        raise NotImplementedError
+
+    def _finished(self, run: RobotRun) -> None:
+        """The run reached its last step (the robot may stop)."""
+
+    # ------------------------------------------------------------------ setup
+
+    def handle_setup(self, payload: bytes, key: str | None = None) -> bytes:
+        """Answer a ``run_setup`` (with ``setup_reply``); never raises.
+
+        Args:
+            key: The key the setup was asked on; its robot must be the message's.
+        """
+        reply: dict[str, Any] = {"ok": False, "service": self.service}
+        try:
+            setup = parse_setup(self.contract, payload)
+            if key is not None and key != keys.robot_setup(setup.robot):
+                raise BadMessage("run_setup", "robot", "does not match the key")
+            if self.namespace is not None and setup.robot != self.namespace:
+                raise BadMessage("run_setup", "robot", f"this service drives {self.namespace}")
+            run = self._start(setup)
+            reply = {
+                "ok": True,
+                "service": self.service,
+                "n_points": run.human.shape[1],
+                "lanes": run.lanes,
+                "spec_sha256": setup.spec.digest(),
+            }
+        except CotransportError as exc:
+            log.warning("%s", exc)
+            reply["error"] = str(exc)[:2000]
+        return self.contract.encode("setup_reply", reply)
+
+    def _start(self, setup: RunSetup) -> RobotRun:
+        base_xy, theta, body = self._prepare(setup)
+        spec, kin = setup.spec, self.kinematics
+        human = np.stack([spec.human_path(trial, kin) for trial in setup.trials])
+        lanes = len(setup.trials)
+        zeros = np.zeros((lanes, N_INPUT))
+        run = RobotRun(setup, human, base_xy, theta, u_executed=zeros, body=body)
+        with self._runs_lock:
+            old, self._runs[setup.robot] = self._runs.get(setup.robot), run
+        if old is not None:
+            with old.lock:
+                old.ended = True  # stops its clock; its commands are dropped from now on
+        log.info(
+            "robot %s: run %s, %d lane(s) of %s (%d points, %s, %s clock)",
+            setup.robot, setup.run_id, lanes, spec.trajectory, human.shape[1],
+            spec.backend, spec.clock,
+        )  # fmt: skip
+        with run.lock:
+            self._publish(run)
+        if run.realtime:
+            threading.Thread(target=self._clock, args=(run,), daemon=True).start()
+        return run
+
+    def run_of(self, robot: str) -> RobotRun | None:
+        with self._runs_lock:
+            return self._runs.get(robot)
+
+    # ------------------------------------------------------------------ commands
+
+    def handle_command(self, payload: bytes, key: str | None = None) -> None:
+        """Take a ``command`` frame; never raises."""
+        try:
+            frame = self.contract.decode_frame("command", payload)
+            robot, run_id = frame.header["robot"], frame.header["run_id"]
+            if key is not None and key != keys.command(robot):
+                raise BadMessage("command", "robot", "does not match the key")
+            run = self.run_of(robot)
+            if run is None or run_id != run.setup.run_id:
+                raise BadMessage("command", "run_id", "no such run on this robot")
+            if frame.header["lanes"] != run.lanes:
+                raise BadMessage("command", "lanes", f"the run has {run.lanes}")
+        except BadMessage as exc:
+            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["command"])
+            return
+        step, u = frame.header["step"], np.array(frame.arrays["u"])
+        with run.lock:
+            if step == run.step - 1 and not run.ended:  # the planner missed our state
+                self._publish(run)
+                return
+            if step != run.step or run.finished:
+                self.counts["out_of_step"] += 1
+                log.warning("robot %s: command for step %d at step %d", robot, step, run.step)
+                return
+            if run.realtime:
+                if run.pending is None:
+                    self._take(run, u)
+                return
+            if run.busy:
+                return  # the same command again while it is being executed
+            run.busy = True
+            self._execute(run, step, u)
+
+    def _advance(
+        self, run: RobotRun, base_xy: FloatArray, theta: FloatArray, u_executed: FloatArray
+    ) -> None:
+        """The period of ``run.step`` ended here: publish the next step (holds run.lock)."""
+        run.base_xy, run.theta, run.u_executed = base_xy, theta, u_executed
+        run.step += 1
+        run.busy = False
+        self._publish(run)
+        if run.finished:
+            self._finished(run)
+
+    def _clock(self, run: RobotRun) -> None:
+        """Realtime: one step per period on the wall clock."""
+        tick = time.monotonic()
+        while not self._closing.is_set():
+            tick += DT_S
+            self._closing.wait(max(0.0, tick - time.monotonic()))
+            with run.lock:
+                if run.finished:
+                    return
+                u, run.pending = run.pending, None
+                if u is None:
+                    run.missed += 1
+                ended = self._period_end(run, u)
+                if ended is not None:
+                    self._advance(run, *ended)
+
+    # ------------------------------------------------------------------ publishing
+
+    def _publish(self, run: RobotRun) -> None:
+        """State and human observation of ``run.step`` (the caller holds ``run.lock``)."""
+        setup = run.setup
+        ee = self.kinematics.ee_pose(run.base_xy, run.theta)
+        head = {
+            "robot": setup.robot,
+            "run_id": setup.run_id,
+            "step": run.step,
+            "stamp_ns": time.time_ns(),
+            "lanes": run.lanes,
+        }
+        arrays = [("base_xy", run.base_xy), ("theta", run.theta), ("ee_pose", ee)]
+        numbers = [a for _, a in arrays] + [run.u_executed]
+        if not all(np.all(np.isfinite(a)) for a in numbers):
+            self.counts["unpublished"] += 1
+            log.error("robot %s: non-finite state at step %d not published", setup.robot, run.step)
+            return
+        human = self.contract.encode_frame(
+            "human_observation", head, [("pose", run.human[:, run.step])], check=False
+        )
+        state = self.contract.encode_frame(
+            "robot_state", head, [*arrays, ("u_executed", run.u_executed)], check=False
+        )
+        self._publish_raw(keys.human(setup.robot), human)
+        self._publish_raw(keys.state(setup.robot), state)
+
+    def close(self) -> None:
+        """End every run (their clocks stop)."""
+        self._closing.set()
+        with self._runs_lock:
+            runs = list(self._runs.values())
+        for run in runs:
+            with run.lock:
+                run.ended = True
+
+
+def serve(
+    session: zenoh.Session, side: RobotSide, robot: str = "*"
+) -> list[zenoh.Queryable[None] | zenoh.Subscriber[None]]:
+    """Wire a robot side to a session: its setup queryable and command subscriber."""
+
+    def on_setup(query: zenoh.Query) -> None:
+        with query:  # always finalized: the planner must not wait for its timeout
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            query.reply(query.key_expr, side.handle_setup(payload, str(query.key_expr)))
+
+    def on_command(sample: zenoh.Sample) -> None:
+        side.handle_command(sample.payload.to_bytes(), str(sample.key_expr))
+
+    return [
+        session.declare_queryable(keys.robot_setup(robot), on_setup),
+        session.declare_subscriber(keys.command(robot), on_command),
+    ]

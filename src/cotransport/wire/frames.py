@@ -1,0 +1,184 @@
+"""Frames: a small JSON header and raw float64 arrays, for the messages that carry arrays.
+
+Layout (``schemas/keys.md``, "Frames")::
+
+    "CTF1" | header length (u32, little-endian) | header (UTF-8 JSON object)
+           | zero padding to a multiple of 8 bytes | arrays (float64, little-endian, C order)
+
+The header holds the message's fields, validated against its schema, and ``arrays``: the
+``[name, shape]`` of every array in the order they follow. Which arrays a kind carries and
+their shapes follow from the header's own fields (:data:`LAYOUTS`); a frame whose arrays
+are not exactly those, or whose byte length is not 8 × the elements they hold, is refused.
+Decoding copies nothing: the arrays are read-only views of the payload.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from cotransport.checks import FloatArray
+
+MAGIC = b"CTF1"
+PREFIX = struct.Struct("<4sI")
+#: Largest header (bytes): the fields and the array list, never the data.
+MAX_HEADER_BYTES = 65_536
+
+Shape = tuple[int, ...]
+
+
+def _per_lane(*arrays: tuple[str, int]) -> Callable[[dict[str, Any]], list[tuple[str, Shape]]]:
+    return lambda h: [(name, (h["lanes"], width)) for name, width in arrays]
+
+
+def _horizon(h: dict[str, Any]) -> list[tuple[str, Shape]]:
+    return [("poses", (h["lanes"], h["horizon"] + 1, 6))]
+
+
+def _request(h: dict[str, Any]) -> list[tuple[str, Shape]]:
+    out: list[tuple[str, Shape]] = []
+    for i in range(len(h["problems"])):
+        out += [(f"p{i}.Q", (6, 6)), (f"p{i}.R", (9, 9)), (f"p{i}.Sigma", (3, 3))]
+    for j, b in enumerate(h["blocks"]):
+        k, n, H = b["trials"], b["candidates"], b["horizon"]
+        out += [
+            (f"b{j}.candidates", (k, n, 8)),
+            (f"b{j}.base_xy", (k, 2)),
+            (f"b{j}.theta0", (k, 8)),
+            (f"b{j}.r_horizon", (k, H + 1, 6)),
+        ]
+    return out
+
+
+def _reply(h: dict[str, Any]) -> list[tuple[str, Shape]]:
+    return [(f"b{j}.costs", (b["trials"], b["candidates"])) for j, b in enumerate(h["blocks"])]
+
+
+#: The arrays of each framed kind, from its header.
+LAYOUTS: dict[str, Callable[[dict[str, Any]], list[tuple[str, Shape]]]] = {
+    "robot_state": _per_lane(("base_xy", 2), ("theta", 8), ("ee_pose", 6), ("u_executed", 9)),
+    "human_observation": _per_lane(("pose", 6)),
+    "reference_horizon": _horizon,
+    "command": _per_lane(("u", 9)),
+    "candidate_request": _request,
+    "candidate_reply": _reply,
+}
+#: Arrays where +inf is a value (a refused candidate's cost); NaN never is.
+PLUS_INF_ALLOWED = frozenset({"costs"})
+
+
+class Frame(NamedTuple):
+    """A decoded frame: its header fields and its arrays by name (read-only views)."""
+
+    header: dict[str, Any]
+    arrays: dict[str, FloatArray]
+
+    def json_form(self) -> dict[str, Any]:
+        """The frame as one JSON object: its fields and each array as nested lists (what a
+        recording's ``json`` channel holds, readable by any JSON tool)."""
+        fields = {k: v for k, v in self.header.items() if k != "arrays"}
+        return {**fields, **{name: a.tolist() for name, a in self.arrays.items()}}
+
+    def lane(self, lane: int) -> dict[str, Any]:
+        """One lane of a per-lane kind (state, human, horizon, command) as a plain message:
+        the header's fields and that lane's row of every array, as lists."""
+        fields = {k: v for k, v in self.header.items() if k != "arrays"}
+        return {**fields, **{name: a[lane].tolist() for name, a in self.arrays.items()}}
+
+
+def pack(header: dict[str, Any], arrays: Sequence[tuple[str, FloatArray]], dumps: Any) -> bytes:
+    """A frame of ``header`` (without ``arrays``) and the named arrays, in this order.
+
+    Args:
+        dumps: The JSON encoder of the header (the contract's: no NaN, compact).
+    """
+    data = [np.ascontiguousarray(a, dtype="<f8") for _, a in arrays]
+    layout = [[name, list(a.shape)] for (name, _), a in zip(arrays, data, strict=True)]
+    text = dumps({**header, "arrays": layout})
+    pad = b"\0" * (-(PREFIX.size + len(text)) % 8)
+    return b"".join([PREFIX.pack(MAGIC, len(text)), text, pad, *(a.tobytes() for a in data)])
+
+
+class FrameError(ValueError):
+    """A frame whose layout is wrong; ``field`` says where."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+def split(payload: bytes) -> tuple[bytes, int]:
+    """The header bytes of a frame, and the offset where its arrays start.
+
+    Raises:
+        FrameError: Not a frame, or a header longer than the payload or the cap.
+    """
+    if len(payload) < PREFIX.size:
+        raise FrameError("$", "shorter than a frame's prefix")
+    magic, length = PREFIX.unpack_from(payload)
+    if magic != MAGIC:
+        raise FrameError("$", f"not a frame (starts with {payload[:4]!r}, expected {MAGIC!r})")
+    if length > MAX_HEADER_BYTES or PREFIX.size + length > len(payload):
+        raise FrameError("$", f"header of {length} bytes in a payload of {len(payload)}")
+    start = PREFIX.size + length
+    return payload[PREFIX.size : start], start + (-start % 8)
+
+
+def arrays_of(kind: str, header: dict[str, Any], payload: bytes, offset: int) -> dict[str, Any]:
+    """The arrays of a frame whose header has been validated, checked against the kind's
+    layout, byte length and finiteness.
+
+    Raises:
+        FrameError: Another list of arrays than the header's fields give, a byte length that
+            does not match, or a non-finite value.
+    """
+    try:
+        expected = LAYOUTS[kind](header)
+    except (KeyError, IndexError, TypeError) as exc:  # fields the schema let through
+        raise FrameError("$", f"header does not give the arrays ({exc!r})") from None
+    given = [(name, tuple(shape)) for name, shape in header["arrays"]]
+    if given != expected:
+        raise FrameError("arrays", f"{given} where the header's fields give {expected}")
+    sizes = [math.prod(shape) for _, shape in expected]
+    if len(payload) - offset != 8 * sum(sizes):
+        raise FrameError("$", f"{len(payload) - offset} bytes of arrays, expected {8 * sum(sizes)}")
+    out = {}
+    for (name, shape), size in zip(expected, sizes, strict=True):
+        array = np.frombuffer(payload, dtype="<f8", count=size, offset=offset).reshape(shape)
+        offset += 8 * size
+        if name.rpartition(".")[2] in PLUS_INF_ALLOWED:
+            bad = bool(np.isnan(array).any() or (array == -np.inf).any())
+        else:
+            bad = not np.isfinite(array).all()
+        if bad:
+            raise FrameError(name, "non-finite values")
+        out[name] = array
+    return out
+
+
+#: Per-lane kinds: every array's first axis is the lanes (the robot keys' frames).
+PER_LANE = ("robot_state", "human_observation", "reference_horizon", "command")
+
+
+def json_form_schema(kind: str, header_schema: dict[str, Any]) -> dict[str, Any]:
+    """The JSON Schema of :meth:`Frame.json_form` of a per-lane kind, from its header's."""
+    probe = {"lanes": 1, "horizon": 1}
+    properties = {k: v for k, v in header_schema["properties"].items() if k != "arrays"}
+    required = [r for r in header_schema["required"] if r != "arrays"]
+    for name, shape in LAYOUTS[kind](probe):
+        inner: dict[str, Any] = {"type": "number"}
+        sizes: list[int | None] = list(shape[1:])
+        if kind == "reference_horizon":
+            sizes[0] = None  # H + 1 poses
+        for size in reversed(sizes):
+            bounds = {"minItems": size, "maxItems": size} if size else {"minItems": 2}
+            inner = {"type": "array", "items": inner, **bounds}
+        dims = ", ".join(["lanes", *("H + 1" if s is None else str(s) for s in sizes)])
+        properties[name] = {"type": "array", "items": inner, "description": f"({dims}) float64"}
+        required.append(name)
+    return {**header_schema, "properties": properties, "required": required}
