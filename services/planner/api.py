@@ -34,6 +34,7 @@ from cotransport import __version__ as cotransport_version
 from cotransport.apps.experiments import Sweep
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime.pool import WorkerPool
+from cotransport.runtime.process import close_within
 from cotransport.wire.messages import Contract
 
 from . import artifacts
@@ -73,6 +74,8 @@ from .store import RunRow, RunStore
 EVENT_POLL_S = 0.1
 #: An event stream sends a comment this often when nothing changes (keeps proxies open).
 KEEPALIVE_S = 15.0
+#: On shutdown, how long the job in progress may take to stop at its next step.
+STOP_JOBS_S = 3.0
 
 RunId = Annotated[str, Path(description="The run's id.", min_length=1, max_length=64)]
 
@@ -617,9 +620,14 @@ def _open(settings: ApiSettings, conf: zenoh.Config) -> Services:
 
 
 def _close(held: Services) -> None:
-    held.executor.stop(timeout_s=held.settings.setup_timeout_s + 10.0)
-    held.pool.close()
-    held.session.close()
+    """Within compose's 10 s grace period: the job in progress is cancelled at its next
+    step (a run left ``interrupted``, an experiment ``queued``), then Zenoh closes."""
+
+    def stop_jobs() -> None:
+        held.executor.stop(timeout_s=STOP_JOBS_S)
+        held.pool.close()
+
+    close_within(STOP_JOBS_S + 2.0, "planner API", stop_jobs, then=held.session.close)
     held.store.close()
 
 

@@ -41,7 +41,12 @@ from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Plan, Variant
 from cotransport.runtime.pool import WorkerPool
-from cotransport.runtime.recording import SessionRecorder, recover_messages, repair
+from cotransport.runtime.recording import (
+    RecordingError,
+    SessionRecorder,
+    recover_messages,
+    repair,
+)
 from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch
 from cotransport.runtime.robot_side import DT_S
 from cotransport.spec import Cell
@@ -331,14 +336,20 @@ class RunExecutor:
             failure = exc
             log.warning("run %s: %s", run_id, exc)
         finally:
+            lost = None
             if recorder is not None:
                 time.sleep(RECORDING_LINGER_S)
-                recorder.close()
+                try:
+                    recorder.close()
+                except RecordingError as exc:  # the trials stand; the record says what is lost
+                    lost = f"recording not written: {exc}"
+                    log.warning("run %s: %s", run_id, lost)
         try:
             artifacts.write_trial_artifacts(out, config, self.kinematics, finished)
         except (OSError, ValueError) as exc:
             log.warning("run %s: artifacts not written: %s", run_id, exc)
         state, error = self._ended(live, failure)
+        error = error or lost
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("run %s %s (%d trials)", run_id, state.value, live.trials_done)
 

@@ -29,6 +29,7 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import LOCAL
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
+from cotransport.runtime.process import exit_now
 from cotransport.runtime.remote import Lane, lanes_of, run_batch
 from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
@@ -130,7 +131,9 @@ def serve_api(args: argparse.Namespace) -> int:
         log_level=args.log_level,
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,  # event streams do not end by themselves
     )
-    return 0
+    # closed by the app's lifespan; Zenoh's threads must not outlive it into interpreter
+    # shutdown (a hang there made compose SIGKILL the planner)
+    exit_now(0)
 
 
 def build_parser() -> argparse.ArgumentParser:

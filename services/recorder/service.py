@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import argparse
 import logging
-import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, NoReturn
 
 import zenoh
 
 from cotransport.runtime import zenoh_config
-from cotransport.runtime.process import stop_on_signals
+from cotransport.runtime.process import serve
 from cotransport.runtime.recording import (
     DEFAULT_CHUNK_BYTES,
     DEFAULT_FLUSH_INTERVAL_S,
@@ -31,43 +31,40 @@ from cotransport.wire.messages import Contract
 
 log = logging.getLogger("cotransport.recorder")
 
+#: Writing the summary of a long recording takes a while; compose waits 10 s before SIGKILL.
+CLOSE_TIMEOUT_S = 8.0
 
-def record(
-    conf: zenoh.Config,
-    key_expr: str,
-    out: Path,
-    stop: threading.Event,
-    chunk_size: int = DEFAULT_CHUNK_BYTES,
-    flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
-) -> SessionRecorder:
-    """Record ``key_expr`` to ``out`` until ``stop`` is set; returns the closed recorder."""
-    with zenoh.open(conf) as session:
-        recorder = SessionRecorder(
-            session, key_expr, out, Contract(),
-            chunk_size=chunk_size, flush_interval_s=flush_interval_s,
-        )  # fmt: skip
+
+class Recording:
+    """The service: one recorder on the session; closing it finishes the file."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, out: Path, **options: Any) -> None:
+        self.recorder = SessionRecorder(session, key_expr, out, Contract(), **options)
         log.info("recording %s to %s", key_expr, out)
-        stop.wait()
-        recorder.close()
-    written = recorder.recorder.counts
-    rejected = sum(recorder.recorder.rejected.values())
-    log.info(
-        "recorded %d samples (%d messages on %d channels, %d rejected) to %s",
-        recorder.received,
-        sum(written.values()),
-        len(written),
-        rejected,
-        out,
-    )
-    return recorder
+
+    def close(self) -> None:
+        """Finish the file; raises when the writer failed (the process then exits 1)."""
+        self.recorder.close()
+        inner = self.recorder.recorder
+        log.info(
+            "recorded %d samples (%d messages on %d channels, %d rejected) to %s",
+            self.recorder.received,
+            sum(inner.counts.values()),
+            len(inner.counts),
+            sum(inner.rejected.values()),
+            inner.path,
+        )
 
 
-def cmd_record(args: argparse.Namespace) -> int:
+def cmd_record(args: argparse.Namespace) -> NoReturn:
     key_expr = args.key_expr or f"{keys.PREFIX}/{args.robot}/**"
-    stop = stop_on_signals()
-    record(zenoh_config.from_args(args), key_expr, Path(args.out), stop, args.chunk_size,
-           args.flush_interval)  # fmt: skip
-    return 0
+    options = {"chunk_size": args.chunk_size, "flush_interval_s": args.flush_interval}
+    serve(
+        zenoh_config.from_args(args),
+        "recorder",
+        lambda session: Recording(session, key_expr, Path(args.out), **options),
+        close_timeout_s=CLOSE_TIMEOUT_S,
+    )
 
 
 def cmd_repair(args: argparse.Namespace) -> int:
@@ -102,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if args.command == "record":
-        return cmd_record(args)
+        cmd_record(args)  # serves until SIGTERM or SIGINT, then exits
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     return cmd_repair(args)

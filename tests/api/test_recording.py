@@ -320,6 +320,22 @@ def test_recorder_service_stopped_normally(
     assert sorted(recovered.messages) == sorted(messages)  # streamed, the same file
 
 
+def test_a_recorder_that_cannot_write_says_so(
+    stack: Stack, planner: Planner, tmp_path: Path
+) -> None:
+    """A full disk (``/dev/full``: every write fails with ENOSPC) must not pass for a
+    recording: the recorder logs it and exits 1, the run itself is not disturbed."""
+    start_recorder(stack, "recorder-full", ROBOT, Path("/dev/full"))
+    result = planner.run(robot=ROBOT, trajectory="B", variant="PO-HU", n_points=SHORT)
+    assert result.steps == SHORT - 1
+    time.sleep(0.5)
+    stack.kill("recorder-full", signal.SIGTERM)
+    log = recorder_log(stack, "recorder-full")
+    assert stack.processes["recorder-full"].returncode == 1, log
+    assert "recorder cannot write /dev/full" in log
+    assert "No space left on device" in log
+
+
 def test_recorder_service_killed_mid_run(
     stack: Stack, planner: Planner, listener: Listener, tmp_path: Path
 ) -> None:

@@ -55,8 +55,15 @@ def malformed(valid: dict[str, Any]) -> list[bytes]:
     return bad
 
 
-def count_lines(path: Path, needle: str) -> int:
-    return sum(needle in line for line in path.read_text(errors="replace").splitlines())
+def count_lines(path: Path, needle: str, expected: int, timeout_s: float = 15.0) -> int:
+    """Lines of a service's log holding ``needle``, once they reach ``expected`` or the
+    time is up: each service works through its own backlog of the flood after the run."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        count = sum(needle in line for line in path.read_text(errors="replace").splitlines())
+        if count >= expected or time.monotonic() > deadline:
+            return count
+        time.sleep(0.2)
 
 
 def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) -> None:
@@ -118,8 +125,13 @@ def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) 
     assert rejected["human_observation"] == sent["human"]
     assert rejected["reference_horizon"] == sent["horizon"]
     logs = stack.log_dir
-    assert count_lines(logs / "sim.log", "bad command message") == sent["command"]
-    assert count_lines(logs / "predictor.log", "bad human_observation message") == sent["human"]
-    assert count_lines(logs / "worker0.log", "bad candidate_request message") == n_queries
-    assert count_lines(logs / "sim.log", "bad run_setup message") == n_queries
+    assert count_lines(logs / "sim.log", "bad command message", sent["command"]) == sent["command"]
+    assert (
+        count_lines(logs / "predictor.log", "bad human_observation message", sent["human"])
+        == sent["human"]
+    )
+    assert (
+        count_lines(logs / "worker0.log", "bad candidate_request message", n_queries) == n_queries
+    )
+    assert count_lines(logs / "sim.log", "bad run_setup message", n_queries) == n_queries
     assert sorted(stack.alive()) == sorted(stack.processes)  # nobody crashed

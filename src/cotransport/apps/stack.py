@@ -74,6 +74,22 @@ class Stack:
     def alive(self) -> list[str]:
         return [n for n, p in self.processes.items() if p.poll() is None]
 
+    def wait_ready(self, timeout_s: float = 60.0) -> None:
+        """Until every process has logged that it serves (``serve()``'s "<name> ready"):
+        what is published before a service subscribes never reaches it."""
+        waiting = dict(self.processes)
+        deadline = time.monotonic() + timeout_s
+        while waiting:
+            for name, proc in list(waiting.items()):
+                log = (self.log_dir / f"{name}.log").read_text(errors="replace")
+                if any(line.endswith(" ready") for line in log.splitlines()):
+                    del waiting[name]
+                elif proc.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {proc.returncode}:\n{log[-2000:]}")
+            if waiting and time.monotonic() > deadline:
+                raise TimeoutError(f"not ready after {timeout_s:.0f} s: {', '.join(waiting)}")
+            time.sleep(0.05)
+
     def stop(self, grace_s: float = 5.0) -> None:
         for proc in self.processes.values():
             if proc.poll() is None:
@@ -111,6 +127,7 @@ def local_stack(
             stack.start(name, f"cotransport.services.{name}")
         for i in range(workers):
             stack.start(f"worker{i}", "cotransport.services.pose_worker", "--id", f"w{i}")
+        stack.wait_ready()
         yield stack
     finally:
         stack.stop()

@@ -59,7 +59,7 @@ def serve(
     that is not up, a declaration or a close whose router is gone. Opening, building and
     closing run in helper threads, so the process still exits promptly with status 0 on
     SIGTERM (a container runtime would otherwise SIGKILL it after its grace period); an
-    error while opening or building ends it with status 1.
+    error while opening, building or closing the service ends it with status 1.
     """
     import zenoh
 
@@ -69,19 +69,34 @@ def serve(
     service = _interruptibly(stop, name, "starting", lambda: build(session))
     log.info("%s ready", name)
     stop.wait()
-
-    def close() -> None:
-        service.close()
-        session.close()
-
-    closing = _in_thread(close)
-    closing.join(close_timeout_s)
-    if closing.is_alive():
-        log.warning("%s: Zenoh did not close within %.0f s; exiting", name, close_timeout_s)
+    closed = close_within(close_timeout_s, name, service.close, then=session.close)
     log.info("%s stopped", name)
     # No interpreter shutdown: Zenoh's callback threads may still wake up holding objects
     # it is tearing down (seen as SIGSEGV or SIGABRT at exit). Everything is closed.
-    exit_now()
+    exit_now(0 if closed else 1)
+
+
+def close_within(
+    timeout_s: float, name: str, close: Callable[[], object], then: Callable[[], object]
+) -> bool:
+    """``close()`` (the service: it finishes what it writes) and ``then()`` (its Zenoh
+    session, which may never return when the router is gone) in a helper thread, waiting
+    at most ``timeout_s`` for both. True when ``close()`` returned without an error."""
+    closed = threading.Event()
+
+    def closing() -> None:
+        try:
+            close()
+            closed.set()
+        except Exception:
+            log.exception("%s: error while closing", name)
+        then()
+
+    thread = _in_thread(closing)
+    thread.join(timeout_s)
+    if thread.is_alive():
+        log.warning("%s: not closed within %.0f s; exiting", name, timeout_s)
+    return closed.is_set()
 
 
 def _interruptibly(stop: threading.Event, name: str, what: str, work: Callable[[], T]) -> T:

@@ -30,7 +30,7 @@ import struct
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
@@ -63,6 +63,8 @@ KIND_OF_KEY = {
 DEFAULT_CHUNK_BYTES = 64 * 1024
 #: The chunk in progress is closed and flushed at least this often (s).
 DEFAULT_FLUSH_INTERVAL_S = 0.5
+#: Samples waiting for the writer, in payload bytes, before new ones are left out.
+MAX_QUEUED_BYTES = 256 * 1024 * 1024
 
 _TIME = {
     "type": "object",
@@ -360,11 +362,18 @@ class McapRecorder:
         self.close()
 
 
+class RecordingError(RuntimeError):
+    """The recorder could not write its file (disk full, permissions, ...)."""
+
+
 class SessionRecorder:
     """Records every sample of a key expression (e.g. ``cotransport/fetch0/**``) to MCAP.
 
     The Zenoh callback only queues the sample with its reception time; a thread of this
-    recorder writes, and flushes on time even when nothing arrives.
+    recorder writes, and flushes on time even when nothing arrives. The queue holds at most
+    ``max_queued_bytes``: a writer slower than the bus leaves samples out, counted in
+    ``dropped``, rather than growing without bound. A writer that fails stops writing; the
+    failure is raised by :meth:`close`.
     """
 
     def __init__(
@@ -376,12 +385,18 @@ class SessionRecorder:
         *,
         chunk_size: int = DEFAULT_CHUNK_BYTES,
         flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+        max_queued_bytes: int = MAX_QUEUED_BYTES,
     ) -> None:
         self.key_expr = key_expr
         self.recorder = McapRecorder(
             path, contract, chunk_size=chunk_size, flush_interval_s=flush_interval_s
         )
         self.received = 0
+        self.dropped = 0
+        self.failure: Exception | None = None
+        self.max_queued_bytes = max_queued_bytes
+        self._queued_bytes = 0
+        self._lock = threading.Lock()
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
@@ -392,7 +407,15 @@ class SessionRecorder:
         return self.recorder.path
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._queue.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            if self._queued_bytes + len(payload) > self.max_queued_bytes:
+                self.dropped += 1
+                if self.dropped in (1, 10, 100) or self.dropped % 1000 == 0:
+                    log.warning("recorder behind: %d samples left out", self.dropped)
+                return
+            self._queued_bytes += len(payload)
+        self._queue.put((str(sample.key_expr), payload, time.time_ns()))
 
     def _drain(self) -> None:
         timeout_s = max(0.01, self.recorder.flush_interval_s / 2)
@@ -400,19 +423,34 @@ class SessionRecorder:
             try:
                 item = self._queue.get(timeout=timeout_s)
             except queue.Empty:
-                self.recorder.flush_if_due()
+                self._write(self.recorder.flush_if_due)
                 continue
             if item is None:
                 return
+            with self._lock:
+                self._queued_bytes -= len(item[1])
             self.received += 1
-            self.recorder.write(*item)
+            self._write(self.recorder.write, *item)
+
+    def _write(self, work: Callable[..., object], *args: Any) -> None:
+        if self.failure is not None:
+            return  # the file is broken: what follows is read and let go
+        try:
+            work(*args)
+        except Exception as exc:  # kept, raised by close()
+            log.error("recorder cannot write %s: %s", self.path, exc)
+            self.failure = exc
 
     def close(self) -> None:
-        """Stop listening, write what is queued, finish the file."""
+        """Stop listening, write what is queued, finish the file; raises
+        :class:`RecordingError` if any of it could not be written."""
         self._subscriber.undeclare()
         self._queue.put(None)
         self._thread.join()
-        self.recorder.close()
+        if self.failure is None:
+            self._write(self.recorder.close)
+        if self.failure is not None:
+            raise RecordingError(f"{self.path}: {self.failure}") from self.failure
 
 
 # ---------------------------------------------------------------------- reading
