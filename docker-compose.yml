@@ -80,6 +80,8 @@ services:
       COTRANSPORT_DATA_DIR: /data/results
       COTRANSPORT_SIM_ROBOT: ${COTRANSPORT_ROBOT:-fetch0}
       COTRANSPORT_FETCH_ROBOT: ${COTRANSPORT_FETCH_ROBOT:-fetch}
+      # one robot's step is scored in the planner when that is faster; false: by workers
+      COTRANSPORT_LOCAL_CHOICE: ${COTRANSPORT_LOCAL_CHOICE:-true}
     ports:
       - "${COTRANSPORT_API_PUBLISH:-127.0.0.1:8000}:8000"
     volumes:

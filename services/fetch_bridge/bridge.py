@@ -34,7 +34,8 @@ import numpy as np
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
 from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, N_INPUT, FetchKinematics
-from cotransport.runtime.robot_side import DT_S, Publish, RobotRun, RobotSide
+from cotransport.numerics.trajectories import DT_S
+from cotransport.runtime.robot_side import Publish, RobotRun, RobotSide
 from cotransport.runtime.setup import RunSetup
 from cotransport.wire.messages import BadMessage, Contract
 

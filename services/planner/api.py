@@ -62,11 +62,11 @@ from .models import (
     RunPublic,
     RunsPublic,
     RunState,
-    TrialPublic,
     Units,
     WorkerPublic,
     WorkersPublic,
 )
+from .guard import RequestGuard
 from .settings import ApiSettings
 from .store import RunRow, RunStore
 
@@ -167,7 +167,7 @@ def run_public(held: Services, row: RunRow) -> RunPublic:
         robot=row.robot,
         progress=progress,
         results=artifacts.algorithm_results(config, trials),
-        trials=[TrialPublic.model_validate(t, from_attributes=True) for t in trials],
+        trials=trials,
         error=row.error,
     )
 
@@ -612,7 +612,10 @@ def _open(settings: ApiSettings, conf: zenoh.Config) -> Services:
     contract = Contract()
     kinematics = FetchKinematics()
     session = zenoh.open(conf)
-    pool = WorkerPool(session, contract, kinematics, deadline_s=settings.worker_deadline_s)
+    pool = WorkerPool(
+        session, contract, kinematics,
+        deadline_s=settings.worker_deadline_s, local_choice=settings.local_choice,
+    )  # fmt: skip
     store = RunStore(settings.db_path)
     executor = RunExecutor(session, contract, pool, kinematics, store, settings)
     executor.start()
@@ -655,6 +658,7 @@ def create_app(settings: ApiSettings, conf: zenoh.Config) -> FastAPI:
         openapi_url=None,
     )
     app.state.settings = settings
+    app.add_middleware(RequestGuard, allowed_hosts=settings.allowed_hosts)
     app.include_router(health_router)
     app.include_router(runs_router)
     app.include_router(experiments_router)

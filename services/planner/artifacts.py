@@ -25,11 +25,10 @@ import numpy as np
 
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.remote import Lane
-from cotransport.runtime.robot_side import DT_S
 
-from .models import AlgorithmResult, ArtifactName, RunCreate
-from .store import TrialRow
+from .models import AlgorithmResult, ArtifactName, RunCreate, TrialPublic
 
 POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 #: Trials per unit file of an experiment: the in-process sweep's default chunk, so the two
@@ -40,7 +39,7 @@ TRIAL_COLUMNS = (
 )  # fmt: skip
 
 
-def algorithm_results(config: RunCreate, trials: Sequence[TrialRow]) -> list[AlgorithmResult]:
+def algorithm_results(config: RunCreate, trials: Sequence[TrialPublic]) -> list[AlgorithmResult]:
     """Mean, sample std and 95 % half-width (1.96·std/√n, as Table I) of C_total."""
     out = []
     for algorithm in config.algorithms:
@@ -62,7 +61,7 @@ def algorithm_results(config: RunCreate, trials: Sequence[TrialRow]) -> list[Alg
     return out
 
 
-def results_csv(config: RunCreate, trials: Sequence[TrialRow]) -> str:
+def results_csv(config: RunCreate, trials: Sequence[TrialPublic]) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["algorithm", "n", "mean", "std", "ci95", "deadline_misses"])
@@ -73,7 +72,7 @@ def results_csv(config: RunCreate, trials: Sequence[TrialRow]) -> str:
     return buffer.getvalue()
 
 
-def trials_csv(trials: Sequence[TrialRow]) -> str:
+def trials_csv(trials: Sequence[TrialPublic]) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(TRIAL_COLUMNS)

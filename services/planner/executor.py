@@ -40,6 +40,7 @@ from cotransport.errors import CotransportError
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Plan, Variant
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.recording import (
     RecordingError,
@@ -48,15 +49,22 @@ from cotransport.runtime.recording import (
     repair,
 )
 from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch
-from cotransport.runtime.robot_side import DT_S
 from cotransport.spec import Cell
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
 
 from . import artifacts
-from .models import ArtifactName, ExperimentCreate, JobKind, RunCreate, RunState, Target
+from .models import (
+    ArtifactName,
+    ExperimentCreate,
+    JobKind,
+    RunCreate,
+    RunState,
+    Target,
+    TrialPublic,
+)
 from .settings import ApiSettings
-from .store import RunRow, RunStore, TrialRow
+from .store import RunRow, RunStore
 
 log = logging.getLogger("cotransport.planner.executor")
 
@@ -320,10 +328,12 @@ class RunExecutor:
                 )  # fmt: skip
                 misses = int(np.sum(result.plan_seconds > DT_S))
                 rows = [
-                    TrialRow(
-                        lane.variant.value, lane.trial, float(result.cost_total[j]),
-                        float(result.tracking_cost[j]), float(result.input_cost[j]),
-                        float(result.pose_cost[j]), len(result.plan_seconds), misses,
+                    TrialPublic(
+                        algorithm=lane.variant, trial=lane.trial,
+                        cost_total=float(result.cost_total[j]),
+                        tracking=float(result.tracking_cost[j]),
+                        input=float(result.input_cost[j]), pose=float(result.pose_cost[j]),
+                        steps=len(result.plan_seconds), deadline_misses=misses,
                     )
                     for j, lane in enumerate(batch)
                 ]  # fmt: skip

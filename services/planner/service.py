@@ -41,6 +41,9 @@ log = logging.getLogger("cotransport.planner")
 
 #: On SIGTERM the API waits this long for open requests (event streams) before closing them.
 GRACEFUL_SHUTDOWN_S = 3
+#: A connection must have sent a whole request head this long after it opened (or after its
+#: last response): uvicorn alone keeps a silent or half-sent socket open for ever.
+REQUEST_HEAD_TIMEOUT_S = 10.0
 
 
 def trial_lines(spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult) -> list[dict[str, Any]]:
@@ -120,6 +123,7 @@ def serve_api(args: argparse.Namespace) -> int:
         print(f"cotransport-planner serve: refusing to start: {reasons}", file=sys.stderr)
         return 2
     app = create_app(settings, zenoh_config.from_args(args))
+    http = _head_timeout_protocol()
     # uvicorn stops gracefully on SIGTERM/SIGINT, then raises the signal again with the
     # handlers found at start: with these, a requested stop ends with status 0
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -130,10 +134,45 @@ def serve_api(args: argparse.Namespace) -> int:
         port=settings.port,
         log_level=args.log_level,
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,  # event streams do not end by themselves
+        http=http,
     )
     # closed by the app's lifespan; Zenoh's threads must not outlive it into interpreter
     # shutdown (a hang there made compose SIGKILL the planner)
     exit_now(0)
+
+
+def _head_timeout_protocol() -> type:
+    """uvicorn's h11 protocol, closing connections whose request head is not complete
+    within :data:`REQUEST_HEAD_TIMEOUT_S` (slow-loris sockets)."""
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    class HeadTimeoutProtocol(H11Protocol):
+        def connection_made(self, transport: Any) -> None:
+            super().connection_made(transport)
+            self._arm()
+
+        def _arm(self) -> None:
+            self._head_timer = self.loop.call_later(REQUEST_HEAD_TIMEOUT_S, self._head_late)
+
+        def _head_late(self) -> None:
+            if self.cycle is None or self.cycle.response_complete:  # no request in progress
+                self.transport.close()
+
+        def handle_events(self) -> None:
+            super().handle_events()
+            if self.cycle is not None and not self.cycle.response_complete:
+                self._head_timer.cancel()  # a whole head came: the request is served
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            self._head_timer.cancel()
+            self._arm()  # the next request on this connection gets as long
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            self._head_timer.cancel()
+            super().connection_lost(exc)
+
+    return HeadTimeoutProtocol
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -11,8 +11,10 @@ import ipaddress
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, SecretStr, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from .guard import LOOPBACK_HOSTS
 
 RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
@@ -39,6 +41,11 @@ class ApiSettings(BaseSettings):
         min_length=16,
         description="Bearer token (COTRANSPORT_API_TOKEN); required off loopback.",
     )
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        list(LOOPBACK_HOSTS),
+        description="Host names requests may be addressed to (the Host header), comma-"
+        "separated in COTRANSPORT_ALLOWED_HOSTS; '*' for any. Refuses DNS-rebinding pages.",
+    )
     data_dir: Path = Field(
         Path("results/api"), description="SQLite database and the runs' artifacts go here."
     )
@@ -48,6 +55,11 @@ class ApiSettings(BaseSettings):
     )
     worker_deadline_s: float = Field(
         0.03, gt=0, lt=0.1, description="Pose-worker deadline per control step (s), inside τ."
+    )
+    local_choice: bool = Field(
+        True,
+        description="Score a step here when that takes less than a worker's round trip "
+        "(one robot's step); false sends every step to the workers.",
     )
     setup_timeout_s: float = Field(
         30.0, gt=0, le=600, description="How long a run waits for sim/bridge and predictor (s)."
@@ -79,6 +91,22 @@ class ApiSettings(BaseSettings):
         description="Batches an experiment runs at once: one plans while the workers score "
         "another's candidates.",
     )
+
+    @field_validator("allowed_hosts", mode="before")
+    @classmethod
+    def _comma_separated(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [h.strip() for h in value.split(",") if h.strip()]
+        return value
+
+    @field_validator("api_token", mode="after")
+    @classmethod
+    def _no_blank_token(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None:
+            token = value.get_secret_value()
+            if token != token.strip() or any(c.isspace() for c in token):
+                raise ValueError("the API token must not hold spaces or other white space")
+        return value
 
     @model_validator(mode="after")
     def _token_off_loopback(self) -> ApiSettings:

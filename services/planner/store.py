@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .models import ExperimentCreate, JobKind, RunCreate, RunState
+from .models import ExperimentCreate, JobKind, RunCreate, RunState, TrialPublic
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -63,18 +63,6 @@ class RunRow:
     finished_ns: int | None
     steps_done: int
     error: str | None
-
-
-@dataclass(frozen=True)
-class TrialRow:
-    algorithm: str
-    trial: int
-    cost_total: float
-    tracking: float
-    input: float
-    pose: float
-    steps: int
-    deadline_misses: int
 
 
 class RunStore:
@@ -163,13 +151,13 @@ class RunStore:
             ).rowcount
         return bool(changed)
 
-    def add_trials(self, run_id: str, rows: list[TrialRow], steps_done: int) -> None:
+    def add_trials(self, run_id: str, rows: list[TrialPublic], steps_done: int) -> None:
         with self._transaction() as db:
             db.executemany(
                 "INSERT OR REPLACE INTO trials VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [
                     (
-                        run_id, row.algorithm, row.trial, row.cost_total, row.tracking,
+                        run_id, row.algorithm.value, row.trial, row.cost_total, row.tracking,
                         row.input, row.pose, row.steps, row.deadline_misses,
                     )
                     for row in rows
@@ -238,10 +226,10 @@ class RunStore:
         )
         return [r[0] for r in rows]
 
-    def trials(self, run_id: str) -> list[TrialRow]:
+    def trials(self, run_id: str) -> list[TrialPublic]:
         rows = self._query(
             "SELECT algorithm, trial, cost_total, tracking, input, pose, steps, deadline_misses "
             "FROM trials WHERE run_id = ? ORDER BY rowid",
             (run_id,),
         )
-        return [TrialRow(*r) for r in rows]
+        return [TrialPublic(**dict(zip(TrialPublic.model_fields, r, strict=True))) for r in rows]

@@ -20,9 +20,10 @@ import zenoh
 from cotransport.checks import FloatArray
 from cotransport.numerics.backends import Backend, make_backend
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime import robot_side, zenoh_config
 from cotransport.runtime.process import serve
-from cotransport.runtime.robot_side import DT_S, RobotRun, RobotSide
+from cotransport.runtime.robot_side import RobotRun, RobotSide
 from cotransport.runtime.setup import RunSetup
 from cotransport.runtime.zenoh_config import Publishers
 from cotransport.wire.messages import Contract

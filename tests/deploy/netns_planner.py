@@ -22,10 +22,10 @@ import zenoh
 
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Plan, Variant
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.remote import Lane, run_batch
-from cotransport.runtime.robot_side import DT_S
 from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
 
@@ -43,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     contract = Contract()
     kinematics = FetchKinematics()
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        pool = WorkerPool(session, contract, kinematics)
+        pool = WorkerPool(session, contract, kinematics, local_choice=False)
         pool.wait_for(args.workers, args.timeout)
         print(json.dumps({"live": pool.live()}), flush=True)
         if args.spec:

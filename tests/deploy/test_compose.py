@@ -52,6 +52,7 @@ def compose(images: Images) -> Iterator[Compose]:
         # alone would leave the extra workers running.
         COTRANSPORT_POSE_WORKERS=str(WORKERS),
         COTRANSPORT_ROBOT=ROBOT,
+        COTRANSPORT_LOCAL_CHOICE="false",  # the tests exercise the workers: every step to them
     )
     deployment = Compose(f"cotransport-test-{secrets.token_hex(3)}", env)
     deployment.timings["build_s"] = images.build_s

@@ -65,6 +65,7 @@ def deployment(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iter
         COTRANSPORT_ZENOH_TLS_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_TLS_DIR=str(certs),
         COTRANSPORT_POSE_WORKERS="0",
+        COTRANSPORT_LOCAL_CHOICE="false",  # the tests exercise the workers: every step to them
     )
     central = Compose(
         f"cotransport-tls-{secrets.token_hex(3)}",

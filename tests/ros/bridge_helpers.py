@@ -158,7 +158,7 @@ class PlannerClient(Wire):
 
     def __init__(self, endpoint: str, robot: str = ROBOT) -> None:
         super().__init__(endpoint, robot)
-        self.pool = WorkerPool(self.session, self.contract, KIN)
+        self.pool = WorkerPool(self.session, self.contract, KIN, local_choice=False)
 
     def run(self, **spec: Any) -> tuple[str, TrialOutcome]:
         run_id = uuid.uuid4().hex

@@ -13,10 +13,10 @@ from cotransport.apps.experiments import run_trials
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Variant
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.remote import Lane, run_batch
-from cotransport.runtime.robot_side import DT_S
 from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
 
@@ -76,7 +76,8 @@ class Planner:
     def __init__(self, endpoint: str) -> None:
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
         self.contract = Contract()
-        self.pool = WorkerPool(self.session, self.contract, KIN)
+        # the tests exercise the workers: even one robot's step goes to them
+        self.pool = WorkerPool(self.session, self.contract, KIN, local_choice=False)
 
     def run(self, robot: str = "fetch0", **spec: Any) -> TrialOutcome:
         return one_trial(self.session, self.contract, self.pool, robot, **spec)

@@ -5,13 +5,18 @@ from __future__ import annotations
 import signal
 import threading
 import time
+import uuid
 from typing import Any
 
 import pytest
 
 from cotransport.apps.stack import Stack
+from cotransport.numerics.planning import LOCAL, Variant
+from cotransport.runtime.pool import WorkerPool
+from cotransport.runtime.remote import Lane, run_batch
+from cotransport.spec import RunSpec
 
-from .helpers import Planner, in_process_cost, wait_until
+from .helpers import KIN, Planner, in_process_cost, wait_until
 
 SHORT = {"n_points": 150}
 
@@ -114,3 +119,29 @@ def test_realtime_clock(planner: Planner) -> None:
     assert all(r["deadline_met"] for r in result.records)
     expected = in_process_cost({"trajectory": "A", "variant": "PO-HU", "n_points": 25})
     assert abs(result.cost_total - expected) <= 1e-9 * expected
+
+
+def test_one_robot_is_scored_here_and_many_by_the_workers(planner: Planner) -> None:
+    """By default (``local_choice``) a call the planner scores faster than a worker's round
+    trip stays in the planner; an experiment's step of 100 lanes goes to the workers."""
+    pool = WorkerPool(planner.session, planner.contract, KIN)
+    try:
+        assert pool.wait_for(2, 30.0)
+        spec = RunSpec(algorithms=["PO-HU"], n_points=40)
+        one = run_batch(
+            planner.session, planner.contract, spec, [Lane(Variant.PO_HU, 0)], "fetch0",
+            uuid.uuid4().hex, pool, KIN,
+        )  # fmt: skip
+        assert all(set(step) == {LOCAL} for step in one.sources)
+        assert pool.kept_local == 39
+        expected = in_process_cost({"variant": "PO-HU", "n_points": 40})
+        assert abs(one.cost_total[0] - expected) <= 1e-9 * expected
+        lanes = [Lane(Variant.PO_HU, k) for k in range(100)]
+        many = run_batch(
+            planner.session, planner.contract, spec, lanes, "fetch0", uuid.uuid4().hex, pool, KIN
+        )
+        by_workers = [set(step) - {LOCAL} for step in many.sources]
+        assert sum(bool(w) for w in by_workers) >= 0.9 * len(by_workers)
+        assert pool.kept_local == 39
+    finally:
+        pool.close()

@@ -202,8 +202,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_experiments(args: argparse.Namespace) -> int:
-    from cotransport.apps.bench_experiments import run
+    from cotransport.apps.bench_experiments import run, table1_over_rest
 
+    if args.table1_trials:
+        figures = table1_over_rest(args.table1_trials)
+        if args.json:
+            Path(args.json).write_text(json.dumps(figures, indent=2))
+        return 0
     run(Path(args.json) if args.json else None, repeats=args.repeats, n_points=args.n_points)
     return 0
 
@@ -257,6 +262,13 @@ def build_parser() -> argparse.ArgumentParser:
     experiments.add_argument("--json", help="also write the figures to this file")
     experiments.add_argument("--repeats", type=int, default=3, help="medians of this many")
     experiments.add_argument("--n-points", type=int, default=500, help="trajectory points")
+    experiments.add_argument(
+        "--table1-trials",
+        type=int,
+        metavar="N",
+        help="instead: the whole Table I at N trials over REST (POST /experiments on a local "
+        "stack) beside the same in process; wall times, rows checked equal",
+    )
     experiments.set_defaults(func=cmd_bench_experiments)
 
     from cotransport.numerics.prediction import add_subcommands

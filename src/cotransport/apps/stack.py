@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,16 +53,27 @@ class Stack:
         return args
 
     def start(
-        self, name: str, module: str, *args: str, connect: bool = True, prefix: Sequence[str] = ()
+        self,
+        name: str,
+        module: str,
+        *args: str,
+        connect: bool = True,
+        prefix: Sequence[str] = (),
+        env: Mapping[str, str] | None = None,
     ) -> None:
         """Start ``python -m module args`` (connected to the router) as ``name``; ``prefix``
-        goes before the interpreter (``ip netns exec NS`` starts it on another "host")."""
+        goes before the interpreter (``ip netns exec NS`` starts it on another "host"),
+        ``env`` adds to this process's environment."""
         argv = [*prefix, sys.executable, "-m", module, *args]
         if connect:
             argv += self.zenoh_args()
         log = (self.log_dir / f"{name}.log").open("wb")
         self.processes[name] = subprocess.Popen(
-            argv, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=_die_with_parent,
+            env={**os.environ, **env} if env else None,
         )
         log.close()
 

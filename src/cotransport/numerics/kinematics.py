@@ -106,14 +106,17 @@ class Limits:
         limit of its sign (±inf). The result is always finite and within ±u_max.
         """
         u_max = self.u_max[1:]
-        with np.errstate(invalid="ignore"):  # inf - inf where a θ is infinite
-            low = np.clip((self.theta_lower - theta) / dt_s, -u_max, u_max)
-            high = np.clip((self.theta_upper - theta) / dt_s, -u_max, u_max)
-        low = np.nan_to_num(low, nan=0.0)
-        high = np.nan_to_num(high, nan=0.0)
-        out = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=0.0, posinf=1e300, neginf=-1e300)
-        np.clip(out[..., 0], -self.u_max[0], self.u_max[0], out=out[..., 0])
-        np.clip(out[..., 1:], low, high, out=out[..., 1:])
+        theta = np.asarray(theta, dtype=np.float64)
+        with np.errstate(invalid="ignore", over="ignore"):  # θ infinite or huge
+            low = np.maximum(np.minimum((self.theta_lower - theta) / dt_s, u_max), -u_max)
+            high = np.maximum(np.minimum((self.theta_upper - theta) / dt_s, u_max), -u_max)
+        lost = ~np.isfinite(theta)
+        if lost.any():  # a joint whose position is unknown does not move
+            low, high = np.where(lost, 0.0, low), np.where(lost, 0.0, high)
+        out = np.array(u, dtype=np.float64)  # a copy; ±inf are clipped below
+        out[np.isnan(out)] = 0.0
+        out[..., 0] = np.maximum(np.minimum(out[..., 0], self.u_max[0]), -self.u_max[0])
+        out[..., 1:] = np.maximum(np.minimum(out[..., 1:], high), low)
         return out
 
 

@@ -6,8 +6,10 @@ per worker, one request each, queried concurrently:
 
 * **balance**: shares are sized by each worker's measured rate (candidate-steps per
   second, from its round trips: compute and transfer), and only as many workers are used
-  as pay for their round trip: a step of one robot goes to one worker (the workers taking
-  turns), an experiment's step of hundreds of trials to all of them;
+  as pay for their round trip: an experiment's step of hundreds of trials goes to all of
+  them; a call this process scores faster than a worker's round trip (one robot's step)
+  stays here (``local_choice``), else a small call goes to one worker, the workers taking
+  turns;
 * **deadline**: a share whose reply has not come in time (five times its predicted time,
   but at least ``deadline_s`` and at most ``max_deadline_s``: a step never waits past τ) is
   scored in this process; a worker that was late twice in a row, gone or wrong is left out
@@ -58,6 +60,9 @@ DEFAULT_LATENCY_S = 2e-3
 MAX_SLACK = 8.0
 #: Weight of a new measurement in a worker's running estimates.
 EWMA = 0.2
+#: Scoring here before it has been measured: a call's fixed cost (s) and rate.
+LOCAL_LATENCY_S = 1e-4
+LOCAL_RATE = 1e6
 #: The request a joining worker gets first: one candidate, H = 1, trivial weights.
 PROBE = Block(
     CostWeights(Q=np.eye(6), R=np.eye(9), Sigma=np.zeros((3, 3))),
@@ -71,6 +76,10 @@ def unit_work(block: Block) -> float:
     """Work of one candidate of a block: the kernel's cost grows with H + 2 (FK and B, then
     one recursion step per horizon step)."""
     return float(block.r_horizon.shape[1] + 1)
+
+
+def _work(block: Block) -> float:
+    return block.candidates.shape[0] * block.candidates.shape[1] * unit_work(block)
 
 
 #: Rows of at most this many candidates are never split between workers.
@@ -152,6 +161,8 @@ class WorkerPool:
         deadline_s: The least time a share may take before it is scored here (s).
         max_deadline_s: The most (s): inside τ, with room for scoring the share here.
         max_workers: Use at most this many of the live workers (None: all).
+        local_choice: Score a call here when that takes less than a worker's round trip
+            (False: always ask a usable worker, to exercise or measure the workers).
     """
 
     def __init__(
@@ -162,6 +173,7 @@ class WorkerPool:
         deadline_s: float = 0.03,
         max_deadline_s: float = 0.08,
         max_workers: int | None = None,
+        local_choice: bool = True,
     ) -> None:
         self.session = session
         self.contract = contract
@@ -170,7 +182,10 @@ class WorkerPool:
         self.max_deadline_s = max(max_deadline_s, deadline_s)
         self.max_workers = max_workers
         self.stats: dict[str, WorkerStats] = {}
-        self.local_parts = 0  # shares scored here because no worker was usable
+        self.local_choice = local_choice
+        self.local_stats = WorkerStats(rate=LOCAL_RATE, latency_s=LOCAL_LATENCY_S)
+        self.local_parts = 0  # calls scored here because no worker was usable
+        self.kept_local = 0  # calls scored here because that was predicted faster
         self._live: set[str] = set()
         self._busy: dict[str, float] = defaultdict(float)  # work in flight per worker
         self._turn = 0
@@ -261,10 +276,15 @@ class WorkerPool:
 
     def __call__(self, blocks: Sequence[Block]) -> list[BlockScores]:
         """Every block's costs, from the workers where they answer in time, else from here."""
+        shares = self._shares(blocks)
+        if not shares:  # no worker to ask, or none worth asking
+            started = time.perf_counter()
+            scores = self.local(blocks)
+            self._learn_local(sum(_work(b) for b in blocks), started)
+            return scores
         costs = [np.empty(b.candidates.shape[:2]) for b in blocks]
         origin = [np.zeros(b.candidates.shape[:2], dtype=np.intp) for b in blocks]
         origins = [LOCAL]
-        shares = self._shares(blocks)
         pending = [(w, pieces, *self._send(w, blocks, pieces, self._deadline(t)))
                    for w, pieces, t in shares]  # fmt: skip
         missed: list[Piece] = []
@@ -277,12 +297,16 @@ class WorkerPool:
             for piece, part in zip(pieces, answer, strict=True):
                 costs[piece.block][piece.rows, piece.cands] = part
                 origin[piece.block][piece.rows, piece.cands] = len(origins) - 1
-        if not shares:  # no worker to ask
-            self.local_parts += 1
-            missed = [Piece(i, slice(None), slice(None)) for i in range(len(blocks))]
+        started = time.perf_counter()
         for piece in missed:  # late, gone or wrong: scored here, the step still counts
             costs[piece.block][piece.rows, piece.cands] = self.local.score(piece.of(blocks)).cost
+        if missed:
+            self._learn_local(sum(p.work(blocks) for p in missed), started)
         return [BlockScores(c, None, o, tuple(origins)) for c, o in zip(costs, origin, strict=True)]
+
+    def _learn_local(self, work: float, started: float) -> None:
+        with self._lock:
+            self._learn(self.local_stats, work, time.perf_counter() - started, 0.0)
 
     def _deadline(self, predicted_s: float) -> float:
         return min(max(self.deadline_s, DEADLINE_FACTOR * predicted_s), self.max_deadline_s)
@@ -291,10 +315,11 @@ class WorkerPool:
         """(worker, pieces, predicted seconds) for the workers worth asking."""
         workers = self.usable()
         if not workers:
+            self.local_parts += 1
             return []
         with self._lock:
             stats = [self.stats[w] for w in workers]
-        total = sum(b.candidates.shape[0] * b.candidates.shape[1] * unit_work(b) for b in blocks)
+        total = sum(_work(b) for b in blocks)
         # as many workers as pay: each adds a fraction of a round trip, takes a share of work
         best_m, best_t = 1, float("inf")
         for m in range(1, len(workers) + 1):
@@ -302,6 +327,12 @@ class WorkerPool:
             t = max(s.latency_s for s in stats[:m]) * (1 + FANOUT_COST * (m - 1)) + total / rate
             if t < best_t * 0.95:  # a worker more must save 5 %
                 best_m, best_t = m, t
+        # work done here before a worker's reply could be back stays here: one robot's
+        # step; more is sent, so that workers compute while this process plans other lanes
+        here = self.local_stats
+        if self.local_choice and here.latency_s + total / here.rate < stats[0].latency_s:
+            self.kept_local += 1
+            return []
         rates = np.array([s.rate for s in stats[:best_m]])
         bounds = np.concatenate([[0.0], np.cumsum(rates / rates.sum()) * total])
         bounds[-1] = total
@@ -430,14 +461,18 @@ class WorkerPool:
             stats.misses, stats.slack = 0, 1.0
             stats.served += 1
             stats.backoff_s = BACKOFF_S[0]
-            # A round trip is a fixed latency (learnt from small requests: the probe, one
-            # robot's steps) plus what grows with the share: the worker's compute and the
-            # bytes both ways. The rate is the share over the latter, so it is the rate a
-            # share of this size gets, not the kernel's alone.
-            if done < stats.rate * stats.latency_s:  # small: mostly latency
-                stats.latency_s += EWMA * (round_trip_s - stats.latency_s)
-            growing = max(round_trip_s - stats.latency_s, elapsed_s, 1e-6)
-            stats.rate += EWMA * (done / growing - stats.rate)
+            self._learn(stats, done, round_trip_s, elapsed_s)
+
+    @staticmethod
+    def _learn(stats: WorkerStats, done: float, seconds: float, elapsed_s: float) -> None:
+        """A call's time is a fixed latency (learnt from small calls: the probe, one
+        robot's steps) plus what grows with the work: compute and, for a worker, the bytes
+        both ways. The rate is the work over the latter, so it is the rate a share of this
+        size gets, not the kernel's alone."""
+        if done < stats.rate * stats.latency_s:  # small: mostly latency
+            stats.latency_s += EWMA * (seconds - stats.latency_s)
+        growing = max(seconds - stats.latency_s, elapsed_s, 1e-6)
+        stats.rate += EWMA * (done / growing - stats.rate)
 
     def counts(self) -> dict[str, Counter[str]]:
         """Per worker: requests served, fallbacks and faults."""

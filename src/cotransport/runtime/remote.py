@@ -322,16 +322,17 @@ def run_batch(
     for variant in dict.fromkeys(lane.variant for lane in lanes):
         rows = np.array([i for i, lane in enumerate(lanes) if lane.variant is variant])
         groups.append((Planner(kinematics, spec.planner_config(variant), scorer), rows))
-    last = [time.perf_counter()]
+    last = time.perf_counter()
 
     def step_done(step: int, plans: list[Plan]) -> None:
+        nonlocal last
         now = time.perf_counter()
         sources: Counter[str] = Counter()
         for plan in plans:
             sources.update(plan.sources)
-        event("step", step=step, lanes=len(lanes), tick_us=(now - last[0]) * 1e6,
+        event("step", step=step, lanes=len(lanes), tick_us=(now - last) * 1e6,
               sources=dict(sources))  # fmt: skip
-        last[0] = now
+        last = now
         if on_step is not None:
             on_step(step, plans)
         if cancel is not None and cancel.is_set():

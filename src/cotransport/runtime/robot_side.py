@@ -34,15 +34,13 @@ import zenoh
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import N_INPUT, FetchKinematics
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.setup import RunSetup, parse_setup
 from cotransport.spec import Clock
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.robot")
-
-#: The control period τ (s): the trajectories' spacing.
-DT_S = 0.1
 
 #: ``publish(key, payload)``: how a robot side puts a message on the wire.
 Publish = Callable[[str, bytes], None]

@@ -62,6 +62,11 @@ class BadMessage(CotransportError):  # noqa: N818 (a message, not an error of ou
         super().__init__(f"bad {kind} message: {field}: {reason}")
 
 
+#: Integers anywhere in a message lie in the signed 64-bit range (a nanosecond stamp fits;
+#: 10**400 would overflow every array and every MCAP field it reached). Fields may narrow it.
+INT_RANGE = (-(2**63), 2**63 - 1)
+
+
 def _reject_constant(token: str) -> float:
     raise ValueError(f"non-finite number {token}")
 
@@ -73,9 +78,28 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _int64(text: str) -> int:
+    if len(text) > 20:  # longer than any 64-bit integer: refused before converting it
+        raise ValueError(f"integer of {len(text)} digits, outside the 64-bit range")
+    value = int(text)
+    if not INT_RANGE[0] <= value <= INT_RANGE[1]:
+        raise ValueError(f"integer {text} outside the 64-bit range")
+    return value
+
+
 def parse_json(payload: bytes) -> Any:
-    """JSON with NaN, Infinity and overflowing numbers refused (ValueError)."""
-    return json.loads(payload, parse_constant=_reject_constant, parse_float=_finite_float)
+    """UTF-8 JSON (no byte-order mark, not UTF-16 or UTF-32, which ``json.loads`` would
+    guess) with NaN, Infinity, overflowing numbers and integers outside the 64-bit range
+    refused, and nesting too deep for the parser: ValueError."""
+    if payload.startswith(b"\xef\xbb\xbf"):
+        raise ValueError("a byte-order mark: messages are UTF-8 without one")
+    text = payload.decode("utf-8")  # UnicodeDecodeError is a ValueError
+    try:
+        return json.loads(
+            text, parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_int64
+        )
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
 
 
 #: Schema files generated from the library's types (a test holds them current).

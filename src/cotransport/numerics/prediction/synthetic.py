@@ -31,8 +31,8 @@ import numpy as np
 from cotransport.checks import FloatArray, positive_int
 from cotransport.numerics.dare import sigma_from_q
 from cotransport.numerics.disturbance import realized_reference, sample_disturbance
+from cotransport.numerics.trajectories import DT_S
 
-DT_S = 0.1
 SPEED_RANGE_MPS = (0.10, 0.25)
 Q_RANGE = (0.0, 0.8)
 TURN_ANGLE_RANGE_RAD = (np.deg2rad(30.0), np.deg2rad(120.0))
