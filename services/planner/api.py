@@ -45,6 +45,7 @@ from .executor import (
     RunExecutor,
     UnknownRunError,
 )
+from .guard import RequestGuard
 from .models import (
     MEDIA_TYPES,
     ArtifactName,
@@ -66,7 +67,6 @@ from .models import (
     WorkerPublic,
     WorkersPublic,
 )
-from .guard import RequestGuard
 from .settings import ApiSettings
 from .store import RunRow, RunStore
 
