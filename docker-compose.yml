@@ -82,6 +82,8 @@ services:
       COTRANSPORT_FETCH_ROBOT: ${COTRANSPORT_FETCH_ROBOT:-fetch}
       # one robot's step is scored in the planner when that is faster; false: by workers
       COTRANSPORT_LOCAL_CHOICE: ${COTRANSPORT_LOCAL_CHOICE:-true}
+      # the names the API may be reached by (Host header; DNS rebinding): add yours
+      COTRANSPORT_ALLOWED_HOSTS: ${COTRANSPORT_ALLOWED_HOSTS:-127.0.0.1,localhost,::1}
     ports:
       - "${COTRANSPORT_API_PUBLISH:-127.0.0.1:8000}:8000"
     volumes:

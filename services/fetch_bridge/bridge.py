@@ -441,12 +441,12 @@ class Bridge(RobotSide):
             if message["robot"] != self.config.robot:
                 raise BadMessage("estop", "robot", "does not match the key")
         except BadMessage as exc:
-            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["estop"])
+            self.contract.report(log, exc)
             return
-        reason = message.get("reason", "")
+        reason, now_ns = message.get("reason", ""), time.time_ns()
         with self._motion_lock:
             if message["engaged"]:
-                self.estop.engage(message["stamp_ns"], reason)
+                self.estop.engage(message["stamp_ns"], reason, now_ns)
                 self.counts["estop"] += 1
                 self._stop_locked(f"E-STOP engaged: {reason or 'no reason given'}", True)
                 log.error(
@@ -454,7 +454,7 @@ class Bridge(RobotSide):
                     self.config.robot,
                     reason or "no reason given",
                 )
-            elif self.estop.release(message["stamp_ns"]):
+            elif self.estop.release(message["stamp_ns"], now_ns):
                 log.warning(
                     "robot %s: e-stop released (%s); commands are accepted again",
                     self.config.robot,
@@ -463,10 +463,12 @@ class Bridge(RobotSide):
             else:
                 log.error(
                     "robot %s: e-stop release stamped %d ignored: older than the engagement "
-                    "(%d); the e-stop stays engaged",
+                    "(%d) or more than %d s from this clock (%d); the e-stop stays engaged",
                     self.config.robot,
                     message["stamp_ns"],
                     self.estop.stamp_ns,
+                    self.estop.window_ns // 1_000_000_000,
+                    now_ns,
                 )
 
     # ------------------------------------------------------------------ posture

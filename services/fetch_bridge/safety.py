@@ -150,32 +150,45 @@ class Watchdog:
         return self._armed and now_s - self._last_s > self.timeout_s
 
 
+#: E-stop stamps are read within this much of the receiver's clock (ns): operator consoles
+#: and the robot are expected to agree to well within it (NTP).
+ESTOP_WINDOW_NS = 30_000_000_000
+
+
 @dataclass
 class EStopLatch:
     """The e-stop: once engaged, it stays engaged until a release stamped no earlier.
 
     A release older than the engagement it would clear is ignored, so a delayed or replayed
-    release can never undo a newer e-stop.
+    release can never undo a newer e-stop. Stamps are read against this machine's clock
+    (``now_ns``): a release stamped more than ``window_ns`` away from it is refused (a
+    forged one stamped far ahead would otherwise clear every engagement to come); an
+    engagement always engages (stopping is never refused), its stamp taken at most ``now``
+    (one stamped far ahead would otherwise never be released) and at least
+    ``now − window``.
 
     Attributes:
         engaged: whether commands are refused.
-        stamp_ns: the stamp of the message that engaged it (0 when never engaged).
+        stamp_ns: the stamp a release must reach (0 when never engaged).
         reason: what the engaging message said.
     """
 
     engaged: bool = False
     stamp_ns: int = 0
     reason: str = ""
+    window_ns: int = ESTOP_WINDOW_NS
 
-    def engage(self, stamp_ns: int, reason: str) -> None:
+    def engage(self, stamp_ns: int, reason: str, now_ns: int) -> None:
         """Engage (again); the newest engagement's stamp is the one a release must reach."""
         self.engaged = True
-        self.stamp_ns = max(self.stamp_ns, stamp_ns)
+        effective = min(max(stamp_ns, now_ns - self.window_ns), now_ns)
+        self.stamp_ns = max(self.stamp_ns, effective)
         self.reason = reason
 
-    def release(self, stamp_ns: int) -> bool:
-        """Release if ``stamp_ns`` is not older than the engagement; returns whether it was."""
-        if stamp_ns < self.stamp_ns:
+    def release(self, stamp_ns: int, now_ns: int) -> bool:
+        """Release if ``stamp_ns`` is within the window and not older than the engagement;
+        returns whether it was."""
+        if abs(stamp_ns - now_ns) > self.window_ns or stamp_ns < self.stamp_ns:
             return False
         self.engaged = False
         return True

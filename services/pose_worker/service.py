@@ -95,9 +95,7 @@ class PoseWorker:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 query.reply(query.key_expr, self.evaluate(payload))
             except BadMessage as exc:
-                log.warning(
-                    "%s (rejected so far: %d)", exc, self.contract.rejected["candidate_request"]
-                )
+                self.contract.report(log, exc)
                 query.reply_err(str(exc).encode())
 
 
@@ -119,8 +117,9 @@ class PoseWorkerService:
         self._token.undeclare()
         self._queryable.undeclare()
         log.info(
-            "pose worker %s stopped after %d batches", self.worker.worker_id, self.worker.served
-        )
+            "pose worker %s stopped after %d batches; %s",
+            self.worker.worker_id, self.worker.served, self.worker.contract.summary(),
+        )  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:

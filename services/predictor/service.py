@@ -14,7 +14,7 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,10 +25,10 @@ from cotransport.numerics.closed_loop import HorizonSource, NominalHorizon
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.process import serve
-from cotransport.runtime.setup import RunSetup, answer_setup
+from cotransport.runtime.setup import ABANDONED_AFTER_S, RobotBusyError, RunSetup, answer_setup
 from cotransport.runtime.zenoh_config import Publishers
 from cotransport.spec import Reference, RunSpec
-from cotransport.wire import keys
+from cotransport.wire import auth, keys
 from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.predictor")
@@ -53,6 +53,16 @@ class PredictorRun:
     source: HorizonSource
     observed: FloatArray  # (lanes, T, 6) the observations so far, in their rows
     steps: int = 0  # observations received
+    key: bytes = field(default_factory=auth.new_key)  # signs its horizons
+    tags: dict[int, bytes] = field(default_factory=dict)  # the observations' tags, by step
+    heard_at: float = field(default_factory=time.monotonic)  # its last observation
+
+    def busy(self) -> str | None:
+        """Why another run may not replace this one now (None: it may)."""
+        silent_s = time.monotonic() - self.heard_at
+        if self.steps >= self.observed.shape[1] or silent_s > ABANDONED_AFTER_S:
+            return None
+        return f"robot {self.setup.robot} is in run {self.setup.run_id} ({silent_s:.1f} s ago)"
 
 
 class Predictor:
@@ -69,9 +79,11 @@ class Predictor:
         self._entities: list[zenoh.Queryable[None] | zenoh.Subscriber[None]] = [
             session.declare_queryable(keys.predictor_setup("*"), self._on_setup),
             session.declare_subscriber(keys.human("*"), self._on_human),
+            session.declare_subscriber(keys.command("*"), self._on_command),
         ]
 
     def close(self) -> None:
+        log.info("predictor: %s", self.contract.summary())
         for entity in self._entities:
             entity.undeclare()
         self._publish.close()
@@ -80,6 +92,13 @@ class Predictor:
         answer_setup(query, self.contract, SERVICE, keys.predictor_setup, self._start)
 
     def _start(self, setup: RunSetup) -> dict[str, Any]:
+        with self._lock:
+            live = self.runs.get(setup.robot)
+            busy = live.busy() if live is not None else None
+            if busy is not None:
+                raise RobotBusyError(busy)
+            for robot in [r for r, run in self.runs.items() if run.busy() is None]:
+                del self.runs[robot]  # ended or abandoned: memory is not kept for ever
         spec = setup.spec
         observed = np.zeros((len(setup.trials), spec.points(), 6))
         run = PredictorRun(setup, horizon_source(spec, self.kinematics), observed)
@@ -89,7 +108,23 @@ class Predictor:
             "robot %s: run %s, %d lane(s), %s horizon H = %d",
             setup.robot, setup.run_id, len(setup.trials), spec.reference, spec.horizon_steps,
         )  # fmt: skip
-        return {"lanes": len(setup.trials)}
+        return {"lanes": len(setup.trials), "run_key": run.key.hex()}
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        """The planner's ``final`` command (signed for this predictor too) ends its run."""
+        payload = sample.payload.to_bytes()
+        try:
+            head = self.contract.decode_frame("command", payload).header
+        except BadMessage:
+            return  # the robot side's to report: commands are its input
+        run = self.runs.get(head["robot"])
+        if (
+            head.get("final")
+            and run is not None
+            and head["run_id"] == run.setup.run_id
+            and auth.signed_by(run.key, payload, auth.attachment_of(sample))
+        ):
+            run.steps = run.observed.shape[1]  # at its end: the robot may be set up again
 
     def _on_human(self, sample: zenoh.Sample) -> None:
         kind = "human_observation"
@@ -107,19 +142,26 @@ class Predictor:
             if step not in (run.steps, run.steps - 1) or step >= run.observed.shape[1]:
                 raise BadMessage(kind, "step", f"expected {run.steps}")
         except BadMessage as exc:
-            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected[kind])
+            self.contract.report(log, exc)
             return
+        run.heard_at = time.monotonic()
         if step == run.steps:
             run.observed[:, step] = frame.arrays["pose"]
+            run.tags[step] = auth.attachment_of(sample) or b""
+            run.tags.pop(step - 2, None)
             run.steps += 1
         # else the sim sent the last observation again: its horizon was lost, send it again
         poses = run.source.horizon(step, run.observed[:, : step + 1])
         header = {**{k: head[k] for k in ("robot", "run_id", "step", "lanes")}}
-        header |= {"stamp_ns": time.time_ns(), "horizon": poses.shape[1] - 1}
+        header |= {
+            "stamp_ns": time.time_ns(),
+            "horizon": poses.shape[1] - 1,
+            "observed_tag": run.tags.get(step, b"").hex(),
+        }
         payload = self.contract.encode_frame(
             "reference_horizon", header, [("poses", poses)], check=False
         )
-        self._publish(keys.horizon(head["robot"]), payload)
+        self._publish(keys.horizon(head["robot"]), payload, auth.sign(run.key, payload))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

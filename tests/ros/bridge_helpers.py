@@ -15,7 +15,7 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
 from cotransport.spec import RunSpec
-from cotransport.wire import keys
+from cotransport.wire import auth, keys
 from cotransport.wire.messages import Contract
 from stack.helpers import TrialOutcome, one_trial
 
@@ -44,6 +44,7 @@ class Wire:
         self.states: dict[tuple[str, int], dict[str, Any]] = {}
         self.humans: dict[tuple[str, int], dict[str, Any]] = {}
         self.state_arrivals: list[tuple[float, str, int]] = []  # (time.time(), run, step)
+        self.run_keys: dict[str, bytes] = {}
         self._subscribers = [
             self.session.declare_subscriber(keys.state(robot), self._keep("robot_state")),
             self.session.declare_subscriber(keys.human(robot), self._keep("human_observation")),
@@ -73,14 +74,18 @@ class Wire:
         while time.monotonic() < end:
             for reply in self.session.get(keys.robot_setup(self.robot), payload=payload, timeout=2):
                 if reply.ok is not None:
-                    return run_id, self.contract.decode("setup_reply", reply.ok.payload.to_bytes())
+                    answer = self.contract.decode("setup_reply", reply.ok.payload.to_bytes())
+                    if answer["ok"]:  # the planner's key: it signs the run's commands
+                        self.run_keys[run_id] = bytes.fromhex(answer["run_key"])
+                    return run_id, answer
             time.sleep(0.2)
         raise AssertionError(f"no robot side answered the setup within {timeout_s} s")
 
     def command(self, run_id: str, step: int, u: list[float]) -> float:
         """Send a command; returns the time it was sent (Unix seconds)."""
         sent = time.time()
-        self._commands.put(command_frame(self.contract, self.robot, run_id, step, u))
+        payload = command_frame(self.contract, self.robot, run_id, step, u)
+        self._commands.put(payload, attachment=auth.sign(self.run_keys[run_id], payload))
         return sent
 
     def raw_command(self, payload: bytes) -> None:
@@ -135,10 +140,11 @@ class Wire:
 
 
 def command_frame(
-    contract: Contract, robot: str, run_id: str, step: int, u: list[float] | Any
+    contract: Contract, robot: str, run_id: str, step: int, u: list[float] | Any, **extra: Any
 ) -> bytes:
-    """A one-lane ``command`` frame."""
+    """A one-lane ``command`` frame (``extra``: more header fields, ``final``)."""
     head = {"robot": robot, "run_id": run_id, "step": step, "stamp_ns": time.time_ns(), "lanes": 1}
+    head |= extra
     return contract.encode_frame("command", head, [("u", np.array([u], dtype=np.float64))])
 
 

@@ -37,7 +37,7 @@ from cotransport.services.fetch_bridge.safety import (
 )
 from cotransport.services.sim.service import Simulator
 from cotransport.spec import RunSpec
-from cotransport.wire import frames, keys
+from cotransport.wire import auth, frames, keys
 from cotransport.wire.frames import Frame
 from cotransport.wire.messages import Contract
 
@@ -119,7 +119,7 @@ class Outbox:
         self.states: list[dict[str, Any]] = []
         self.humans: list[dict[str, Any]] = []
 
-    def __call__(self, key: str, payload: bytes) -> None:
+    def __call__(self, key: str, payload: bytes, tag: bytes = b"") -> None:
         with self.cond:
             if key == keys.state(ROBOT):
                 self.states.append(self.contract.decode_frame("robot_state", payload).lane(0))
@@ -149,16 +149,22 @@ class Harness:
         self.bridge = Bridge(robot, BridgeConfig(ROBOT, **config), self.out, kinematics=KIN)
         self.bridge.start()
         self.run_id = ""
+        self.key = b""
 
     def setup(self, **fields: Any) -> dict[str, Any]:
         self.run_id = fields.pop("run_id", f"run-{time.monotonic_ns()}")
         setup = setup_message(ROBOT, self.run_id, **{"n_points": 30, **fields})
-        reply = self.bridge.handle_setup(self.contract.encode("run_setup", setup))
-        return self.contract.decode("setup_reply", reply)
+        reply = self.contract.decode(
+            "setup_reply", self.bridge.handle_setup(self.contract.encode("run_setup", setup))
+        )
+        if reply["ok"]:
+            self.key = bytes.fromhex(reply["run_key"])  # the planner's: it signs commands
+        return reply
 
-    def command(self, step: int, u: list[float] | FloatArray) -> float:
+    def command(self, step: int, u: list[float] | FloatArray, **header: Any) -> float:
         sent = time.monotonic()
-        self.bridge.handle_command(command_frame(self.contract, ROBOT, self.run_id, step, u))
+        payload = command_frame(self.contract, ROBOT, self.run_id, step, u, **header)
+        self.bridge.handle_command(payload, None, auth.sign(self.key, payload))
         return sent
 
     def estop(self, engaged: bool, stamp_ns: int | None = None) -> float:
@@ -460,13 +466,33 @@ def test_estop_in_a_realtime_run_stops_every_period(make: Any) -> None:
 
 
 def test_estop_latch_unit() -> None:
+    now = 10**18
     latch = EStopLatch()
-    latch.engage(100, "a")
-    latch.engage(50, "b")  # an older message does not lower the bar
-    assert not latch.release(99)
+    latch.engage(now + 100, "a", now + 100)
+    latch.engage(now + 50, "b", now + 150)  # an older message does not lower the bar
+    assert not latch.release(now + 99, now + 200)
     assert latch.engaged
-    assert latch.release(100)
+    assert latch.release(now + 100, now + 200)
     assert not latch.engaged
+
+
+def test_estop_stamps_are_read_against_the_robots_clock() -> None:
+    """Forged stamps: a release stamped 2**63 - 1 does not clear an engagement, and an
+    engagement stamped 10**30 is still released by the operator's current release."""
+    now = time.time_ns()
+    latch = EStopLatch()
+    latch.engage(now, "operator", now)
+    for forged in (2**63 - 1, now + latch.window_ns + 1, 0, now - latch.window_ns - 1):
+        assert not latch.release(forged, now + 1)
+        assert latch.engaged
+    latch = EStopLatch()
+    latch.engage(10**30, "forged", now)  # engages: stopping is never refused
+    assert latch.engaged
+    assert latch.stamp_ns == now
+    assert latch.release(now + 1_000_000, now + 1_000_000)
+    latch.engage(0, "stamped at 1970", now)  # engages too, and a stale release cannot undo it
+    assert latch.engaged
+    assert not latch.release(now - latch.window_ns - 1, now)
 
 
 # ---------------------------------------------------------------------- protocol and frame
@@ -520,7 +546,7 @@ def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
     assert h.setup(**setup)["ok"]
     bridge_path = h.bridge.run.human if h.bridge.run is not None else None
     # The sim, publishing to nobody.
-    sim = Simulator(Contract(), lambda key, payload: None)
+    sim = Simulator(Contract(), lambda key, payload, tag: None)
     trial = setup.pop("trial")
     sim_run = sim._start(RunSetup(ROBOT, "x", [trial], RunSpec(**setup)))
     sim.close()

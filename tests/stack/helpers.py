@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 import uuid
 from typing import Any, NamedTuple
@@ -59,13 +60,14 @@ def one_trial(
     pool: WorkerPool,
     robot: str,
     run_id: str | None = None,
+    cancel: threading.Event | None = None,
     **fields: Any,
 ) -> TrialOutcome:
     """One trial through the stack, as a batch of one lane."""
     spec, lane = trial_spec(**fields)
     result = run_batch(
         session, contract, spec, [lane], robot, run_id or uuid.uuid4().hex, pool, KIN,
-        message_timeout_s=30.0, setup_timeout_s=60.0,
+        message_timeout_s=30.0, setup_timeout_s=60.0, cancel=cancel,
     )  # fmt: skip
     return outcome(result)
 
@@ -79,8 +81,10 @@ class Planner:
         # the tests exercise the workers: even one robot's step goes to them
         self.pool = WorkerPool(self.session, self.contract, KIN, local_choice=False)
 
-    def run(self, robot: str = "fetch0", **spec: Any) -> TrialOutcome:
-        return one_trial(self.session, self.contract, self.pool, robot, **spec)
+    def run(
+        self, robot: str = "fetch0", cancel: threading.Event | None = None, **spec: Any
+    ) -> TrialOutcome:
+        return one_trial(self.session, self.contract, self.pool, robot, cancel=cancel, **spec)
 
     def close(self) -> None:
         self.pool.close()

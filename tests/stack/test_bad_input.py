@@ -8,11 +8,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from cotransport.apps.stack import Stack
 from cotransport.runtime import zenoh_config
-from cotransport.wire import keys
+from cotransport.wire import frames, keys
 from cotransport.wire.messages import MAX_PAYLOAD_BYTES
 
 from .helpers import Planner, in_process_cost
@@ -51,19 +52,28 @@ def malformed(valid: dict[str, Any]) -> list[bytes]:
         text.replace("0]", "NaN]", 1).encode(),
         text.replace("0]", "Infinity]", 1).encode(),
         text.replace("0]", "1e999]", 1).encode(),
+        text.replace("0]", f"{10**400}]", 1).encode(),  # an integer no array can hold
+        json.dumps({**valid, "stamp_ns": 2**64}).encode(),
+        b"\xef\xbb\xbf" + text.encode(),  # UTF-8 with a byte-order mark
+        text.encode("utf-16"),
+        b"[" * 100_000 + b"]" * 100_000,  # deeper than any parser recurses
     ]
+    # frames whose header holds integers no receiver could store
+    arrays = [(k, np.array([v], dtype=np.float64)) for k, v in valid.items() if isinstance(v, list)]
+    header = {k: v for k, v in valid.items() if not isinstance(v, list)} | {"lanes": 1}
+    for field, value in (("stamp_ns", 10**400), ("step", 2**64), ("lanes", -(2**63) - 1)):
+        bad.append(frames.pack({**header, field: value}, arrays, lambda h: json.dumps(h).encode()))
     return bad
 
 
-def count_lines(path: Path, needle: str, expected: int, timeout_s: float = 15.0) -> int:
-    """Lines of a service's log holding ``needle``, once they reach ``expected`` or the
-    time is up: each service works through its own backlog of the flood after the run."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        count = sum(needle in line for line in path.read_text(errors="replace").splitlines())
-        if count >= expected or time.monotonic() > deadline:
-            return count
-        time.sleep(0.2)
+def last_summary(path: Path) -> dict[str, int]:
+    """The counts of a service's last "messages rejected: kind n, ..." line."""
+    lines = [line for line in path.read_text().splitlines() if "messages rejected:" in line]
+    assert lines, path.read_text()[-2000:]
+    counts = lines[-1].split("messages rejected:", 1)[1].strip()
+    if counts == "none":
+        return {}
+    return {kind: int(n) for kind, n in (item.rsplit(" ", 1) for item in counts.split(", "))}
 
 
 def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) -> None:
@@ -124,14 +134,16 @@ def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) 
     assert rejected["robot_state"] == sent["state"]
     assert rejected["human_observation"] == sent["human"]
     assert rejected["reference_horizon"] == sent["horizon"]
-    logs = stack.log_dir
-    assert count_lines(logs / "sim.log", "bad command message", sent["command"]) == sent["command"]
-    assert (
-        count_lines(logs / "predictor.log", "bad human_observation message", sent["human"])
-        == sent["human"]
-    )
-    assert (
-        count_lines(logs / "worker0.log", "bad candidate_request message", n_queries) == n_queries
-    )
-    assert count_lines(logs / "sim.log", "bad run_setup message", n_queries) == n_queries
     assert sorted(stack.alive()) == sorted(stack.processes)  # nobody crashed
+    # each service counts what it refused, logs at most 10 lines a second of it, and says
+    # the counts when it stops
+    stack.stop()
+    summary = {n: last_summary(stack.log_dir / f"{n}.log") for n in ("sim", "predictor", "worker0")}
+    assert summary["sim"]["command"] == sent["command"]
+    assert summary["sim"]["run_setup"] == n_queries
+    assert summary["predictor"]["human_observation"] == sent["human"]
+    assert summary["predictor"]["run_setup"] == n_queries
+    assert summary["worker0"]["candidate_request"] == n_queries
+    for name in ("sim", "predictor", "worker0"):
+        lines = sum("bad " in line for line in (stack.log_dir / f"{name}.log").open())
+        assert lines < sum(summary[name].values())  # rate-limited

@@ -34,7 +34,7 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Plan, Planner, Scorer, Variant
 from cotransport.runtime.zenoh_config import control_publisher
 from cotransport.spec import RunSpec
-from cotransport.wire import keys
+from cotransport.wire import auth, keys
 from cotransport.wire.frames import Frame
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -49,13 +49,22 @@ class RunError(CotransportError):
 
 
 class Mailbox:
-    """The frames of one run by (kind, step); the run waits on what it needs next."""
+    """The frames of one run by (kind, step); the run waits on what it needs next.
+
+    Only frames signed with the run's keys count (:mod:`~cotransport.wire.auth`): the robot
+    side's for ``state`` and ``human``, the predictor's for ``horizon``. Frames that come
+    before the keys do (the robot side publishes step 0 as it answers the setup) wait, a few
+    per step, until :meth:`trust` gives them; only the next :data:`STEPS_AHEAD` steps are
+    kept, so nothing published far ahead fills memory.
+    """
 
     KINDS: ClassVar[dict[str, str]] = {
         "state": "robot_state",
         "human": "human_observation",
         "horizon": "reference_horizon",
     }
+    STEPS_AHEAD = 2
+    UNVERIFIED_PER_STEP = 4
 
     def __init__(
         self, session: zenoh.Session, contract: Contract, robot: str, run_id: str, lanes: int
@@ -64,7 +73,11 @@ class Mailbox:
         self.robot = robot
         self.run_id = run_id
         self.lanes = lanes
-        self._frames: dict[tuple[str, int], Frame] = {}
+        self.refused = 0  # frames of this run not signed by its services
+        self.last_tag: dict[str, bytes] = {}  # the tag of the frame :meth:`wait` returned last
+        self._frames: dict[tuple[str, int], tuple[Frame, bytes]] = {}  # with their tags
+        self._unverified: dict[tuple[str, int], list[tuple[Frame, bytes, bytes | None]]] = {}
+        self._keys: dict[str, bytes] = {}
         self._consumed: dict[str, int] = dict.fromkeys(self.KINDS, -1)
         self._ready = threading.Condition()
         key_of = {"state": keys.state, "human": keys.human, "horizon": keys.horizon}
@@ -73,12 +86,35 @@ class Mailbox:
             for name in self.KINDS
         ]
 
+    def trust(self, names: Sequence[str], key: bytes) -> None:
+        """Take ``names``' frames signed with ``key`` from now on (and those waiting)."""
+        with self._ready:
+            for name in names:
+                self._keys[name] = key
+            for (name, step), waiting in list(self._unverified.items()):
+                if name in names:
+                    del self._unverified[(name, step)]
+                    for frame, payload, tag in waiting:
+                        self._take(name, step, frame, payload, tag)
+            self._ready.notify_all()
+
+    def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> None:
+        """(holds _ready) Keep a frame of this run if its signature is the run's."""
+        if not auth.signed_by(self._keys[name], payload, tag):
+            self.refused += 1
+            self.contract.rejected[self.KINDS[name]] += 1
+            why = "not signed by the run's " + ("predictor" if name == "horizon" else "robot")
+            self.contract.report(log, BadMessage(self.KINDS[name], "$", why))
+        elif (name, step) not in self._frames:
+            self._frames[(name, step)] = (frame, tag or b"")  # the first signed one counts
+
     def _handler(self, name: str) -> Callable[[zenoh.Sample], None]:
         kind = self.KINDS[name]
 
         def on_sample(sample: zenoh.Sample) -> None:
+            payload = sample.payload.to_bytes()
             try:
-                frame = self.contract.decode_frame(kind, sample.payload.to_bytes())
+                frame = self.contract.decode_frame(kind, payload)
                 head = frame.header
                 if head["robot"] != self.robot:
                     raise BadMessage(kind, "robot", "does not match the key")
@@ -87,13 +123,19 @@ class Mailbox:
                 if head["lanes"] != self.lanes:
                     raise BadMessage(kind, "lanes", f"the run has {self.lanes}")
             except BadMessage as exc:
-                log.warning("%s (rejected so far: %d)", exc, self.contract.rejected[kind])
+                self.contract.report(log, exc)
                 return
+            step, tag = head["step"], auth.attachment_of(sample)
             with self._ready:
-                step = head["step"]
-                if step > self._consumed[name] and (name, step) not in self._frames:
-                    self._frames[(name, step)] = frame  # the first one of a step counts
+                if not self._consumed[name] < step <= self._consumed[name] + self.STEPS_AHEAD:
+                    return  # old, or further ahead than any service of the run can be
+                if name in self._keys:
+                    self._take(name, step, frame, payload, tag)
                     self._ready.notify_all()
+                else:
+                    waiting = self._unverified.setdefault((name, step), [])
+                    if len(waiting) < self.UNVERIFIED_PER_STEP:
+                        waiting.append((frame, payload, tag))
 
         return on_sample
 
@@ -121,7 +163,8 @@ class Mailbox:
             self._consumed[name] = step
             for key in [k for k in self._frames if k[0] == name and k[1] < step]:
                 del self._frames[key]  # bounded: nothing older than what was consumed
-            return self._frames.pop((name, step))
+            frame, self.last_tag[name] = self._frames.pop((name, step))
+            return frame
 
     def close(self) -> None:
         for subscriber in self._subscribers:
@@ -140,17 +183,23 @@ def setup_service(
     service must act on exactly the run's specification."""
     payload = contract.encode("run_setup", message)
     end = time.monotonic() + timeout_s
+    busy = ""
     while True:
         for reply in session.get(key, payload=payload, timeout=min(2.0, timeout_s)):
             if reply.ok is not None:
                 answer = contract.decode("setup_reply", reply.ok.payload.to_bytes())
+                if answer.get("busy"):
+                    busy = answer.get("error", "busy")
+                    break  # the robot's run may end or be abandoned: ask again
                 if not answer["ok"]:
                     raise RunError(f"{key}: {answer.get('error', 'refused')}")
                 if answer.get("spec_sha256") != spec.digest():
                     raise RunError(f"{key}: {answer['service']} acts on another specification")
+                if "run_key" not in answer:
+                    raise RunError(f"{key}: {answer['service']} gave no run key")
                 return answer
         if time.monotonic() > end:
-            raise RunError(f"{key}: no service answered within {timeout_s} s")
+            raise RunError(f"{key}: {busy or f'no service answered within {timeout_s} s'}")
         time.sleep(0.1)
 
 
@@ -200,6 +249,9 @@ class RemoteWorld:
         self._mailbox = Mailbox(session, contract, robot, run_id, len(trials))
         self._commands = control_publisher(session, keys.command(robot))
         self._last: tuple[bytes, FloatArray] | None = None
+        self._robot_key = b""  # from the robot side's setup reply
+        self._predictor_key = b""  # from the predictor's
+        self._human_tags: dict[int, bytes] = {}  # the robot side's human frames' tags
 
     def setup(self) -> int:
         """Set the run up on the predictor, then on the robot side; returns T."""
@@ -210,24 +262,33 @@ class RemoteWorld:
             "spec": self.spec.model_dump(mode="json"),
         }
         timeout, spec = self.setup_timeout_s, self.spec
-        setup_service(
+        predictor = setup_service(
             self.session, self.contract, keys.predictor_setup(self.robot), message, spec, timeout
         )
+        self._predictor_key = bytes.fromhex(predictor["run_key"])
+        self._mailbox.trust(["horizon"], self._predictor_key)
         answer = setup_service(
             self.session, self.contract, keys.robot_setup(self.robot), message, spec, timeout
         )
+        self._robot_key = bytes.fromhex(answer["run_key"])
+        self._mailbox.trust(["state", "human"], self._robot_key)
         self.n_points = int(answer["n_points"])
         return self.n_points
+
+    def _command(self, payload: bytes) -> None:
+        self._commands.put(payload, attachment=auth.sign(self._robot_key, payload))
 
     def _resend(self) -> None:
         """The robot side answers a repeated command with its current state again."""
         if self._last is not None:
-            self._commands.put(self._last[0])
+            self._command(self._last[0])
 
     def _observe(self, step: int) -> Observation:
         wait = self._mailbox.wait
         state = wait("state", step, self.message_timeout_s, self._resend).arrays
         human = wait("human", step, self.message_timeout_s, self._resend).arrays
+        self._human_tags[step] = self._mailbox.last_tag["human"]
+        self._human_tags.pop(step - 2, None)
         return Observation(
             np.array(state["base_xy"]),
             np.array(state["theta"]),
@@ -241,6 +302,11 @@ class RemoteWorld:
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
         frame = self._mailbox.wait("horizon", step, self.message_timeout_s, self._resend)
+        if frame.header.get("observed_tag") != self._human_tags[step].hex():
+            raise RunError(
+                f"step {step}: the predictor's horizon comes from a human observation the "
+                f"robot side did not send: someone else publishes on {keys.human(self.robot)}"
+            )
         return np.array(frame.arrays["poses"])
 
     def step(self, step: int, u: FloatArray) -> Observation:
@@ -253,7 +319,7 @@ class RemoteWorld:
         }
         payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
         self._last = (payload, u)
-        self._commands.put(payload)
+        self._command(payload)
         observed = self._observe(step + 1)
         if not explained(u, observed.u_executed):
             raise RunError(
@@ -263,6 +329,17 @@ class RemoteWorld:
         return observed
 
     def close(self) -> None:
+        """End the run on the robot side (it stops the robot) and on the predictor, freeing
+        the namespace for the next setup at once; then stop listening."""
+        if self._robot_key:
+            header = {
+                "robot": self.robot, "run_id": self.run_id, "step": 0,
+                "stamp_ns": time.time_ns(), "lanes": len(self.trials), "final": True,
+            }  # fmt: skip
+            zero = np.zeros((len(self.trials), 9))
+            payload = self.contract.encode_frame("command", header, [("u", zero)])
+            tags = auth.sign(self._robot_key, payload) + auth.sign(self._predictor_key, payload)
+            self._commands.put(payload, attachment=tags)
         self._mailbox.close()
         self._commands.undeclare()
 

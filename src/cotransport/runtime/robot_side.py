@@ -35,15 +35,15 @@ from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import N_INPUT, FetchKinematics
 from cotransport.numerics.trajectories import DT_S
-from cotransport.runtime.setup import RunSetup, parse_setup
+from cotransport.runtime.setup import ABANDONED_AFTER_S, RunSetup, parse_setup
 from cotransport.spec import Clock
-from cotransport.wire import keys
+from cotransport.wire import auth, keys
 from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.robot")
 
-#: ``publish(key, payload)``: how a robot side puts a message on the wire.
-Publish = Callable[[str, bytes], None]
+#: ``publish(key, payload, attachment)``: how a robot side puts a signed frame on the wire.
+Publish = Callable[[str, bytes, bytes], None]
 
 
 @dataclass
@@ -61,6 +61,9 @@ class RobotRun:
     missed: int = 0
     ended: bool = False  # superseded by another run, or the service closed
     body: Any = None  # what the robot side keeps of the run (a backend, a frame)
+    key: bytes = field(default_factory=auth.new_key)  # signs its frames, checks commands
+    heard_at: float = field(default_factory=time.monotonic)  # the planner's last command
+    published: list[tuple[str, bytes, bytes]] = field(default_factory=list)  # step's frames
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
@@ -154,6 +157,11 @@ class RobotSide:
                 raise BadMessage("run_setup", "robot", "does not match the key")
             if self.namespace is not None and setup.robot != self.namespace:
                 raise BadMessage("run_setup", "robot", f"this service drives {self.namespace}")
+            busy = self._busy_with(setup.robot)
+            if busy is not None:
+                log.warning("setup of %s refused: %s", setup.run_id, busy)
+                reply |= {"busy": True, "error": busy}
+                return self.contract.encode("setup_reply", reply)
             run = self._start(setup)
             reply = {
                 "ok": True,
@@ -161,11 +169,27 @@ class RobotSide:
                 "n_points": run.human.shape[1],
                 "lanes": run.lanes,
                 "spec_sha256": setup.spec.digest(),
+                "run_key": run.key.hex(),
             }
+        except BadMessage as exc:
+            self.contract.report(log, exc)
+            reply["error"] = str(exc)[:2000]
         except CotransportError as exc:
             log.warning("%s", exc)
             reply["error"] = str(exc)[:2000]
         return self.contract.encode("setup_reply", reply)
+
+    def _busy_with(self, robot: str) -> str | None:
+        """Why a new run may not start on ``robot`` now (None: it may)."""
+        run = self.run_of(robot)
+        if run is None:
+            return None
+        with run.lock:
+            silent_s = time.monotonic() - run.heard_at
+            if run.finished or silent_s > ABANDONED_AFTER_S:
+                return None
+            run_id = run.setup.run_id
+            return f"robot {robot} is in run {run_id} (its planner heard {silent_s:.1f} s ago)"
 
     def _start(self, setup: RunSetup) -> RobotRun:
         base_xy, theta, body = self._prepare(setup)
@@ -196,8 +220,10 @@ class RobotSide:
 
     # ------------------------------------------------------------------ commands
 
-    def handle_command(self, payload: bytes, key: str | None = None) -> None:
-        """Take a ``command`` frame; never raises."""
+    def handle_command(
+        self, payload: bytes, key: str | None = None, tag: bytes | None = None
+    ) -> None:
+        """Take a ``command`` frame signed (``tag``) with the run's key; never raises."""
         try:
             frame = self.contract.decode_frame("command", payload)
             robot, run_id = frame.header["robot"], frame.header["run_id"]
@@ -206,15 +232,25 @@ class RobotSide:
             run = self.run_of(robot)
             if run is None or run_id != run.setup.run_id:
                 raise BadMessage("command", "run_id", "no such run on this robot")
+            if not auth.signed_by(run.key, payload, tag):
+                self.contract.rejected["command"] += 1
+                raise BadMessage("command", "$", "not signed by the run's planner")
             if frame.header["lanes"] != run.lanes:
                 raise BadMessage("command", "lanes", f"the run has {run.lanes}")
         except BadMessage as exc:
-            log.warning("%s (rejected so far: %d)", exc, self.contract.rejected["command"])
+            self.contract.report(log, exc)
             return
         step, u = frame.header["step"], np.array(frame.arrays["u"])
         with run.lock:
+            run.heard_at = time.monotonic()
+            if frame.header.get("final"):
+                if not run.finished:
+                    log.info("robot %s: run %s ended by its planner", robot, run_id)
+                    run.ended = True
+                    self._finished(run)
+                return
             if step == run.step - 1 and not run.ended:  # the planner missed our state
-                self._publish(run)
+                self._publish_again(run)
                 return
             if step != run.step or run.finished:
                 self.counts["out_of_step"] += 1
@@ -281,11 +317,21 @@ class RobotSide:
         state = self.contract.encode_frame(
             "robot_state", head, [*arrays, ("u_executed", run.u_executed)], check=False
         )
-        self._publish_raw(keys.human(setup.robot), human)
-        self._publish_raw(keys.state(setup.robot), state)
+        run.published = [
+            (keys.human(setup.robot), human, auth.sign(run.key, human)),
+            (keys.state(setup.robot), state, auth.sign(run.key, state)),
+        ]
+        self._publish_again(run)
+
+    def _publish_again(self, run: RobotRun) -> None:
+        """The frames of ``run.step`` as they were first sent (the same bytes: the planner
+        and the predictor may each hold one copy, and their tags must agree)."""
+        for key, payload, tag in run.published:
+            self._publish_raw(key, payload, tag)
 
     def close(self) -> None:
         """End every run (their clocks stop)."""
+        log.info("%s: %s", self.service, self.contract.summary())
         self._closing.set()
         with self._runs_lock:
             runs = list(self._runs.values())
@@ -305,7 +351,9 @@ def serve(
             query.reply(query.key_expr, side.handle_setup(payload, str(query.key_expr)))
 
     def on_command(sample: zenoh.Sample) -> None:
-        side.handle_command(sample.payload.to_bytes(), str(sample.key_expr))
+        side.handle_command(
+            sample.payload.to_bytes(), str(sample.key_expr), auth.attachment_of(sample)
+        )
 
     return [
         session.declare_queryable(keys.robot_setup(robot), on_setup),

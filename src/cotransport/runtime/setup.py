@@ -15,6 +15,14 @@ from cotransport.wire.messages import BadMessage, Contract
 
 log = logging.getLogger("cotransport.services")
 
+#: A run whose planner has been silent this long (s) may be replaced by another setup; until
+#: then a setup for its robot is answered ``busy`` (one query cannot take a robot over).
+ABANDONED_AFTER_S = 5.0
+
+
+class RobotBusyError(CotransportError):
+    """The robot is in a live run of another planner; the setup may be asked again."""
+
 
 class RunSetup(NamedTuple):
     """A ``run_setup`` message, its specification validated as the planner's was."""
@@ -65,6 +73,12 @@ def answer_setup(
                 "spec_sha256": setup.spec.digest(),
                 **start(setup),
             }
+        except BadMessage as exc:
+            contract.report(log, exc)
+            reply["error"] = str(exc)[:2000]
+        except RobotBusyError as exc:
+            log.warning("setup refused: %s", exc)
+            reply |= {"busy": True, "error": str(exc)[:2000]}
         except CotransportError as exc:
             log.warning("%s", exc)
             reply["error"] = str(exc)[:2000]

@@ -75,19 +75,19 @@ def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
 
 
 class Publishers:
-    """``publish(key, payload)`` on control publishers declared once per key."""
+    """``publish(key, payload, attachment)`` on control publishers declared once per key."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
 
-    def __call__(self, key: str, payload: bytes) -> None:
+    def __call__(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
                 publisher = self._publishers[key] = control_publisher(self.session, key)
-        publisher.put(payload)
+        publisher.put(payload, attachment=attachment)
 
     def close(self) -> None:
         with self._lock:

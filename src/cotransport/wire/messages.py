@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import base64
 import json
+import logging
 import math
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from importlib.resources import files
@@ -149,6 +151,11 @@ def load_schemas(directory: Path | None = None) -> dict[str, dict[str, Any]]:
     }
 
 
+#: Rejections logged per kind and second at most: a flood of bad messages must not become
+#: a flood of log lines (the count goes on; :meth:`Contract.summary` has it all).
+REJECTIONS_LOGGED_PER_S = 10
+
+
 class Contract:
     """Compiled validators of every message kind, and counts of what was rejected."""
 
@@ -158,6 +165,22 @@ class Contract:
             kind: fastjsonschema.compile(schema) for kind, schema in self.schemas.items()
         }
         self.rejected: Counter[str] = Counter()
+        self._logged: dict[str, tuple[int, int]] = {}  # kind -> (second, lines in it)
+
+    def report(self, log: logging.Logger, exc: BadMessage) -> None:
+        """Log a rejection, at most :data:`REJECTIONS_LOGGED_PER_S` a second per kind."""
+        second = int(time.monotonic())
+        start, lines = self._logged.get(exc.kind, (second, 0))
+        if start != second:
+            start, lines = second, 0
+        if lines < REJECTIONS_LOGGED_PER_S:
+            log.warning("%s (rejected so far: %d)", exc, self.rejected[exc.kind])
+        self._logged[exc.kind] = (start, lines + 1)
+
+    def summary(self) -> str:
+        """Every kind's rejections so far, for a service's last log line."""
+        counts = ", ".join(f"{kind} {n}" for kind, n in sorted(self.rejected.items()))
+        return f"messages rejected: {counts or 'none'}"
 
     def validate(self, kind: str, message: Any) -> dict[str, Any]:
         """Check a decoded message against its schema; returns it."""

@@ -1,0 +1,224 @@
+"""Only a run's own participants speak in it (schemas/keys.md, "Who speaks"): an intruder on
+the bus that knows the live run (its id and step are in every state frame) publishes
+well-formed frames of its own on every control key, and setups for the same robot.
+
+Each attack runs beside a real run through the stack (router, sim, predictor, two
+workers); what the intruder sent is counted, and what must hold is checked: the run's
+C_total equals the in-process one, or, where the intruder can only be detected, the run
+stops naming it.
+"""
+
+from __future__ import annotations
+
+import queue
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from cotransport.apps.stack import Stack
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.remote import RunError
+from cotransport.spec import RunSpec
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract
+
+from .helpers import Planner, in_process_cost
+
+ROBOT = "fetch0"
+SPEC: dict[str, Any] = {"trajectory": "B", "variant": "PO-HU", "trial": 2, "n_points": 120}
+#: The intruder stops after this many frames of each attack (bounded load).
+MAX_FRAMES = 2000
+#: The stamp of the intruder's frames: it knows its own when they come back to it.
+OWN_STAMP = 1
+
+
+class Intruder:
+    """A session of its own that watches the run's states and, for each, calls ``act``
+    (in a thread of its own: never inside a Zenoh callback)."""
+
+    def __init__(self, endpoint: str, act: Callable[[Intruder, dict[str, Any]], None]) -> None:
+        self.contract = Contract()
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self.sent = 0
+        self.act = act
+        self.publishers = {
+            name: self.session.declare_publisher(
+                key(ROBOT), congestion_control=zenoh.CongestionControl.DROP
+            )
+            for name, key in (
+                ("state", keys.state),
+                ("human", keys.human),
+                ("horizon", keys.horizon),
+                ("command", keys.command),
+            )
+        }
+        self._seen: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, daemon=True)
+        self._thread.start()
+        self._subscriber = self.session.declare_subscriber(keys.state(ROBOT), self._on_state)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        header = self.contract.decode_frame("robot_state", sample.payload.to_bytes()).header
+        if header["stamp_ns"] != OWN_STAMP:  # not one of its own
+            self._seen.put(header)
+
+    def _work(self) -> None:
+        while (header := self._seen.get()) is not None:
+            if self.sent < MAX_FRAMES:
+                self.act(self, header)
+
+    def publish(self, name: str, kind: str, header: dict[str, Any], arrays: Any) -> None:
+        """A well-formed frame, with a made-up signature (or none)."""
+        payload = self.contract.encode_frame(kind, {**header, "stamp_ns": OWN_STAMP}, arrays)
+        tag = secrets.token_bytes(16) if self.sent % 2 else None
+        self.publishers[name].put(payload, attachment=tag)
+        self.sent += 1
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self._seen.put(None)
+        self._thread.join(10)
+        self.session.close()
+
+
+def head(state: dict[str, Any], step: int) -> dict[str, Any]:
+    return {
+        "robot": ROBOT,
+        "run_id": state["run_id"],
+        "step": step,
+        "stamp_ns": time.time_ns(),
+        "lanes": state["lanes"],
+    }
+
+
+def full_speed_commands(intruder: Intruder, state: dict[str, Any]) -> None:
+    u = np.full((state["lanes"], 9), 10.0)
+    for _ in range(3):  # before the planner's, for the step the sim is at
+        intruder.publish("command", "command", head(state, state["step"]), [("u", u)])
+
+
+def states_ahead(intruder: Intruder, state: dict[str, Any]) -> None:
+    lanes = state["lanes"]
+    arrays = [
+        ("base_xy", np.full((lanes, 2), 5.0)),
+        ("theta", np.zeros((lanes, 8))),
+        ("ee_pose", np.zeros((lanes, 6))),
+        ("u_executed", np.zeros((lanes, 9))),
+    ]
+    for ahead in (1, 2):  # the coming steps, before the sim's own
+        intruder.publish("state", "robot_state", head(state, state["step"] + ahead), arrays)
+
+
+def horizons_ahead(intruder: Intruder, state: dict[str, Any]) -> None:
+    poses = np.ones((state["lanes"], 9, 6))
+    for ahead in (0, 1):
+        header = {**head(state, state["step"] + ahead), "horizon": 8, "observed_tag": ""}
+        intruder.publish("horizon", "reference_horizon", header, [("poses", poses)])
+
+
+def with_intruder(
+    stack: Stack, planner: Planner, act: Callable[[Intruder, dict[str, Any]], None]
+) -> tuple[Any, int]:
+    """The run's outcome (or its RunError) with the intruder at work, and what it sent."""
+    intruder = Intruder(stack.endpoint, act)
+    try:
+        time.sleep(0.5)  # its subscription reaches the router
+        try:
+            return planner.run(robot=ROBOT, **SPEC), intruder.sent
+        except RunError as exc:
+            return exc, intruder.sent
+    finally:
+        intruder.close()
+
+
+@pytest.mark.parametrize(
+    "act", [full_speed_commands, states_ahead, horizons_ahead], ids=lambda f: f.__name__
+)
+def test_frames_not_signed_by_the_run_change_nothing(
+    stack: Stack, planner: Planner, act: Callable[[Intruder, dict[str, Any]], None]
+) -> None:
+    refused_before = sum(planner.contract.rejected.values())
+    result, sent = with_intruder(stack, planner, act)
+    assert not isinstance(result, Exception), result
+    assert sent >= 100
+    expected = in_process_cost(SPEC)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected  # the run never noticed
+    if act is not full_speed_commands:  # the planner refused them (the sim, the commands)
+        assert sum(planner.contract.rejected.values()) - refused_before >= sent // 2
+
+
+def test_a_human_observation_from_elsewhere_stops_the_run(stack: Stack, planner: Planner) -> None:
+    """Someone publishing the human's handle ahead of the robot side feeds the predictor:
+    the planner sees that the horizon comes from an observation the robot side did not
+    sign, and stops the run (detected, not prevented: schemas/keys.md)."""
+
+    def humans_ahead(intruder: Intruder, state: dict[str, Any]) -> None:
+        if state["step"] >= 20:
+            pose = np.full((state["lanes"], 6), 0.3)
+            header = head(state, state["step"] + 1)
+            intruder.publish("human", "human_observation", header, [("pose", pose)])
+
+    result, sent = with_intruder(stack, planner, humans_ahead)
+    assert sent >= 1
+    assert isinstance(result, RunError)
+    assert "someone else publishes on cotransport/fetch0/human" in str(result)
+
+
+def test_setups_from_elsewhere_are_answered_busy(stack: Stack, planner: Planner) -> None:
+    """Valid setups for the robot of a live run, on both setup keys, from another session:
+    each is answered busy and the run goes on with the same numbers."""
+    outcome: dict[str, Any] = {}
+    runner = threading.Thread(target=lambda: outcome.update(r=planner.run(robot=ROBOT, **SPEC)))
+    answers: list[dict[str, Any]] = []
+    contract = Contract()
+    other = RunSpec(trajectory="A", n_points=30)
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        runner.start()
+        time.sleep(1.0)  # the run is under way
+        assert runner.is_alive()
+        message = {"robot": ROBOT, "run_id": "takeover", "trials": [0],
+                   "spec": other.model_dump(mode="json")}  # fmt: skip
+        payload = contract.encode("run_setup", message)
+        for _ in range(10):
+            for key in (keys.robot_setup(ROBOT), keys.predictor_setup(ROBOT)):
+                for reply in session.get(key, payload=payload, timeout=5.0):
+                    assert reply.ok is not None
+                    answers.append(contract.decode("setup_reply", reply.ok.payload.to_bytes()))
+        runner.join(120)
+    assert len(answers) == 20
+    assert all(a["ok"] is False and a["busy"] is True for a in answers)
+    assert all("run_key" not in a for a in answers)
+    expected = in_process_cost(SPEC)
+    assert abs(outcome["r"].cost_total - expected) <= 1e-9 * expected
+
+
+def test_the_next_run_starts_at_once_after_the_planner_ends_one(
+    stack: Stack, planner: Planner
+) -> None:
+    """A run ended early (cancelled, failed) frees its robot through the signed final
+    command: the next setup is not answered busy."""
+    cancel = threading.Event()
+    outcome: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            planner.run(robot=ROBOT, **SPEC, cancel=cancel)
+        except RunError as exc:
+            outcome["error"] = exc
+
+    runner = threading.Thread(target=run)
+    runner.start()
+    time.sleep(1.0)
+    cancel.set()
+    runner.join(60)
+    assert "cancelled" in str(outcome["error"])
+    started = time.monotonic()
+    result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 30})
+    assert result.steps == 29
+    assert time.monotonic() - started < 5.0  # not the 5 s of an abandoned run, then the run
