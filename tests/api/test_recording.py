@@ -23,6 +23,7 @@ from cotransport.runtime import zenoh_config
 from cotransport.runtime.recording import (
     FOXGLOVE_SCHEMAS,
     KIND_OF_KEY,
+    MAX_CHANNELS,
     McapRecorder,
     RecordedMessage,
     quaternion_from_rpy,
@@ -148,6 +149,32 @@ def test_other_keys_are_recorded_as_they_come(tmp_path: Path) -> None:
     assert messages["cotransport/other/thing"].schema == ""
 
 
+def test_what_no_viewer_could_read_is_left_out(tmp_path: Path) -> None:
+    """Hostile samples: raw JSON on a Foxglove channel's topic, integers and stamps no MCAP
+    field holds, deep nesting, other encodings, and a flood of made-up keys."""
+    path = tmp_path / "hostile.mcap"
+    big = str(10**400)
+    hostile = {
+        f"cotransport/{ROBOT}/state/ee_pose": b'{"pose": 1}',  # the recorder's own topic
+        f"cotransport/{ROBOT}/events": b'{"stamp_ns": ' + str(2**64).encode() + b"}",
+        "cotransport/other/a": b'{"x": ' + big.encode() + b"}",
+        "cotransport/other/b": b"[" * 100_000 + b"]" * 100_000,
+        "cotransport/other/c": '{"x": 1}'.encode("utf-16"),
+        "cotransport/other/d": b'\xef\xbb\xbf{"x": 1}',
+    }
+    with McapRecorder(path) as recorder:
+        for key, payload in hostile.items():
+            assert not recorder.write(key, payload), key
+        kept = sum(
+            recorder.write(f"cotransport/flood/k{i}", b"{}") for i in range(MAX_CHANNELS + 50)
+        )
+        assert kept <= MAX_CHANNELS
+        assert sum(recorder.rejected.values()) == len(hostile) + MAX_CHANNELS + 50 - kept
+    messages = read_messages(path)  # complete and readable
+    assert len({m.topic for m in messages}) == kept
+    assert all(m.topic.startswith("cotransport/flood/") for m in messages)
+
+
 class Listener:
     """The test's own subscriber: every sample of a key expression, with its arrival time."""
 
@@ -248,7 +275,9 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
     assert len(topics[f"cotransport/{ROBOT}/state"]) == T
     assert len(topics[f"cotransport/{ROBOT}/human"]) == T
     assert len(topics[f"cotransport/{ROBOT}/horizon"]) == T
-    assert len(topics[f"cotransport/{ROBOT}/command"]) == T - 1
+    commands = topics[f"cotransport/{ROBOT}/command"]
+    assert len(commands) == T  # one a step, then the final one that ends the run
+    assert [bool(m.json().get("final")) for m in commands] == [False] * (T - 1) + [True]
     assert len(topics[f"cotransport/{ROBOT}/events"]) == T + 1  # started, steps, finished
     assert {len(m.json()["theta"]) for m in topics[f"cotransport/{ROBOT}/state"]} == {2}
     for suffix in FOXGLOVE_CHANNELS:

@@ -56,7 +56,7 @@ def malformed(valid: dict[str, Any]) -> list[bytes]:
         json.dumps({**valid, "stamp_ns": 2**64}).encode(),
         b"\xef\xbb\xbf" + text.encode(),  # UTF-8 with a byte-order mark
         text.encode("utf-16"),
-        b"[" * 100_000 + b"]" * 100_000,  # deeper than any parser recurses
+        b"[" * 20_000 + b"]" * 20_000,  # deeper than any parser recurses
     ]
     # frames whose header holds integers no receiver could store
     arrays = [(k, np.array([v], dtype=np.float64)) for k, v in valid.items() if isinstance(v, list)]

@@ -65,6 +65,9 @@ DEFAULT_CHUNK_BYTES = 64 * 1024
 DEFAULT_FLUSH_INTERVAL_S = 0.5
 #: Samples waiting for the writer, in payload bytes, before new ones are left out.
 MAX_QUEUED_BYTES = 256 * 1024 * 1024
+#: Channels of one recording at most: keys beyond them (a flood of made-up keys) are left
+#: out, counted, rather than making a file no viewer opens.
+MAX_CHANNELS = 256
 
 _TIME = {
     "type": "object",
@@ -285,10 +288,18 @@ class McapRecorder:
 
         Known kinds are validated against their schema; other keys (an e-stop, a key of a
         later version) are recorded on a schema-less JSON channel if they are a JSON object.
+        Keys below a known kind's (``…/state/ee_pose``: the Foxglove channels) are the
+        recorder's own, and at most :data:`MAX_CHANNELS` channels are made: what else comes
+        is left out and counted in ``rejected``.
         """
         log_time_ns = time.time_ns() if log_time_ns is None else log_time_ns
         kind = kind_of_key(key)
         try:
+            parent = key.rpartition("/")[0]
+            if kind is None and kind_of_key(parent) is not None:
+                raise BadMessage("json", "$", "a key below a known one: the recorder's own")
+            if key not in self._channel_ids and len(self._channel_ids) >= MAX_CHANNELS:
+                raise BadMessage("json", "$", f"over {MAX_CHANNELS} channels")
             if kind in PER_LANE:  # a frame: recorded as its JSON form
                 message = self.contract.decode_frame(kind, payload).json_form()
                 payload = json.dumps(message, separators=(",", ":")).encode()
@@ -300,7 +311,9 @@ class McapRecorder:
                     raise BadMessage("json", "$", "not an object")
         except (BadMessage, ValueError, UnicodeDecodeError) as exc:
             self.rejected[key] += 1
-            log.warning("%s: left out of the recording: %s", key, exc)
+            count = sum(self.rejected.values())
+            if count <= 10 or count % 1000 == 0:  # a flood is counted, not logged line by line
+                log.warning("%s: left out of the recording (%d so far): %s", key, count, exc)
             return False
         stamp = message.get("stamp_ns")
         publish_ns = stamp if isinstance(stamp, int) and stamp >= 0 else log_time_ns
