@@ -185,7 +185,11 @@ def setup_service(
     end = time.monotonic() + timeout_s
     busy = ""
     while True:
-        for reply in session.get(key, payload=payload, timeout=min(2.0, timeout_s)):
+        # One get waits for the whole time left: a service that is slow to answer (busy
+        # with other runs) must not be asked twice for one run. A get that finds no
+        # queryable ends at once; then the service is asked again (it may be starting).
+        remaining = max(end - time.monotonic(), 0.1)
+        for reply in session.get(key, payload=payload, timeout=remaining):
             if reply.ok is not None:
                 answer = contract.decode("setup_reply", reply.ok.payload.to_bytes())
                 if answer.get("busy"):
