@@ -482,8 +482,9 @@ def test_estop_stamps_are_read_against_the_robots_clock() -> None:
     now = time.time_ns()
     latch = EStopLatch()
     latch.engage(now, "operator", now)
-    for forged in (2**63 - 1, now + latch.window_ns + 1, 0, now - latch.window_ns - 1):
-        assert not latch.release(forged, now + 1)
+    at = now + 1  # the release arrives
+    for forged in (2**63 - 1, at + latch.window_ns + 1, 0, now - 1):
+        assert not latch.release(forged, at)
         assert latch.engaged
     latch = EStopLatch()
     latch.engage(10**30, "forged", now)  # engages: stopping is never refused

@@ -279,13 +279,13 @@ def table1_over_rest(
     (router, sim, predictor, two workers, the planner API) beside ``cotransport table1``'s
     engine in process on every core; wall times, and the rows checked equal (1e-9)."""
     from cotransport.apps.experiments import Sweep, run_sweep, summarize
-    from cotransport.services.planner.models import ExperimentCreate
+    from cotransport.spec import Experiment
 
     body = {"grid": "table1", "run": {"trials": trials, "seed": 0}}
     out: dict[str, Any] = {"table1_trials": trials}
     with tempfile.TemporaryDirectory() as tmp:
         started = time.perf_counter()
-        sweep = Sweep(ExperimentCreate.model_validate(body), chunk=25)
+        sweep = Sweep(Experiment(run=RunSpec(trials=trials, seed=0)), chunk=25)  # Table I's grid
         expected = summarize(sweep, run_sweep(Path(tmp) / "inprocess", sweep, progress=print))
         out["table1_inprocess_s"] = time.perf_counter() - started
         print(f"  Table I in process: {out['table1_inprocess_s']:.0f} s")
