@@ -17,7 +17,12 @@ demo: $(BIN)/.installed
 system:
 	scripts/setup-system
 
-test: system $(BIN)/.installed
+# Foxglove's own MCAP reader, which the recording tests run under node
+tests/node/node_modules/.installed: tests/node/package.json tests/node/package-lock.json
+	cd tests/node && npm ci --no-audit --no-fund
+	touch $@
+
+test: system $(BIN)/.installed tests/node/node_modules/.installed
 	$(BIN)/python -m pytest
 
 lint: $(BIN)/.installed

@@ -147,7 +147,8 @@ class Predictor:
         run.heard_at = time.monotonic()
         if step == run.steps:
             run.observed[:, step] = frame.arrays["pose"]
-            run.tags[step] = auth.attachment_of(sample) or b""
+            tag = auth.attachment_of(sample) or b""
+            run.tags[step] = tag if len(tag) == auth.TAG_BYTES else b""  # one tag, or none
             run.tags.pop(step - 2, None)
             run.steps += 1
         # else the sim sent the last observation again: its horizon was lost, send it again

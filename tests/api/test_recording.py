@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
 import threading
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -149,6 +150,31 @@ def test_other_keys_are_recorded_as_they_come(tmp_path: Path) -> None:
     assert messages["cotransport/other/thing"].schema == ""
 
 
+NODE_READER = Path(__file__).parents[1] / "node" / "read_mcap.mjs"
+
+
+def foxglove_read(path: Path) -> dict[str, Any]:
+    """What Foxglove's own reader (@mcap/core under node, ``tests/node``) reads of a file:
+    its channels, messages per topic; every message parsed as JSON."""
+    done = subprocess.run(
+        ["node", str(NODE_READER), str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    result: dict[str, Any] = json.loads(done.stdout)
+    return result
+
+
+def same_as_ours(path: Path, messages: list[RecordedMessage]) -> None:
+    """Foxglove's reader and ours read the same channels and messages."""
+    theirs = foxglove_read(path)
+    assert theirs["messages"] == dict(Counter(m.topic for m in messages))
+    assert theirs["parsed"] == len(messages)
+    ours = {m.topic: (m.message_encoding, m.schema, m.schema_encoding) for m in messages}
+    for channel in theirs["channels"]:
+        encoding = (channel["messageEncoding"], channel["schemaName"], channel["schemaEncoding"])
+        assert ours[channel["topic"]] == encoding
+
+
 def test_what_no_viewer_could_read_is_left_out(tmp_path: Path) -> None:
     """Hostile samples: raw JSON on a Foxglove channel's topic, integers and stamps no MCAP
     field holds, deep nesting, other encodings, and a flood of made-up keys."""
@@ -170,9 +196,10 @@ def test_what_no_viewer_could_read_is_left_out(tmp_path: Path) -> None:
         )
         assert kept <= MAX_CHANNELS
         assert sum(recorder.rejected.values()) == len(hostile) + MAX_CHANNELS + 50 - kept
-    messages = read_messages(path)  # complete and readable
+    messages = read_messages(path)  # complete and readable, by ours and by Foxglove's
     assert len({m.topic for m in messages}) == kept
     assert all(m.topic.startswith("cotransport/flood/") for m in messages)
+    same_as_ours(path, messages)
 
 
 class Listener:
@@ -267,6 +294,7 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
     path.write_bytes(response.content)
 
     messages = read_messages(path)  # complete and indexed: the summary is there
+    same_as_ours(path, messages)  # and Foxglove's own reader reads the same
     topics = by_topic(messages)
     for name in KIND_OF_KEY:  # exactly what was published, in order
         key = f"cotransport/{ROBOT}/{name}"
@@ -347,6 +375,7 @@ def test_recorder_service_stopped_normally(
     recovered = recover_messages(out)
     assert recovered.complete
     assert sorted(recovered.messages) == sorted(messages)  # streamed, the same file
+    same_as_ours(out, messages)
 
 
 def test_a_recorder_that_cannot_write_says_so(
@@ -406,3 +435,4 @@ def test_recorder_service_killed_mid_run(
     fixed = tmp_path / "fixed.mcap"
     assert repair(out, fixed) == len(recovered.messages)
     assert sorted(read_messages(fixed)) == sorted(recovered.messages)
+    same_as_ours(fixed, read_messages(fixed))  # the repaired file opens in Foxglove

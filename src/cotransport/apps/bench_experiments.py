@@ -281,11 +281,12 @@ def table1_over_rest(
     from cotransport.apps.experiments import Sweep, run_sweep, summarize
     from cotransport.spec import Experiment
 
-    body = {"grid": "table1", "run": {"trials": trials, "seed": 0}}
+    run = RunSpec(algorithms=list(Variant), trials=trials, seed=0)  # Table I's four
+    body = {"grid": "table1", "run": run.model_dump(mode="json")}
     out: dict[str, Any] = {"table1_trials": trials}
     with tempfile.TemporaryDirectory() as tmp:
         started = time.perf_counter()
-        sweep = Sweep(Experiment(run=RunSpec(trials=trials, seed=0)), chunk=25)  # Table I's grid
+        sweep = Sweep(Experiment(run=run), chunk=25)  # Table I's grid
         expected = summarize(sweep, run_sweep(Path(tmp) / "inprocess", sweep, progress=print))
         out["table1_inprocess_s"] = time.perf_counter() - started
         print(f"  Table I in process: {out['table1_inprocess_s']:.0f} s")

@@ -185,8 +185,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cmd_table1(table)
     sweep = table1_sweep(table)
     cell = sweep.cell("A", Reference.NOMINAL, 1000.0, 0.4)
-    print(f"\nThe same trials through the distributed stack ({describe(cell.spec)}):")
     spec = cell.spec.model_copy(update={"algorithms": RunSpec().algorithms, "trials": 1})
+    print(f"\nThe same trials through the distributed stack ({describe(spec)}):")
     code, results = run_through_stack(spec, 2, out / "stack")
     for row in results:
         chunk = sweep.chunks()[0]

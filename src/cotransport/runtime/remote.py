@@ -73,7 +73,6 @@ class Mailbox:
         self.robot = robot
         self.run_id = run_id
         self.lanes = lanes
-        self.refused = 0  # frames of this run not signed by its services
         self.last_tag: dict[str, bytes] = {}  # the tag of the frame :meth:`wait` returned last
         self._frames: dict[tuple[str, int], tuple[Frame, bytes]] = {}  # with their tags
         self._unverified: dict[tuple[str, int], list[tuple[Frame, bytes, bytes | None]]] = {}
@@ -101,7 +100,6 @@ class Mailbox:
     def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> None:
         """(holds _ready) Keep a frame of this run if its signature is the run's."""
         if not auth.signed_by(self._keys[name], payload, tag):
-            self.refused += 1
             self.contract.rejected[self.KINDS[name]] += 1
             why = "not signed by the run's " + ("predictor" if name == "horizon" else "robot")
             self.contract.report(log, BadMessage(self.KINDS[name], "$", why))
