@@ -608,10 +608,9 @@ def swagger_ui() -> HTMLResponse:
 # ---------------------------------------------------------------------- the app
 
 
-def _open(settings: ApiSettings, conf: zenoh.Config) -> Services:
+def _open(settings: ApiSettings, session: zenoh.Session) -> Services:
     contract = Contract()
     kinematics = FetchKinematics()
-    session = zenoh.open(conf)
     pool = WorkerPool(
         session, contract, kinematics,
         deadline_s=settings.worker_deadline_s, local_choice=settings.local_choice,
@@ -634,12 +633,13 @@ def _close(held: Services) -> None:
     held.store.close()
 
 
-def create_app(settings: ApiSettings, conf: zenoh.Config) -> FastAPI:
-    """The API app; it opens its Zenoh session (``conf``) and database when it starts."""
+def create_app(settings: ApiSettings, session: zenoh.Session) -> FastAPI:
+    """The API app on an open Zenoh session; it opens its database and starts its executor
+    when it starts, and closes the session when it stops."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        held = await run_in_threadpool(_open, settings, conf)
+        held = await run_in_threadpool(_open, settings, session)
         app.state.services = held
         try:
             yield

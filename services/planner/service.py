@@ -29,7 +29,7 @@ from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import LOCAL
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
-from cotransport.runtime.process import exit_now
+from cotransport.runtime.process import exit_now, interruptibly, stop_on_signals
 from cotransport.runtime.remote import Lane, lanes_of, run_batch
 from cotransport.spec import RunSpec
 from cotransport.wire.messages import Contract
@@ -122,7 +122,15 @@ def serve_api(args: argparse.Namespace) -> int:
         reasons = "; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())
         print(f"cotransport-planner serve: refusing to start: {reasons}", file=sys.stderr)
         return 2
-    app = create_app(settings, zenoh_config.from_args(args))
+    # Zenoh is opened before uvicorn starts: a zenoh.open waiting for a router that is not
+    # up would hold uvicorn's startup, which SIGTERM cannot interrupt
+    conf = zenoh_config.from_args(args)
+    stop = stop_on_signals()
+    session = interruptibly(stop, "planner API", "reaching the Zenoh network",
+                            lambda: zenoh.open(conf))  # fmt: skip
+    app = create_app(settings, session)
+    if stop.is_set():
+        exit_now(0)
     http = _head_timeout_protocol()
     # uvicorn stops gracefully on SIGTERM/SIGINT, then raises the signal again with the
     # handlers found at start: with these, a requested stop ends with status 0

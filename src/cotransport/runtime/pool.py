@@ -60,6 +60,9 @@ DEFAULT_LATENCY_S = 2e-3
 MAX_SLACK = 8.0
 #: Weight of a new measurement in a worker's running estimates.
 EWMA = 0.2
+#: A call of at most this many candidates may stay here (a few robots' steps); a larger one
+#: always goes to the workers, who compute while this process plans other lanes.
+LOCAL_AT_MOST = 64
 #: Scoring here before it has been measured: a call's fixed cost (s) and rate.
 LOCAL_LATENCY_S = 1e-4
 LOCAL_RATE = 1e6
@@ -327,10 +330,10 @@ class WorkerPool:
             t = max(s.latency_s for s in stats[:m]) * (1 + FANOUT_COST * (m - 1)) + total / rate
             if t < best_t * 0.95:  # a worker more must save 5 %
                 best_m, best_t = m, t
-        # work done here before a worker's reply could be back stays here: one robot's
-        # step; more is sent, so that workers compute while this process plans other lanes
+        # a small call done here before a worker's reply could be back stays here
         here = self.local_stats
-        if self.local_choice and here.latency_s + total / here.rate < stats[0].latency_s:
+        small = sum(b.candidates.shape[0] * b.candidates.shape[1] for b in blocks) <= LOCAL_AT_MOST
+        if self.local_choice and small and here.latency_s + total / here.rate < stats[0].latency_s:
             self.kept_local += 1
             return []
         rates = np.array([s.rate for s in stats[:best_m]])

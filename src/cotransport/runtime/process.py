@@ -65,8 +65,8 @@ def serve(
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     stop = stop_on_signals()
-    session = _interruptibly(stop, name, "reaching the Zenoh network", lambda: zenoh.open(conf))
-    service = _interruptibly(stop, name, "starting", lambda: build(session))
+    session = interruptibly(stop, name, "reaching the Zenoh network", lambda: zenoh.open(conf))
+    service = interruptibly(stop, name, "starting", lambda: build(session))
     log.info("%s ready", name)
     stop.wait()
     closed = close_within(close_timeout_s, name, service.close, then=session.close)
@@ -99,7 +99,7 @@ def close_within(
     return closed.is_set()
 
 
-def _interruptibly(stop: threading.Event, name: str, what: str, work: Callable[[], T]) -> T:
+def interruptibly(stop: threading.Event, name: str, what: str, work: Callable[[], T]) -> T:
     """``work()`` in a helper thread while the main thread waits where signals reach it:
     a stop exits at once (status 0), a failure (its traceback printed) with status 1."""
     done: list[T] = []
