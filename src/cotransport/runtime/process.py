@@ -30,7 +30,8 @@ def run_main(module: str) -> NoReturn:
 
 
 def _exit_while_starting(signum: int, frame: FrameType | None) -> None:
-    raise SystemExit(0)
+    # not SystemExit: an interpreter shutdown with Zenoh imported half-way can hang
+    exit_now(0)
 
 
 def stop_on_signals() -> threading.Event:
