@@ -98,6 +98,10 @@ async def services(request: Request) -> Services:
 
 
 Held = Annotated[Services, Depends(services)]
+#: An event stream's ``timeout_s`` query parameter.
+StreamTimeout = Annotated[
+    float, Query(gt=0, le=86400, description="Close the stream after this long (s).")
+]
 
 bearer = HTTPBearer(
     auto_error=False,
@@ -332,9 +336,7 @@ def _sse(event: str, data: dict[str, Any], event_id: int | None = None) -> str:
 async def run_events(
     run_id: RunId,
     held: Held,
-    timeout_s: Annotated[
-        float, Query(gt=0, le=86400, description="Close the stream after this long (s).")
-    ] = 3600.0,
+    timeout_s: StreamTimeout = 3600.0,
 ) -> EventStreamResponse:
     _row(held, run_id)
     return progress_stream(held, run_id, lambda row: run_public(held, row), timeout_s)
@@ -531,9 +533,7 @@ async def cancel_experiment(run_id: ExperimentId, held: Held) -> ExperimentPubli
 async def experiment_events(
     run_id: ExperimentId,
     held: Held,
-    timeout_s: Annotated[
-        float, Query(gt=0, le=86400, description="Close the stream after this long (s).")
-    ] = 3600.0,
+    timeout_s: StreamTimeout = 3600.0,
 ) -> EventStreamResponse:
     _row(held, run_id, JobKind.EXPERIMENT)
     return progress_stream(held, run_id, lambda row: experiment_public(held, row), timeout_s)
