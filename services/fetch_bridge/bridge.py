@@ -26,7 +26,7 @@ import re
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -37,6 +37,7 @@ from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, N_INPUT, 
 from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.robot_side import Publish, RobotRun, RobotSide
 from cotransport.runtime.setup import RunSetup
+from cotransport.wire import operators
 from cotransport.wire.messages import BadMessage, Contract
 
 from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
@@ -108,6 +109,8 @@ class BridgeConfig:
             run is set up (the run's trajectory starts at the carry posture's EE pose).
         torso_tolerance_m: how far the torso may be from the model's height.
         stale_s: measurements older than this stop the robot and are not published.
+        estop_keys: operators' keys (``wire.operators``): with any, an e-stop is released
+            only by the operator who engaged it, and never by an unsigned message.
     """
 
     robot: str
@@ -117,6 +120,7 @@ class BridgeConfig:
     posture_tolerance_rad: float = 0.05
     torso_tolerance_m: float = 0.01
     stale_s: float = 0.5
+    estop_keys: dict[str, bytes] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not ROBOT_NAME.fullmatch(self.robot):
@@ -183,7 +187,7 @@ class Bridge(RobotSide):
         self.config = config
         self.guard = CommandGuard(self.kinematics.limits, DT_S, config.speed_scale, config.arm_only)
         self.watchdog = Watchdog(config.watchdog_s)
-        self.estop = EStopLatch()
+        self.estop = EStopLatch(signed_only=bool(config.estop_keys))
         self._clock_s = clock
         self._motion_lock = threading.Lock()
         self._moving = False
@@ -434,8 +438,9 @@ class Bridge(RobotSide):
 
     # ------------------------------------------------------------------ e-stop
 
-    def handle_estop(self, payload: bytes) -> None:
-        """Take an ``estop`` message: engage (stop now, latch) or release; never raises."""
+    def handle_estop(self, payload: bytes, tags: bytes | None = None) -> None:
+        """Take an ``estop`` message (``tags``: its attachment): engage (stop now, latch) or
+        release; never raises."""
         try:
             message = self.contract.decode("estop", payload)
             if message["robot"] != self.config.robot:
@@ -443,32 +448,48 @@ class Bridge(RobotSide):
         except BadMessage as exc:
             self.contract.report(log, exc)
             return
+        authority = operators.authority_of(
+            message.get("authority"), payload, tags, self.config.estop_keys
+        )
+        who = authority or "anyone"
+        if message.get("authority") and not authority:
+            who = f"{message['authority']!r}, unverified"
         reason, now_ns = message.get("reason", ""), time.time_ns()
         with self._motion_lock:
             if message["engaged"]:
-                self.estop.engage(message["stamp_ns"], reason, now_ns)
+                self.estop.engage(message["stamp_ns"], reason, now_ns, authority)
                 self.counts["estop"] += 1
                 self._stop_locked(f"E-STOP engaged: {reason or 'no reason given'}", True)
                 log.error(
-                    "robot %s: E-STOP engaged (%s); every command is refused until released",
+                    "robot %s: E-STOP engaged by %s (%s); every command is refused until "
+                    "released",
                     self.config.robot,
+                    who,
                     reason or "no reason given",
                 )
-            elif self.estop.release(message["stamp_ns"], now_ns):
-                log.warning(
-                    "robot %s: e-stop released (%s); commands are accepted again",
+                return
+            refusal = self.estop.refusal(message["stamp_ns"], now_ns, authority)
+            if refusal:
+                self.counts["release_refused"] += 1
+                log.error(
+                    "robot %s: e-stop release by %s ignored: %s; the e-stop stays engaged",
                     self.config.robot,
+                    who,
+                    refusal,
+                )
+            elif self.estop.release(message["stamp_ns"], now_ns, authority):
+                log.warning(
+                    "robot %s: e-stop released by %s (%s); commands are accepted again",
+                    self.config.robot,
+                    who,
                     reason or "no reason given",
                 )
             else:
-                log.error(
-                    "robot %s: e-stop release stamped %d ignored: older than the engagement "
-                    "(%d) or more than %d s from this clock (%d); the e-stop stays engaged",
+                log.warning(
+                    "robot %s: %s released their e-stop; still engaged by %s",
                     self.config.robot,
-                    message["stamp_ns"],
-                    self.estop.stamp_ns,
-                    self.estop.window_ns // 1_000_000_000,
-                    now_ns,
+                    who,
+                    ", ".join(sorted(self.estop.holders)),
                 )
 
     # ------------------------------------------------------------------ posture

@@ -8,7 +8,7 @@ is explicitly released. No ROS and no Zenoh in this module, so the rules are tes
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -157,7 +157,8 @@ ESTOP_WINDOW_NS = 30_000_000_000
 
 @dataclass
 class EStopLatch:
-    """The e-stop: once engaged, it stays engaged until a release stamped no earlier.
+    """The e-stop: once engaged, it stays engaged until a release stamped no earlier, from the
+    authority that engaged it.
 
     A release older than the engagement it would clear is ignored, so a delayed or replayed
     release can never undo a newer e-stop. Stamps are read against this machine's clock
@@ -167,28 +168,51 @@ class EStopLatch:
     (one stamped far ahead would otherwise never be released) and at least
     ``now − window``.
 
+    Authorities are operators whose signature was verified (``wire.operators``); "" is
+    anyone. Each verified engagement holds the latch until its authority releases it; an
+    anonymous one is released by any release the latch takes. With ``signed_only`` (the
+    robot side knows operator keys) an anonymous release is never taken.
+
     Attributes:
         engaged: whether commands are refused.
         stamp_ns: the stamp a release must reach (0 when never engaged).
         reason: what the engaging message said.
+        holders: the authorities whose engagements are not yet released.
     """
 
     engaged: bool = False
     stamp_ns: int = 0
     reason: str = ""
     window_ns: int = ESTOP_WINDOW_NS
+    signed_only: bool = False
+    holders: set[str] = field(default_factory=set)
 
-    def engage(self, stamp_ns: int, reason: str, now_ns: int) -> None:
+    def engage(self, stamp_ns: int, reason: str, now_ns: int, authority: str = "") -> None:
         """Engage (again); the newest engagement's stamp is the one a release must reach."""
         self.engaged = True
         effective = min(max(stamp_ns, now_ns - self.window_ns), now_ns)
         self.stamp_ns = max(self.stamp_ns, effective)
         self.reason = reason
+        if authority:
+            self.holders.add(authority)
 
-    def release(self, stamp_ns: int, now_ns: int) -> bool:
-        """Release if ``stamp_ns`` is within the window and not older than the engagement;
-        returns whether it was."""
-        if abs(stamp_ns - now_ns) > self.window_ns or stamp_ns < self.stamp_ns:
+    def refusal(self, stamp_ns: int, now_ns: int, authority: str = "") -> str:
+        """Why a release would be ignored, in words; "" if it would be taken."""
+        if abs(stamp_ns - now_ns) > self.window_ns:
+            return f"stamped more than {self.window_ns // 1_000_000_000} s from this clock"
+        if stamp_ns < self.stamp_ns:
+            return f"older than the engagement ({self.stamp_ns})"
+        if self.signed_only and not authority:
+            return "not signed by an operator"
+        if self.holders and authority not in self.holders:
+            return f"engaged by {', '.join(sorted(self.holders))}: only they release it"
+        return ""
+
+    def release(self, stamp_ns: int, now_ns: int, authority: str = "") -> bool:
+        """Take a release unless :meth:`refusal` says why not; returns whether the latch is
+        now released (it is not while another authority's engagement still holds)."""
+        if self.refusal(stamp_ns, now_ns, authority):
             return False
-        self.engaged = False
-        return True
+        self.holders.discard(authority)
+        self.engaged = bool(self.holders)
+        return not self.engaged

@@ -27,7 +27,7 @@ from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
 from cotransport.runtime import robot_side, zenoh_config
 from cotransport.runtime.process import exit_now, stop_on_signals
-from cotransport.wire import keys
+from cotransport.wire import auth, keys, operators
 
 from . import ros_env
 from .bridge import Bridge, BridgeConfig, RobotDataError
@@ -87,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="move the arm slowly to the carry posture before serving",
     )
+    safety.add_argument(
+        "--estop-keys",
+        type=Path,
+        help="JSON file of operator names to keys: an e-stop is then released only by the "
+        f"operator who engaged it, in a signed message (default ${operators.ENV_KEYS}; "
+        "without, anyone on the bus can release one)",
+    )
     ros = parser.add_argument_group("ROS 1")
     ros.add_argument(
         "--ros-dist-packages",
@@ -143,6 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             speed_scale=args.speed_scale,
             arm_only=args.arm_only,
             posture_tolerance_rad=args.posture_tolerance_rad,
+            estop_keys=operators.keys_from(args.estop_keys),
         )
         kinematics = FetchKinematics(torso_height_m=args.torso_m)
     except ParameterError as exc:
@@ -181,7 +189,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The e-stop first: it must work before anything can move the robot.
         entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
             session.declare_subscriber(
-                keys.estop(args.robot), lambda s: bridge.handle_estop(s.payload.to_bytes())
+                keys.estop(args.robot),
+                lambda s: bridge.handle_estop(s.payload.to_bytes(), auth.attachment_of(s)),
             ),
         ]
         if args.go_to_carry:
@@ -194,11 +203,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 log.error("robot %s: not moved to the carry posture: %s", args.robot, exc)
         entities += robot_side.serve(session, bridge, args.robot)  # setups, then commands
         log.info(
-            "fetch bridge ready: robot %s, watchdog %.3f s, speed scale %.2f%s",
+            "fetch bridge ready: robot %s, watchdog %.3f s, speed scale %.2f%s; e-stop %s",
             args.robot,
             config.watchdog_s,
             config.speed_scale,
             ", arm only" if config.arm_only else "",
+            f"released by its operator only ({', '.join(sorted(config.estop_keys))})"
+            if config.estop_keys
+            else "released by anyone on the bus (no --estop-keys)",
         )
         while not stop.wait(0.1):
             if not robot.ok():

@@ -256,10 +256,48 @@ def test_estop_latches_until_released(start_bridge: BridgeStarter, wire_of: Any)
     assert not [t for t in moving if t_engage <= t[0] <= t_release], "moved while engaged"
     assert len([t for t in moving if t[0] > t_release]) == 1  # the released command ran
     log = bridge.log()
-    assert "E-STOP engaged (operator pressed it)" in log
+    assert "E-STOP engaged by anyone (operator pressed it)" in log
     assert log.count("command refused, e-stop engaged") == 2
-    assert "release stamped" in log
+    assert "release by anyone ignored: older than the engagement" in log
     assert "e-stop released" in log
+
+
+def test_estop_from_the_console_follows_its_operator(
+    start_bridge: BridgeStarter, wire_of: Any, tmp_path: Path
+) -> None:
+    """``cotransport estop`` against the bridge process given operator keys: alice's e-stop
+    is not released by bob, nor by an unsigned message, and is by alice."""
+    key_file = tmp_path / "operators.json"
+    key_file.write_text(json.dumps({"alice": os.urandom(32).hex(), "bob": os.urandom(32).hex()}))
+    bridge = start_bridge("--estop-keys", str(key_file))
+    wire = wire_of(bridge)
+    run_id, reply = wire.setup()
+    assert reply["ok"], reply
+    u = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    def console(action: str, *who: str) -> None:
+        done = subprocess.run(
+            [sys.executable, "-m", "cotransport.apps.cli", "estop", action, "--robot", ROBOT,
+             "--connect", bridge.endpoint, "--estop-keys", str(key_file), *who],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        time.sleep(0.3)
+
+    console("engage", "--as", "alice")
+    for who in (("--as", "bob"), ()):
+        console("release", *who)
+        wire.command(run_id, 0, u)
+        assert wire.wait_state(run_id, 1, timeout_s=0.5) is None, who
+    console("release", "--as", "alice")
+    wire.command(run_id, 0, u)
+    assert wire.wait_state(run_id, 1) is not None
+    log = bridge.log()
+    assert "released by its operator only (alice, bob)" in log
+    assert "E-STOP engaged by alice" in log
+    assert "release by bob ignored: engaged by alice: only they release it" in log
+    assert "release by anyone ignored: not signed by an operator" in log
+    assert "e-stop released by alice" in log
 
 
 def test_sigterm_stops_the_robot(start_bridge: BridgeStarter, wire_of: Any) -> None:

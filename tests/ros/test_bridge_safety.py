@@ -167,15 +167,25 @@ class Harness:
         self.bridge.handle_command(payload, None, auth.sign(self.key, payload))
         return sent
 
-    def estop(self, engaged: bool, stamp_ns: int | None = None) -> float:
-        message = {
+    def estop(
+        self,
+        engaged: bool,
+        stamp_ns: int | None = None,
+        authority: str = "",
+        key: bytes | None = None,
+    ) -> float:
+        """Engage or release; as ``authority`` signed with ``key`` when given."""
+        message: dict[str, Any] = {
             "robot": ROBOT,
             "engaged": engaged,
             "stamp_ns": time.time_ns() if stamp_ns is None else stamp_ns,
             "reason": "test",
         }
+        if authority:
+            message["authority"] = authority
+        payload = self.contract.encode("estop", message)
         sent = time.monotonic()
-        self.bridge.handle_estop(self.contract.encode("estop", message))
+        self.bridge.handle_estop(payload, auth.sign(key, payload) if key else None)
         return sent
 
 
@@ -494,6 +504,71 @@ def test_estop_stamps_are_read_against_the_robots_clock() -> None:
     latch.engage(0, "stamped at 1970", now)  # engages too, and a stale release cannot undo it
     assert latch.engaged
     assert not latch.release(now - latch.window_ns - 1, now)
+
+
+OPERATORS = {"alice": auth.new_key(), "bob": auth.new_key()}
+
+
+def moves(h: Harness, step: int) -> bool:
+    """Whether a command for ``step`` is executed (the next state comes)."""
+    h.command(step, u_of(pan=0.1))
+    return h.out.state(step + 1, timeout_s=0.3) is not None
+
+
+def test_estop_is_released_by_the_operator_who_engaged_it(make: Any) -> None:
+    h = make(estop_keys=OPERATORS)
+    assert h.setup()["ok"]
+    assert moves(h, 0)
+    h.estop(True, authority="alice", key=OPERATORS["alice"])
+    assert h.bridge.estop.holders == {"alice"}
+    attempts = [
+        {},  # unsigned, nobody named
+        {"authority": "alice"},  # names alice, not signed
+        {"authority": "alice", "key": OPERATORS["bob"]},  # signed by someone else
+        {"authority": "bob", "key": OPERATORS["bob"]},  # a real operator, not the engaging one
+        {"authority": "mallory", "key": auth.new_key()},  # not an operator
+    ]
+    for attempt in attempts:
+        h.estop(False, **attempt)
+        assert h.bridge.estop.engaged, attempt
+        assert not moves(h, 1), attempt
+    assert h.bridge.counts["release_refused"] == len(attempts)
+    h.estop(False, authority="alice", key=OPERATORS["alice"])
+    assert moves(h, 1)
+
+
+def test_estop_held_by_two_operators_needs_both(make: Any) -> None:
+    h = make(estop_keys=OPERATORS)
+    assert h.setup()["ok"]
+    h.estop(True, authority="alice", key=OPERATORS["alice"])
+    h.estop(True, authority="bob", key=OPERATORS["bob"])
+    h.estop(False, authority="alice", key=OPERATORS["alice"])
+    assert h.bridge.estop.engaged and h.bridge.estop.holders == {"bob"}
+    assert not moves(h, 0)
+    h.estop(False, authority="bob", key=OPERATORS["bob"])
+    assert moves(h, 0)
+
+
+def test_anyones_estop_engages_and_any_operator_releases_it(make: Any) -> None:
+    """Stopping is never refused (an unsigned or forged engagement stops the robot); with
+    operator keys only an operator's signed release lets it move again."""
+    h = make(estop_keys=OPERATORS)
+    assert h.setup()["ok"]
+    h.estop(True, authority="alice")  # forged: names alice, unsigned
+    assert h.bridge.estop.engaged and not h.bridge.estop.holders
+    assert not moves(h, 0)
+    h.estop(False)
+    assert not moves(h, 0)
+    h.estop(False, authority="bob", key=OPERATORS["bob"])
+    assert moves(h, 0)
+
+
+def test_without_operator_keys_anyone_releases(make: Any) -> None:
+    h = make()
+    assert h.setup()["ok"]
+    h.estop(True, authority="alice", key=OPERATORS["alice"])  # unknown here: anyone's
+    h.estop(False)
+    assert moves(h, 0)
 
 
 # ---------------------------------------------------------------------- protocol and frame

@@ -271,8 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     experiments.set_defaults(func=cmd_bench_experiments)
 
+    from cotransport.apps import estop
     from cotransport.numerics.prediction import add_subcommands
 
+    estop.add_parser(sub)
     add_subcommands(sub)
     return parser
 
