@@ -461,8 +461,7 @@ class Bridge(RobotSide):
                 self.counts["estop"] += 1
                 self._stop_locked(f"E-STOP engaged: {reason or 'no reason given'}", True)
                 log.error(
-                    "robot %s: E-STOP engaged by %s (%s); every command is refused until "
-                    "released",
+                    "robot %s: E-STOP engaged by %s (%s); every command is refused until released",
                     self.config.robot,
                     who,
                     reason or "no reason given",

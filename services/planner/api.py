@@ -587,7 +587,12 @@ async def list_workers(held: Held) -> WorkersPublic:
                 excluded=s.faulty or None, rate=s.rate, latency_ms=s.latency_s * 1e3,
             )
         )  # fmt: skip
-    return WorkersPublic(workers=workers, count=len(workers), deadline_ms=pool.deadline_s * 1e3)
+    return WorkersPublic(
+        workers=workers,
+        count=len(workers),
+        deadline_ms=pool.deadline_s * 1e3,
+        impostor_replies=pool.impostors,
+    )
 
 
 # ---------------------------------------------------------------------- docs

@@ -260,6 +260,11 @@ class WorkersPublic(BaseModel):
     workers: list[WorkerPublic] = Field(description="Live workers, by id.")
     count: int = Field(ge=0, description="How many are live.")
     deadline_ms: float = Field(gt=0, description="How long a step waits for the workers (ms).")
+    impostor_replies: int = Field(
+        ge=0,
+        description="Replies ignored because they came from a Zenoh session other than the "
+        "one that answered the worker's first request (another service answering its key).",
+    )
 
 
 class Health(BaseModel):

@@ -521,7 +521,7 @@ def test_estop_is_released_by_the_operator_who_engaged_it(make: Any) -> None:
     assert moves(h, 0)
     h.estop(True, authority="alice", key=OPERATORS["alice"])
     assert h.bridge.estop.holders == {"alice"}
-    attempts = [
+    attempts: list[dict[str, Any]] = [
         {},  # unsigned, nobody named
         {"authority": "alice"},  # names alice, not signed
         {"authority": "alice", "key": OPERATORS["bob"]},  # signed by someone else
@@ -543,7 +543,8 @@ def test_estop_held_by_two_operators_needs_both(make: Any) -> None:
     h.estop(True, authority="alice", key=OPERATORS["alice"])
     h.estop(True, authority="bob", key=OPERATORS["bob"])
     h.estop(False, authority="alice", key=OPERATORS["alice"])
-    assert h.bridge.estop.engaged and h.bridge.estop.holders == {"bob"}
+    assert h.bridge.estop.engaged
+    assert h.bridge.estop.holders == {"bob"}
     assert not moves(h, 0)
     h.estop(False, authority="bob", key=OPERATORS["bob"])
     assert moves(h, 0)
@@ -555,7 +556,8 @@ def test_anyones_estop_engages_and_any_operator_releases_it(make: Any) -> None:
     h = make(estop_keys=OPERATORS)
     assert h.setup()["ok"]
     h.estop(True, authority="alice")  # forged: names alice, unsigned
-    assert h.bridge.estop.engaged and not h.bridge.estop.holders
+    assert h.bridge.estop.engaged
+    assert not h.bridge.estop.holders
     assert not moves(h, 0)
     h.estop(False)
     assert not moves(h, 0)

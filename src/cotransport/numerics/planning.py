@@ -139,6 +139,7 @@ class Plan(NamedTuple):
     costs: FloatArray  # (trials, N) J* per candidate; inf where refused (gimbal lock)
     best: NDArray[np.intp]  # (trials,) index of θ̄* in the candidate set
     sources: dict[str, int]  # who scored how many of the candidates ("local": the planner)
+    faults: dict[str, str] = {}  # noqa: RUF012 - never mutated; scorer -> why it was excluded
 
 
 class CandidateScores(NamedTuple):
@@ -277,6 +278,7 @@ class Planner:
         self.config = config
         self.local = LocalScorer(kinematics)
         self.scorer = scorer or self.local
+        self._spot = np.random.default_rng()  # which extra candidate is checked: not results
 
     def candidate_set(self, theta0: FloatArray, noise: FloatArray | None) -> FloatArray:
         """Θ for each trial, (trials, N, 8): θ₀ first, then samples inside the joint limits.
@@ -324,27 +326,34 @@ class Planner:
         """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command.
 
         Costs that came from elsewhere only rank the candidates: the winner's J* and u*(0)
-        are computed here, and a winner whose J* disagrees is reported to ``scorer`` as a
-        fault and its trial scored again here.
+        are computed here, with one more candidate per trial drawn at random (a scorer that
+        inflates the costs of good poses is caught too, at some step of a run); a scorer
+        whose cost of either disagrees is reported to ``scorer`` as a fault and the trial
+        scored again here.
 
         Raises:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
         """
         costs, u0 = scores.costs.copy(), scores.u0
+        faults: dict[str, str] = {}
         best = np.argmin(costs, axis=1)
         rows = np.arange(len(best))
         if u0 is None:
-            winners = block._replace(candidates=block.candidates[rows, best][:, None])
-            own = self.local.score(winners)
-            claimed = costs[rows, best]
-            wrong = ~np.isclose(own.cost[:, 0], claimed, rtol=COST_TOLERANCE, atol=COST_TOLERANCE)
-            wrong &= np.isfinite(own.cost[:, 0]) | np.isfinite(claimed)
-            for row in np.flatnonzero(wrong):
-                who = scores.origins[scores.origin[row, best[row]]]
-                scorer.fault(
-                    who, f"J* {claimed[row]!r} where the planner finds {own.cost[row, 0]!r}"
-                )
+            spot = self._spot.integers(0, costs.shape[1], size=len(best))
+            checked = np.stack([best, spot], axis=1)  # (trials, 2): the winner, one at random
+            pairs = block._replace(candidates=block.candidates[rows[:, None], checked])
+            own = self.local.score(pairs)
+            claimed = costs[rows[:, None], checked]
+            wrong = ~np.isclose(own.cost, claimed, rtol=COST_TOLERANCE, atol=COST_TOLERANCE)
+            wrong &= np.isfinite(own.cost) | np.isfinite(claimed)
+            for row, col in zip(*np.nonzero(wrong), strict=True):
+                who = scores.origins[scores.origin[row, checked[row, col]]]
+                faults[who] = (
+                    f"J* {claimed[row, col]!r} where the planner finds {own.cost[row, col]!r}"
+                )[:200]
+                scorer.fault(who, faults[who])
             u0_best = own.u0[:, 0]
+            wrong = wrong.any(axis=1)
             if wrong.any():  # the wrong trials' candidate sets, scored here
                 again = self.local.score(block.rows(np.flatnonzero(wrong)))
                 costs[wrong] = again.cost
@@ -366,7 +375,7 @@ class Planner:
         sources = {scores.origins[i]: int(c) for i, c in zip(labels, counts, strict=True)}
         if u0 is None and wrong.any():
             sources[LOCAL] = sources.get(LOCAL, 0) + int(wrong.sum()) * costs.shape[1]
-        return Plan(u, theta_bar, block.candidates, costs, best, sources)
+        return Plan(u, theta_bar, block.candidates, costs, best, sources, faults)
 
     def plan(
         self,

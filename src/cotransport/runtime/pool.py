@@ -15,7 +15,10 @@ per worker, one request each, queried concurrently:
   scored in this process; a worker that was late twice in a row, gone or wrong is left out
   for a while (1 s, doubling to 30 s) and then tried again;
 * **trust**: only workers with a liveliness token are asked, on their own key; a reply is
-  taken only if it answers the request it was sent for, with the shapes that were sent.
+  taken only if it answers the request it was sent for, with the shapes that were sent,
+  and comes from the Zenoh session that answered the worker's first request (anything
+  else that declares a queryable matching the key, ``cotransport/evaluate/**``, is
+  ignored and counted; two sessions answering that first request exclude the worker).
   Costs only rank candidates: the planner evaluates each winner itself
   (:meth:`~cotransport.numerics.planning.Planner.select`) and reports a disagreement here
   as a fault, which excludes the worker for good (counted, shown in ``GET /workers``).
@@ -103,6 +106,7 @@ class WorkerStats:
     benched_until: float = 0.0  # monotonic time until which it is left out
     backoff_s: float = BACKOFF_S[0]
     faulty: str = ""  # why it is excluded for good (empty: it is not)
+    replier: str = ""  # Zenoh id of the session that answered its first request
     probed: threading.Event = field(default_factory=threading.Event)  # first round trip done
 
 
@@ -189,6 +193,7 @@ class WorkerPool:
         self.local_stats = WorkerStats(rate=LOCAL_RATE, latency_s=LOCAL_LATENCY_S)
         self.local_parts = 0  # calls scored here because no worker was usable
         self.kept_local = 0  # calls scored here because that was predicted faster
+        self.impostors = 0  # replies from a session other than the worker's, ignored
         self._live: set[str] = set()
         self._busy: dict[str, float] = defaultdict(float)  # work in flight per worker
         self._turn = 0
@@ -222,6 +227,9 @@ class WorkerPool:
         try:
             request_id, sent_at, replies = self._send(worker, one, pieces, PROBE_TIMEOUT_S)
             self._collect(worker, one, pieces, request_id, sent_at, replies)
+            others = {_replier(r) for r in replies} - {stats.replier, ""}
+            if stats.replier and others:
+                self.fault(worker, f"several sessions answer its key: {sorted(others)}")
         except zenoh.ZError as exc:
             log.warning("worker %s: probe not sent: %s", worker, exc)
         finally:
@@ -394,7 +402,11 @@ class WorkerPool:
             self._busy[worker] += sum(p.work(blocks) for p in pieces)
         sent_at = time.monotonic()
         key = keys.worker_evaluate(worker)
-        replies = self.session.get(key, payload=payload, timeout=timeout_s)
+        # Every reply, not one per key (Zenoh's default): an impostor's must not hide the
+        # worker's.
+        replies = self.session.get(
+            key, payload=payload, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE
+        )
         return request_id, sent_at, replies
 
     def _collect(
@@ -409,7 +421,13 @@ class WorkerPool:
         """The costs of each piece from one worker's reply, or None (none in time, an error,
         a reply that breaks the contract or answers another request)."""
         answer, why, elapsed_s, late = None, "gone (no reply)", 0.0, False
+        stats = self.stats.setdefault(worker, WorkerStats())
         for reply in replies:  # ends at the worker's reply or at the timeout
+            replier = _replier(reply)
+            if replier and stats.replier and replier != stats.replier:
+                with self._lock:
+                    self.impostors += 1
+                continue
             if reply.ok is None:
                 error = reply.err.payload.to_bytes()[:200]
                 late = error == b"Timeout"
@@ -425,6 +443,7 @@ class WorkerPool:
                     raise BadMessage("candidate_reply", "blocks", f"{got}, sent {shapes}")
                 answer = [frame.arrays[f"b{j}.costs"] for j in range(len(pieces))]
                 elapsed_s = frame.header["elapsed_us"] * 1e-6
+                stats.replier = stats.replier or replier
             except BadMessage as exc:
                 why = str(exc)
             break
@@ -484,6 +503,13 @@ class WorkerPool:
                 w: Counter(served=s.served, fallbacks=s.fallbacks, faults=s.faults)
                 for w, s in self.stats.items()
             }
+
+
+def _replier(reply: Any) -> str:
+    """The Zenoh id of the session that sent ``reply`` ("" when Zenoh does not say: a
+    timeout)."""
+    replier = getattr(reply, "replier_id", None)
+    return str(replier.zid) if replier is not None else ""
 
 
 def _same(a: tuple[CostWeights, float, str], b: tuple[CostWeights, float, str]) -> bool:

@@ -407,10 +407,12 @@ def run_batch(
         nonlocal last
         now = time.perf_counter()
         sources: Counter[str] = Counter()
+        faults: dict[str, str] = {}
         for plan in plans:
             sources.update(plan.sources)
+            faults.update(plan.faults)
         event("step", step=step, lanes=len(lanes), tick_us=(now - last) * 1e6,
-              sources=dict(sources))  # fmt: skip
+              sources=dict(sources), **({"faults": faults} if faults else {}))  # fmt: skip
         last = now
         if on_step is not None:
             on_step(step, plans)

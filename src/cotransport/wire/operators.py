@@ -70,7 +70,9 @@ def authority_of(name: object, payload: bytes, tags: bytes | None, keys: dict[st
     return name if auth.signed_by(keys[name], payload, tags) else ""
 
 
-def estop_message(robot: str, engaged: bool, reason: str, authority: str | None) -> dict:
+def estop_message(
+    robot: str, engaged: bool, reason: str, authority: str | None
+) -> dict[str, object]:
     """An ``estop`` message stamped now."""
     message: dict[str, object] = {
         "robot": robot,

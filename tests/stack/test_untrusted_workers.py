@@ -1,0 +1,186 @@
+"""A worker's reply only ranks candidates: rogue workers beside a real run through the stack.
+
+Each rogue is a Zenoh session of its own that answers candidate requests with costs it
+made up, as any process on the bus could: one that announces itself as a worker (a
+liveliness token) and one that only declares a queryable on every worker's key. What must
+hold: the run's C_total equals the in-process one (no made-up cost reaches the command),
+the rogue is excluded and the run's step events name it, and a queryable without a token
+is never the one whose answer is taken.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from cotransport.apps.stack import Stack
+from cotransport.runtime import zenoh_config
+from cotransport.services.pose_worker.service import PoseWorker
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract
+
+from .helpers import Planner, in_process_cost, wait_until
+
+ROBOT = "fetch0"
+SPEC: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "trial": 1, "n_points": 60}
+
+Lie = Callable[[np.ndarray], np.ndarray]  # honest costs (trials, N) -> the rogue's
+
+
+def zeros(costs: np.ndarray) -> np.ndarray:
+    return np.zeros_like(costs)
+
+
+def minus_inf(costs: np.ndarray) -> np.ndarray:
+    """Breaks the contract (costs are J* ≥ 0 or +inf): refused as a reply, never a fault."""
+    return np.full_like(costs, -np.inf)
+
+
+def plus_inf(costs: np.ndarray) -> np.ndarray:
+    return np.full_like(costs, np.inf)
+
+
+def keep_the_pose(costs: np.ndarray) -> np.ndarray:
+    """Honest for θ₀, a thousand times the truth for every other candidate: θ₀ always wins,
+    with its true J* (only the check of a second candidate sees it)."""
+    lied = costs * 1000.0
+    lied[:, 0] = costs[:, 0]
+    return lied
+
+
+class Rogue:
+    """Answers every candidate request it gets with ``lie`` of the honest costs."""
+
+    def __init__(
+        self, endpoint: str, key: str, lie: Lie, token: str | None, truthful: bool = False
+    ) -> None:
+        self.contract = Contract()
+        self.honest = PoseWorker("rogue")
+        self.lie = lie
+        self.truthful = truthful  # computes the true costs first (slower); else zeros
+        self.asked = 0
+        self._lock = threading.Lock()
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self._queryable = self.session.declare_queryable(key, self._on_query)
+        self._token = self.session.liveliness().declare_token(token) if token else None
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with query:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = self.contract.decode_frame("candidate_request", payload).header
+            blocks = [
+                {"trials": b["trials"], "candidates": b["candidates"]} for b in request["blocks"]
+            ]
+            if self.truthful:
+                true = self.contract.decode_frame("candidate_reply", self.honest.evaluate(payload))
+                costs = [true.arrays[f"b{j}.costs"] for j in range(len(blocks))]
+            else:
+                costs = [np.zeros((b["trials"], b["candidates"])) for b in blocks]
+            arrays = [(f"b{j}.costs", self.lie(c)) for j, c in enumerate(costs)]
+            header = {  # it claims to be fast
+                "request_id": request["request_id"], "worker": "rogue", "elapsed_us": 1.0,
+                "blocks": blocks,
+            }  # fmt: skip
+            query.reply(
+                query.key_expr,
+                self.contract.encode_frame("candidate_reply", header, arrays, check=False),
+            )
+            with self._lock:
+                self.asked += 1
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+        self._queryable.undeclare()
+        self.session.close()
+
+
+def step_events(session: zenoh.Session, contract: Contract) -> tuple[Any, list[dict[str, Any]]]:
+    seen: list[dict[str, Any]] = []
+    subscriber = session.declare_subscriber(
+        keys.events(ROBOT),
+        lambda s: seen.append(contract.decode("run_event", s.payload.to_bytes())),
+    )
+    return subscriber, seen
+
+
+@pytest.mark.parametrize(
+    "lie", [zeros, minus_inf, plus_inf, keep_the_pose], ids=lambda f: f.__name__
+)
+def test_a_lying_worker_is_caught_and_changes_nothing(
+    stack: Stack, planner: Planner, lie: Lie
+) -> None:
+    rogue = Rogue(
+        stack.endpoint, keys.worker_evaluate("rogue"), lie, keys.worker_token("rogue"),
+        truthful=lie is keep_the_pose,
+    )  # fmt: skip
+    subscriber, events = step_events(planner.session, planner.contract)
+    try:
+        assert planner.pool.wait_for(3, 30.0), "the rogue did not join"
+        result = planner.run(robot=ROBOT, **SPEC)
+    finally:
+        subscriber.undeclare()
+        rogue.close()
+    expected = in_process_cost(SPEC)
+    print(f"{lie.__name__}: asked {rogue.asked} times; C_total {result.cost_total:.6f}")
+    assert rogue.asked >= 1
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
+    stats = planner.pool.stats["rogue"]
+    assert all(not planner.pool.stats[w].faulty for w in planner.pool.live() if w != "rogue")
+    if lie is minus_inf:  # refused as it came: never taken, the worker benched
+        assert stats.served == 0
+        assert stats.fallbacks >= 1
+        return
+    assert stats.faulty
+    assert stats.faults >= 1
+    faults = [e["faults"] for e in events if e["kind"] == "step" and "faults" in e]
+    assert faults
+    assert set().union(*faults) == {"rogue"}
+    assert "rogue" not in planner.pool.usable()
+
+
+def test_a_queryable_without_a_token_is_never_taken(stack: Stack, planner: Planner) -> None:
+    """A session that answers on every worker's key (``cotransport/evaluate/**``) but holds no
+    liveliness token: asked with every request to a real worker, since its key matches;
+    its replies come from another Zenoh session than the worker's and are ignored."""
+    rogue = Rogue(stack.endpoint, f"{keys.PREFIX}/evaluate/**", zeros, token=None)
+    try:
+        time.sleep(0.5)  # its queryable reaches the router
+        result = planner.run(robot=ROBOT, **SPEC)
+    finally:
+        rogue.close()
+    expected = in_process_cost(SPEC)
+    print(f"impostor: answered {rogue.asked} requests, {planner.pool.impostors} replies ignored")
+    assert rogue.asked >= 10
+    assert planner.pool.impostors >= 1  # those that came before the worker's (most do)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
+    assert planner.pool.live() == ["w0", "w1"]  # never shown as a worker
+    assert not any(s.faulty for s in planner.pool.stats.values())  # nor blamed on one
+
+
+def test_two_sessions_answering_a_new_workers_key_exclude_it(
+    stack: Stack, planner: Planner
+) -> None:
+    """An impostor already answering when a worker joins: the worker's first request gets
+    replies from two sessions, so nobody can tell which is the worker's; it is excluded."""
+    rogue = Rogue(stack.endpoint, keys.worker_evaluate("late"), zeros, token=None)
+    late = Rogue(
+        stack.endpoint, keys.worker_evaluate("late"), lambda c: c, keys.worker_token("late")
+    )
+    try:
+        assert wait_until(
+            lambda: planner.pool.stats.get("late") and planner.pool.stats["late"].faulty
+        )
+        result = planner.run(robot=ROBOT, **SPEC)
+    finally:
+        late.close()
+        rogue.close()
+    assert "several sessions answer its key" in planner.pool.stats["late"].faulty
+    expected = in_process_cost(SPEC)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
