@@ -144,8 +144,11 @@ class Predictor:
         except BadMessage as exc:
             self.contract.report(log, exc)
             return
-        run.heard_at = time.monotonic()
         if step == run.steps:
+            # Only a new step keeps the run live: anyone can repeat the last observation
+            # (unsigned ones are taken, and the planner finds them out), and a run held
+            # live by repeats would answer every setup for this robot busy for ever.
+            run.heard_at = time.monotonic()
             run.observed[:, step] = frame.arrays["pose"]
             tag = auth.attachment_of(sample) or b""
             run.tags[step] = tag if len(tag) == auth.TAG_BYTES else b""  # one tag, or none

@@ -222,3 +222,35 @@ def test_the_next_run_starts_at_once_after_the_planner_ends_one(
     result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 30})
     assert result.steps == 29
     assert time.monotonic() - started < 5.0  # not the 5 s of an abandoned run, then the run
+
+
+def test_repeated_observations_do_not_hold_an_abandoned_run(stack: Stack) -> None:
+    """A run whose planner went away is free for a new setup after 5 s, however often
+    someone repeats its last human observation to the predictor (only a new step counts)."""
+    contract = Contract()
+    spec = RunSpec(trajectory="A", n_points=30, reference="predicted").model_dump(mode="json")
+
+    def setup(session: zenoh.Session, run_id: str) -> dict[str, Any]:
+        payload = contract.encode(
+            "run_setup", {"robot": ROBOT, "run_id": run_id, "trials": [0], "spec": spec}
+        )
+        (reply,) = list(session.get(keys.predictor_setup(ROBOT), payload=payload, timeout=30.0))
+        assert reply.ok is not None
+        return contract.decode("setup_reply", reply.ok.payload.to_bytes())
+
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        assert setup(session, "abandoned")["ok"]
+        header = {"robot": ROBOT, "run_id": "abandoned", "step": 0, "lanes": 1}
+        repeats = 0
+        end = time.monotonic() + 6.5  # past ABANDONED_AFTER_S
+        while time.monotonic() < end:
+            frame = contract.encode_frame(
+                "human_observation", {**header, "stamp_ns": time.time_ns()},
+                [("pose", np.zeros((1, 6)))],
+            )  # fmt: skip
+            session.put(keys.human(ROBOT), frame)
+            repeats += 1
+            time.sleep(0.1)
+        answer = setup(session, "next")
+    print(f"{repeats} repeats of step 0; then {answer}")
+    assert answer["ok"], answer
