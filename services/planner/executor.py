@@ -351,8 +351,11 @@ class RunExecutor:
                 time.sleep(RECORDING_LINGER_S)
                 try:
                     recorder.close()
+                    if recorder.dropped:
+                        lost = f"recording incomplete: {recorder.dropped} samples left out"
                 except RecordingError as exc:  # the trials stand; the record says what is lost
                     lost = f"recording not written: {exc}"
+                if lost:
                     log.warning("run %s: %s", run_id, lost)
         try:
             artifacts.write_trial_artifacts(out, config, self.kinematics, finished)

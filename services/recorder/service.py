@@ -47,11 +47,13 @@ class Recording:
         self.recorder.close()
         inner = self.recorder.recorder
         log.info(
-            "recorded %d samples (%d messages on %d channels, %d rejected) to %s",
+            "recorded %d samples (%d messages on %d channels, %d rejected, %d left out while "
+            "the writer was behind) to %s",
             self.recorder.received,
             sum(inner.counts.values()),
             len(inner.counts),
             sum(inner.rejected.values()),
+            self.recorder.dropped,
             inner.path,
         )
 

@@ -27,6 +27,7 @@ from cotransport.runtime.recording import (
     MAX_CHANNELS,
     McapRecorder,
     RecordedMessage,
+    SessionRecorder,
     quaternion_from_rpy,
     read_messages,
     recover_messages,
@@ -392,6 +393,46 @@ def test_a_recorder_that_cannot_write_says_so(
     assert stack.processes["recorder-full"].returncode == 1, log
     assert "recorder cannot write /dev/full" in log
     assert "No space left on device" in log
+
+
+def test_a_writer_behind_the_bus_leaves_samples_out_and_counts_them(
+    stack: Stack, tmp_path: Path
+) -> None:
+    """The writer stalls (a disk that stops answering) while 400 samples of 1 KB arrive: the
+    queue holds at most its bound, the rest is counted in ``dropped``, and what was queued
+    is written once the disk answers again."""
+    n, size, bound = 400, 1024, 64 * 1024
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        recorder = SessionRecorder(
+            session, "cotransport/flood/**", tmp_path / "behind.mcap", max_queued_bytes=bound
+        )
+        disk = threading.Event()
+        write = recorder.recorder.write
+
+        def stalled(*args: Any) -> bool:
+            disk.wait(30)
+            return write(*args)
+
+        recorder.recorder.write = stalled  # type: ignore[method-assign]
+        publisher = session.declare_publisher(
+            "cotransport/flood/x", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        time.sleep(0.5)  # the subscription reaches the router
+        for i in range(n):
+            publisher.put(json.dumps({"i": i, "pad": "x" * (size - 20)}))
+        arrived = lambda: recorder.received + recorder._queue.qsize() + recorder.dropped  # noqa: E731
+        end = time.monotonic() + 10
+        while arrived() < n and time.monotonic() < end:
+            time.sleep(0.05)
+        disk.set()
+        publisher.undeclare()
+        recorder.close()
+    written = read_messages(tmp_path / "behind.mcap")
+    print(f"{len(written)} written, {recorder.dropped} left out of {n}")
+    assert recorder.dropped + recorder.received == n
+    assert recorder.dropped >= n - bound // size - 1  # the queue never held more than the bound
+    assert len(written) == recorder.received
+    assert [m.json()["i"] for m in written] == list(range(len(written)))  # the first ones
 
 
 def test_recorder_service_killed_mid_run(
