@@ -409,11 +409,11 @@ def test_a_writer_behind_the_bus_leaves_samples_out_and_counts_them(
         disk = threading.Event()
         write = recorder.recorder.write
 
-        def stalled(*args: Any) -> bool:
+        def stalled(*args: Any) -> bool:  # the recorder's write, after the disk answers
             disk.wait(30)
             return write(*args)
 
-        recorder.recorder.write = stalled  # type: ignore[method-assign]
+        recorder.recorder.write = stalled  # type: ignore[method-assign,assignment]
         publisher = session.declare_publisher(
             "cotransport/flood/x", congestion_control=zenoh.CongestionControl.BLOCK
         )

@@ -10,7 +10,10 @@ Compared for N candidates and horizon H (one trial):
   the solver set up once and only its matrix values updated per candidate;
 * the full planning step (sampling, Jacobians, DARE, control), p50 and p99;
 * a FLOP-limit estimate: the step's arithmetic divided by a matrix-multiply rate measured
-  in the same run.
+  in the same run;
+* what the planner's own check of costs from elsewhere adds to a step (every winner and a
+  random candidate of one trial in 16 scored again here), for one trial and for 400: the
+  selection with and without it, interleaved on the same scored blocks.
 
 Σ only adds a constant trace term to the QP's objective, so the QP is checked against the
 DARE with Σ = 0; the timings all use the experiment's Σ.
@@ -38,7 +41,7 @@ from cotransport.numerics.dare import (
     solve_dare,
 )
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.planning import Planner, PlannerConfig
+from cotransport.numerics.planning import LocalScorer, Planner, PlannerConfig
 from cotransport.numerics.pose import pose_error
 from cotransport.numerics.trajectories import trajectory
 
@@ -217,6 +220,42 @@ def _case(
     }
 
 
+def _winner_check(weights: CostWeights, kin: FetchKinematics, repeats: int) -> dict[str, float]:
+    """The planner's part of a step (selection, the command) with costs from here and with
+    costs from elsewhere that it checks, interleaved on the same scored blocks (N = 12,
+    H = 8): what the check adds to a step through the workers."""
+    figures = {}
+    config = PlannerConfig(weights=weights, horizon=8, n_candidates=12)
+    local = LocalScorer(kin)
+    for trials in (1, 400):
+        prob = problem(12, 8, weights)
+        base = np.repeat(prob["base"][None], trials, axis=0)
+        theta0 = np.repeat(prob["theta0"][None], trials, axis=0)
+        r = np.repeat(prob["r"][None], trials, axis=0)
+        rng = np.random.default_rng(2)
+        planner = Planner(kin, config)
+        n = repeats if trials == 1 else max(20, repeats // 10)
+        times = np.empty((2, n))
+        for i in range(n + 1):
+            block = planner.block(base, theta0, r, rng.uniform(-1.0, 1.0, (trials, 11, 8)), 0)
+            here = local([block])[0]
+            elsewhere = here._replace(u0=None, origins=("elsewhere",))
+            for j, scores in enumerate((here, elsewhere)):
+                t = time.perf_counter()
+                planner.select(block, scores, local)
+                if i:  # the first is a warm-up
+                    times[j, i - 1] = time.perf_counter() - t
+        (p50, p99), (c50, c99) = np.percentile(times * 1e6, [50, 99], axis=1).T
+        print(
+            f"check of costs from elsewhere, {trials:3d} trial(s): selection p50 {p50:8.1f} -> "
+            f"{c50:8.1f} us, p99 {p99:8.1f} -> {c99:8.1f} us: +{c50 - p50:.0f} us p50, "
+            f"+{c99 - p99:.0f} us p99 per step"
+        )
+        figures[f"check_{trials}_added_p50_us"] = float(c50 - p50)
+        figures[f"check_{trials}_added_p99_us"] = float(c99 - p99)
+    return figures
+
+
 def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str, float]:
     """Run all cases; ``json_path`` receives the N = 12, H = 8 figures."""
     weights = CostWeights.paper(1000, 0.4)
@@ -224,7 +263,7 @@ def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str
     gflops = _matmul_gflops()
     print(f"matrix multiply (256x256, numpy BLAS on all cores): {gflops:.1f} GFLOP/s")
     cases = {(n, H): _case(n, H, weights, kin, gflops, repeats) for n, H in CASES}
-    headline = {**cases[(12, 8)], "matmul_gflops": gflops}
+    headline = {**cases[(12, 8)], "matmul_gflops": gflops, **_winner_check(weights, kin, repeats)}
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(headline, indent=2))

@@ -260,6 +260,9 @@ class LocalScorer:
 
 #: A remote J* must equal the planner's own evaluation of the same pose to this (relative).
 COST_TOLERANCE = 1e-9
+#: Costs from elsewhere: besides every winner, one random candidate of one trial in this
+#: many (drawn at random each step) is scored again here.
+SPOT_EVERY = 16
 
 
 class Planner:
@@ -326,10 +329,10 @@ class Planner:
         """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command.
 
         Costs that came from elsewhere only rank the candidates: the winner's J* and u*(0)
-        are computed here, with one more candidate per trial drawn at random (a scorer that
-        inflates the costs of good poses is caught too, at some step of a run); a scorer
-        whose cost of either disagrees is reported to ``scorer`` as a fault and the trial
-        scored again here.
+        are computed here, and a random candidate of one trial in :data:`SPOT_EVERY` (a
+        scorer that inflates the costs of good poses is caught too, at some step of a run);
+        a scorer whose cost of any of them disagrees is reported to ``scorer`` as a fault
+        and the trial scored again here.
 
         Raises:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
@@ -339,21 +342,31 @@ class Planner:
         best = np.argmin(costs, axis=1)
         rows = np.arange(len(best))
         if u0 is None:
-            spot = self._spot.integers(0, costs.shape[1], size=len(best))
-            checked = np.stack([best, spot], axis=1)  # (trials, 2): the winner, one at random
-            pairs = block._replace(candidates=block.candidates[rows[:, None], checked])
-            own = self.local.score(pairs)
-            claimed = costs[rows[:, None], checked]
-            wrong = ~np.isclose(own.cost, claimed, rtol=COST_TOLERANCE, atol=COST_TOLERANCE)
-            wrong &= np.isfinite(own.cost) | np.isfinite(claimed)
-            for row, col in zip(*np.nonzero(wrong), strict=True):
-                who = scores.origins[scores.origin[row, checked[row, col]]]
-                faults[who] = (
-                    f"J* {claimed[row, col]!r} where the planner finds {own.cost[row, col]!r}"
-                )[:200]
+            # The winners (their u*(0) makes the command) and one random candidate in every
+            # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate.
+            k, n = costs.shape
+            spot_rows = self._spot.choice(k, size=-(-k // SPOT_EVERY), replace=False)
+            at_rows = np.concatenate([rows, spot_rows])
+            at_cols = np.concatenate([best, self._spot.integers(0, n, size=len(spot_rows))])
+            checked = block._replace(
+                candidates=block.candidates[at_rows, at_cols, None],
+                base_xy=block.base_xy[at_rows],
+                theta0=block.theta0[at_rows],
+                r_horizon=block.r_horizon[at_rows],
+            )
+            own = self.local.score(checked)
+            mine, claimed = own.cost[:, 0], costs[at_rows, at_cols]
+            # not np.isclose (ten times slower on so few numbers); equal infinities agree
+            with np.errstate(invalid="ignore"):  # inf - inf
+                close = np.abs(mine - claimed) <= COST_TOLERANCE * (1.0 + np.abs(mine))
+            disagree = ~((close & np.isfinite(mine)) | (mine == claimed))
+            for i in np.flatnonzero(disagree):
+                who = scores.origins[scores.origin[at_rows[i], at_cols[i]]]
+                faults[who] = f"J* {claimed[i]!r} where the planner finds {mine[i]!r}"[:200]
                 scorer.fault(who, faults[who])
-            u0_best = own.u0[:, 0]
-            wrong = wrong.any(axis=1)
+            wrong = np.zeros(k, dtype=bool)
+            wrong[at_rows[disagree]] = True
+            u0_best = own.u0[:k, 0]
             if wrong.any():  # the wrong trials' candidate sets, scored here
                 again = self.local.score(block.rows(np.flatnonzero(wrong)))
                 costs[wrong] = again.cost
