@@ -93,6 +93,36 @@ def test_cost_and_first_principles_bound(kin: FetchKinematics) -> None:
     assert np.all(res.thetas <= kin.limits.theta_upper)
 
 
+def test_the_two_accountings(kin: FetchKinematics) -> None:
+    """The paper's C_total charges the MPC's input u*(0); ``executed`` charges the command,
+    u*(0) + (θ̄ − θ)/τ within the limits. Without pose optimization (θ̄ = θ) they agree
+    wherever the limits do not bind; with it, the executed input is Σ‖u‖²_R of the commands
+    the robot ran, and ‖u*(0) + Δ/τ‖² = ‖u*(0)‖² + 2 u*(0)·Δ/τ + ‖Δ‖²/τ², so a pose change
+    costs about 1/τ² = 100 times its κ charge when charged through R = I."""
+    weights = CostWeights.paper(1000, 0.4)
+    r_tilde = nominal(kin, "A")[:150]
+    rnd = trial_randomness(1, range(3), weights.Sigma, len(r_tilde), 12)
+    start = np.array(CARRY_POSTURE)
+    for variant in ("NPO-HU", "PO-HU"):
+        config = PlannerConfig(weights=weights, variant=Variant.parse(variant))
+        res = run_closed_loop(kin, config, r_tilde, start, rnd)
+        np.testing.assert_allclose(
+            res.cost_total_executed,
+            res.tracking_cost + res.executed_input_cost + res.pose_cost,
+            rtol=1e-12,
+        )
+        ran = np.einsum("lti,lti->l", res.commands, res.commands)  # R = I
+        np.testing.assert_allclose(res.executed_input_cost, ran, rtol=1e-12)
+        if variant == "NPO-HU":
+            assert res.pose_cost.max() == 0.0
+            np.testing.assert_allclose(res.cost_total, res.cost_total_executed, rtol=1e-9)
+        else:
+            # the pose change charged through R is far above its κ charge
+            extra = res.executed_input_cost - res.input_cost
+            assert np.all(extra > 10 * res.pose_cost)
+            assert np.all(res.cost_total < res.cost_total_executed)
+
+
 def test_deterministic_and_independent_of_batching(kin: FetchKinematics) -> None:
     weights = CostWeights.paper(1000, 0.7)
     r_tilde = nominal(kin, "B")[:120]

@@ -26,13 +26,27 @@ def test_table1_command_writes_the_report(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "[64/64]" in proc.stdout  # progress, unit by unit
     rows = list(csv.DictReader((out / "table1.csv").open()))
-    assert len(rows) == 16 * 4
-    assert list(rows[0]) == ["traj", "Q", "q", "algorithm", "mean", "std", "ci95", "n"]
+    assert len(rows) == 16 * 4 * 2  # both accountings
+    assert list(rows[0]) == [
+        "traj",
+        "Q",
+        "q",
+        "algorithm",
+        "accounting",
+        "mean",
+        "std",
+        "ci95",
+        "n",
+    ]
+    assert [r["accounting"] for r in rows[:2]] == ["paper", "executed"]
     assert {r["traj"] for r in rows} == {"A_P", "A_N", "B_P", "B_N"}
     assert all(r["n"] == "2" and float(r["mean"]) > 0 for r in rows)
     md = (out / "table1.md").read_text()
     assert "(744)" in md  # the paper's A_P, Q = 1000, q = 0.4 PO-HU beside ours
     assert "best (paper)" in md
+    assert "### Charging the executed commands" in md
+    assert "## Claims" in md
+    assert "PO-HU has the lowest C_total in every cell (Table I)" in md
     for name in ("fig3_paths", "fig4_accumulated_cost", "fig5_step_time"):
         assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
 

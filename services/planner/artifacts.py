@@ -34,9 +34,7 @@ POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 #: Trials per unit file of an experiment: the in-process sweep's default chunk, so the two
 #: write the same files.
 EXPERIMENT_CHUNK = 25
-TRIAL_COLUMNS = (
-    "algorithm", "trial", "cost_total", "tracking", "input", "pose", "steps", "deadline_misses",
-)  # fmt: skip
+TRIAL_COLUMNS = tuple(TrialPublic.model_fields)
 
 
 def algorithm_results(config: RunCreate, trials: Sequence[TrialPublic]) -> list[AlgorithmResult]:

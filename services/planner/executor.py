@@ -331,8 +331,11 @@ class RunExecutor:
                     TrialPublic(
                         algorithm=lane.variant, trial=lane.trial,
                         cost_total=float(result.cost_total[j]),
+                        cost_total_executed=float(result.cost_total_executed[j]),
                         tracking=float(result.tracking_cost[j]),
-                        input=float(result.input_cost[j]), pose=float(result.pose_cost[j]),
+                        input=float(result.input_cost[j]),
+                        input_executed=float(result.executed_input_cost[j]),
+                        pose=float(result.pose_cost[j]),
                         steps=len(result.plan_seconds), deadline_misses=misses,
                     )
                     for j, lane in enumerate(batch)

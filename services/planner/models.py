@@ -180,9 +180,22 @@ class Progress(BaseModel):
 class TrialPublic(BaseModel):
     algorithm: Variant = Field(description="The algorithm of the trial.")
     trial: int = Field(ge=0, description="Trial index k (its draws come from (seed, k)).")
-    cost_total: float = Field(description="C_total of the trial (dimensionless).")
+    cost_total: float = Field(
+        description="C_total of the trial in the paper's accounting: tracking + input + pose "
+        "(dimensionless)."
+    )
+    cost_total_executed: float | None = Field(
+        description="C_total charging the executed commands instead of the MPC's inputs: "
+        "tracking + input_executed + pose (null for trials stored before it was recorded)."
+    )
     tracking: float = Field(description="Σ ‖e(t+1)‖²_Q, the tracking part of C_total.")
-    input: float = Field(description="Σ ‖u(t)‖²_R, the input part of C_total.")
+    input: float = Field(
+        description="Σ ‖u*(0)‖²_R, the MPC's inputs: the input part of the paper's C_total."
+    )
+    input_executed: float | None = Field(
+        description="Σ ‖u(t)‖²_R of the executed commands (the MPC's input plus the pose "
+        "change (θ̄ − θ)/τ, as clipped to the limits)."
+    )
     pose: float = Field(description="Σ κ‖θ̄ − θ‖², the pose-change part of C_total.")
     steps: int = Field(ge=0, description="Control steps of the trial (T − 1).")
     deadline_misses: int = Field(

@@ -46,9 +46,15 @@ CREATE TABLE IF NOT EXISTS trials (
     pose REAL NOT NULL,
     steps INTEGER NOT NULL,
     deadline_misses INTEGER NOT NULL,
+    cost_total_executed REAL,
+    input_executed REAL,
     PRIMARY KEY (run_id, algorithm, trial)
 );
 """
+
+
+#: A trial's columns, in the order of TrialPublic's fields.
+TRIAL_COLUMNS = ", ".join(TrialPublic.model_fields)
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,10 @@ class RunStore:
         columns = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
         if "kind" not in columns:  # a database of a release without experiments
             self._db.execute("ALTER TABLE runs ADD COLUMN kind TEXT NOT NULL DEFAULT 'run'")
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(trials)")}
+        if "cost_total_executed" not in columns:  # one of a release with one accounting
+            self._db.execute("ALTER TABLE trials ADD COLUMN cost_total_executed REAL")
+            self._db.execute("ALTER TABLE trials ADD COLUMN input_executed REAL")
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
@@ -154,11 +164,13 @@ class RunStore:
     def add_trials(self, run_id: str, rows: list[TrialPublic], steps_done: int) -> None:
         with self._transaction() as db:
             db.executemany(
-                "INSERT OR REPLACE INTO trials VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                f"INSERT OR REPLACE INTO trials (run_id, {TRIAL_COLUMNS}) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [
                     (
-                        run_id, row.algorithm.value, row.trial, row.cost_total, row.tracking,
-                        row.input, row.pose, row.steps, row.deadline_misses,
+                        run_id, row.algorithm.value, row.trial, row.cost_total,
+                        row.cost_total_executed, row.tracking, row.input, row.input_executed,
+                        row.pose, row.steps, row.deadline_misses,
                     )
                     for row in rows
                 ],
@@ -228,8 +240,7 @@ class RunStore:
 
     def trials(self, run_id: str) -> list[TrialPublic]:
         rows = self._query(
-            "SELECT algorithm, trial, cost_total, tracking, input, pose, steps, deadline_misses "
-            "FROM trials WHERE run_id = ? ORDER BY rowid",
+            f"SELECT {TRIAL_COLUMNS} FROM trials WHERE run_id = ? ORDER BY rowid",
             (run_id,),
         )
         return [TrialPublic(**dict(zip(TrialPublic.model_fields, r, strict=True))) for r in rows]

@@ -46,8 +46,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         elapsed = time.perf_counter() - started
         summary[variant.value] = {
             "C_total": float(result.cost_total.mean()),
+            "C_total_executed": float(result.cost_total_executed.mean()),
             "tracking": float(result.tracking_cost.mean()),
             "input": float(result.input_cost.mean()),
+            "input_executed": float(result.executed_input_cost.mean()),
             "pose": float(result.pose_cost.mean()),
             "plan_step_median_us": float(np.median(result.plan_seconds) * 1e6),
             "seconds": elapsed,
@@ -56,8 +58,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         row = summary[variant.value]
         print(
             f"  {variant.value:7s} C_total = {row['C_total']:9.2f}  (tracking "
-            f"{row['tracking']:.2f}, input {row['input']:.2f}, pose {row['pose']:.3f}) "
-            f"in {elapsed:.1f} s"
+            f"{row['tracking']:.2f}, input {row['input']:.2f}, pose {row['pose']:.3f}); "
+            f"charging the executed commands {row['C_total_executed']:.2f}, in {elapsed:.1f} s"
         )
     nominal = spec.nominal(kin)
     plot = plot_paths(

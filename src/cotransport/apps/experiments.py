@@ -163,8 +163,10 @@ def unit_arrays(
     out: dict[str, Any] = {
         "trials": np.arange(trials.start, trials.stop),
         "cost_total": result.cost_total[rows],
+        "cost_total_executed": result.cost_total_executed[rows],
         "tracking": result.tracking_cost[rows],
         "input": result.input_cost[rows],
+        "input_executed": result.executed_input_cost[rows],
         "pose": result.pose_cost[rows],
         "joint_limit_fraction": at_limit.mean(axis=1),
         "seconds": np.array(seconds),
@@ -257,30 +259,38 @@ def run_sweep(
     return {path.stem: dict(np.load(path)) for *_, path in todo}
 
 
+#: The two accountings of C_total (numerics.closed_loop) and their unit arrays; the paper's
+#: first.
+ACCOUNTINGS = {"paper": "cost_total", "executed": "cost_total_executed"}
+
+
 def summarize(sweep: Sweep, units: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Table I rows: one per (cell, algorithm), mean, std, ci95 and n of C_total."""
+    """Table I rows: one per (cell, algorithm, accounting), mean, std, ci95 and n of
+    C_total, the paper's accounting first."""
     rows = []
     for cell in sweep.cells:
         for algorithm in sweep.run.algorithms:
             parts = [units[unit_name(cell, algorithm, t)] for t in sweep.chunks()]
-            cost = np.concatenate([p["cost_total"] for p in parts])
-            n = len(cost)
-            std = float(cost.std(ddof=1)) if n > 1 else 0.0
-            rows.append(
-                {
-                    "traj": cell.name,
-                    "Q": cell.spec.Q,
-                    "q": cell.spec.q,
-                    "algorithm": algorithm.value,
-                    "mean": float(cost.mean()),
-                    "std": std,
-                    "ci95": 1.96 * std / math.sqrt(n),
-                    "n": n,
-                    "median": float(np.median(cost)),
-                    "joint_limit_fraction": float(
-                        np.concatenate([p["joint_limit_fraction"] for p in parts]).mean()
-                    ),
-                    "pose_cost": float(np.concatenate([p["pose"] for p in parts]).mean()),
-                }
-            )
+            for accounting, key in ACCOUNTINGS.items():
+                cost = np.concatenate([p[key] for p in parts])
+                n = len(cost)
+                std = float(cost.std(ddof=1)) if n > 1 else 0.0
+                rows.append(
+                    {
+                        "traj": cell.name,
+                        "Q": cell.spec.Q,
+                        "q": cell.spec.q,
+                        "algorithm": algorithm.value,
+                        "accounting": accounting,
+                        "mean": float(cost.mean()),
+                        "std": std,
+                        "ci95": 1.96 * std / math.sqrt(n),
+                        "n": n,
+                        "median": float(np.median(cost)),
+                        "joint_limit_fraction": float(
+                            np.concatenate([p["joint_limit_fraction"] for p in parts]).mean()
+                        ),
+                        "pose_cost": float(np.concatenate([p["pose"] for p in parts]).mean()),
+                    }
+                )
     return rows

@@ -15,14 +15,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cotransport.apps.experiments import FIGURE_CELL, Sweep, unit_name
+from cotransport.apps import claims
+from cotransport.apps.experiments import ACCOUNTINGS, FIGURE_CELL, Sweep, unit_name
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
 from cotransport.spec import Cell, Reference
 
-COLUMNS = ("traj", "Q", "q", "algorithm", "mean", "std", "ci95", "n")
+COLUMNS = ("traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n")
 
 
 def paper_table() -> dict[tuple[str, float, float], dict[str, float]]:
@@ -60,8 +61,10 @@ def write_markdown(
 ) -> None:
     paper = paper_table()
     by_cell: dict[tuple[str, float, float], dict[str, dict[str, Any]]] = {}
+    executed: dict[tuple[str, float, float], dict[str, dict[str, Any]]] = {}
     for row in rows:
-        by_cell.setdefault((row["traj"], row["Q"], row["q"]), {})[row["algorithm"]] = row
+        table = by_cell if row["accounting"] == "paper" else executed
+        table.setdefault((row["traj"], row["Q"], row["q"]), {})[row["algorithm"]] = row
     run = sweep.run
     algs = [a.value for a in run.algorithms]
     lines = [
@@ -71,6 +74,11 @@ def write_markdown(
         f"as `{run.sigma}`, sampling radius {run.radius} rad ({run.sampling}); "
         f"computed in {seconds:.0f} s. Ours: mean ± 95 % CI (paper's mean in brackets). "
         "**Bold**: the best of the row.",
+        "",
+        "C_total in the paper's accounting: ‖e‖²_Q + ‖u‖²_R + κ‖θ̄ − θ‖² with u the MPC's",
+        "input u*(0), the pose change paid through κ. The second table charges the executed",
+        "command instead (`executed`: u*(0) plus the pose change (θ̄ − θ)/τ, so a pose change",
+        "is also paid through R).",
         "",
         "| cell | Q | q | " + " | ".join(algs) + " | best (ours) | best (paper) | bound |",
         "|---|---|---|" + "---|" * len(algs) + "---|---|---|",
@@ -101,34 +109,52 @@ def write_markdown(
         "`bound`: the first-principles floor (T−1)·tr(Q_pos Σ) on the expected C_total: the",
         "disturbance of the coming step cannot be anticipated, whatever the controller.",
         "",
+        "### Charging the executed commands",
+        "",
+        "| cell | Q | q | " + " | ".join(algs) + " | best |",
+        "|---|---|---|" + "---|" * len(algs) + "---|",
+    ]
+    for (traj, Q, q), entries in executed.items():
+        best = min(entries, key=lambda a: entries[a]["mean"])
+        cells = [f"{entries[a]['mean']:.1f} ± {entries[a]['ci95']:.1f}" for a in algs]
+        lines.append(f"| {traj} | {Q:g} | {q:g} | " + " | ".join(cells) + f" | {best} |")
+    lines += [
+        "",
         "## Paired differences",
         "",
         "Every algorithm meets the same humans (trial i draws from (seed, i)), so the",
         "differences are paired: PO-HU minus each baseline, mean ± 95 % CI of the per-trial",
         "difference; negative means PO-HU is better, `*` marks a CI that excludes 0.",
         "",
-        "| cell | Q | q | " + " | ".join(f"PO-HU − {a}" for a in algs if a != "PO-HU") + " |",
-        "|---|---|---|" + "---|" * (len(algs) - 1),
+        "| cell | Q | q | accounting | "
+        + " | ".join(f"PO-HU − {a}" for a in algs if a != "PO-HU")
+        + " |",
+        "|---|---|---|---|" + "---|" * (len(algs) - 1),
     ]
     tails = []
     for cell in sweep.cells:
-        costs = {a: _figure_units(sweep, units, cell, a, "cost_total") for a in algs}
-        if "PO-HU" in costs:
-            diffs = []
-            for a in algs:
-                if a == "PO-HU":
-                    continue
-                d = costs["PO-HU"] - costs[a]
-                ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
-                star = "*" if abs(d.mean()) > ci else ""
-                diffs.append(f"{d.mean():+.1f} ± {ci:.1f}{star}")
-            lines.append(
-                f"| {cell.name} | {cell.spec.Q:g} | {cell.spec.q:g} | " + " | ".join(diffs) + " |"
-            )
-        for a, c in costs.items():
-            worst = int(np.argmax(c))
-            if c[worst] > 10 * np.median(c):
-                tails.append((cell, a, worst, c[worst], float(np.median(c))))
+        for accounting, key in ACCOUNTINGS.items():
+            costs = {a: _figure_units(sweep, units, cell, a, key) for a in algs}
+            if "PO-HU" in costs:
+                diffs = []
+                for a in algs:
+                    if a == "PO-HU":
+                        continue
+                    d = costs["PO-HU"] - costs[a]
+                    ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
+                    star = "*" if abs(d.mean()) > ci else ""
+                    diffs.append(f"{d.mean():+.1f} ± {ci:.1f}{star}")
+                lines.append(
+                    f"| {cell.name} | {cell.spec.Q:g} | {cell.spec.q:g} | {accounting} | "
+                    + " | ".join(diffs)
+                    + " |"
+                )
+            if accounting != "paper":
+                continue
+            for a, c in costs.items():
+                worst = int(np.argmax(c))
+                if c[worst] > 10 * np.median(c):
+                    tails.append((cell, a, worst, c[worst], float(np.median(c))))
     lines += ["", "## Where PO-HU is not the best", ""]
     if not not_po_hu:
         lines.append("PO-HU has the lowest mean C_total in every cell.")
@@ -157,6 +183,7 @@ def write_markdown(
             f"- {cell.name}, Q = {cell.spec.Q:g}, q = {cell.spec.q:g}, {a}: trial {worst} cost "
             f"{value:.0f}, {value / median:.0f} times the median {median:.0f}."
         )
+    lines += ["", *claims.markdown(claims.check_claims(sweep, units))]
     path.write_text("\n".join(lines) + "\n")
 
 

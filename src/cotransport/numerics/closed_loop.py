@@ -7,9 +7,13 @@ disturbance persists and future increments have zero mean). The command is integ
 by a backend (backends.py): exactly by default, or under MuJoCo physics; the EE pose comes from
 the full forward kinematics, not the linearization.
 
-C_total = Σ_{t=1}^{T−1} ‖e(t)‖²_Q + Σ_{t=0}^{T−2} (‖u(t)‖²_R + κ‖θ̄(t) − θ(t)‖²), the paper's
-true cost over the T − 1 transitions of a T-point trajectory, where u(t) is the command the
-robot executed (pose change included) and θ̄(t) the pose selected at step t.
+Two accountings of the true cost over the T − 1 transitions of a T-point trajectory:
+
+* the paper's (the default): C_total = Σ_{t=1}^{T−1} ‖e(t)‖²_Q + Σ_{t=0}^{T−2} (‖u(t)‖²_R +
+  κ‖θ̄(t) − θ(t)‖²), u(t) the MPC's input u*(0) and the pose change paid through κ alone;
+* ``executed``: the same with u(t) the command the robot executed, which holds the pose
+  change (θ̄ − θ)/τ as well, so a pose change is paid through R too (about 1/τ² = 100
+  times κ's charge with R = I): what the robot's actuators did.
 """
 
 from __future__ import annotations
@@ -61,11 +65,13 @@ class NominalHorizon:
 class ClosedLoopResult(NamedTuple):
     """Outcome of a batch of trials."""
 
-    cost_total: FloatArray  # (trials,) C_total
+    cost_total: FloatArray  # (trials,) C_total, the paper's accounting
+    cost_total_executed: FloatArray  # (trials,) C_total charging the executed commands
     tracking_cost: FloatArray  # (trials,) Σ ‖e‖²_Q
-    input_cost: FloatArray  # (trials,) Σ ‖u‖²_R
+    input_cost: FloatArray  # (trials,) Σ ‖u*(0)‖²_R, the MPC's inputs (the paper's)
+    executed_input_cost: FloatArray  # (trials,) Σ ‖u‖²_R of the executed commands
     pose_cost: FloatArray  # (trials,) Σ κ‖θ̄ − θ‖²
-    step_cost: FloatArray  # (trials, T−1) cost of each transition t → t+1
+    step_cost: FloatArray  # (trials, T−1) cost of each transition t → t+1 (the paper's)
     ee_poses: FloatArray  # (trials, T, 6) the tracked path s(t)
     bases: FloatArray  # (trials, T, 2) the base positions (m)
     thetas: FloatArray  # (trials, T, 8) the poses θ(t)
@@ -79,18 +85,21 @@ def transition_costs(
     weights: CostWeights,
     ee_next: FloatArray,
     r_next: FloatArray,
-    u: FloatArray,
+    u_mpc: FloatArray,
     theta_bar: FloatArray,
     theta: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+    u_executed: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """The terms of C_total for one transition t -> t+1, per trial (arrays (trials,)):
-    ‖e(t+1)‖²_Q, ‖u(t)‖²_R and κ‖θ̄(t) − θ(t)‖²."""
+    ‖e(t+1)‖²_Q, ‖u*(0)‖²_R (the paper's input term), κ‖θ̄(t) − θ(t)‖², and ‖u(t)‖²_R of the
+    executed command (the ``executed`` accounting's input term)."""
     e = pose_error(ee_next, r_next)
     delta = theta_bar - theta
     return (
         np.einsum("ti,ij,tj->t", e, weights.Q, e),
-        np.einsum("ti,ij,tj->t", u, weights.R, u),
+        np.einsum("ti,ij,tj->t", u_mpc, weights.R, u_mpc),
         weights.kappa * np.einsum("ti,ti->t", delta, delta),
+        np.einsum("ti,ij,tj->t", u_executed, weights.R, u_executed),
     )
 
 
@@ -192,7 +201,7 @@ def run_lanes(
     references = np.empty((lanes, steps + 1, 6))
     ee[:, 0], thetas[:, 0], references[:, 0] = obs.ee_pose, obs.theta, obs.human
     bases[:, 0] = obs.base_xy
-    costs = np.zeros((3, lanes, steps))
+    costs = np.zeros((4, lanes, steps))  # tracking, MPC input, pose, executed input
     commands = np.empty((lanes, steps, 9))
     plan_seconds = np.empty(steps)
     sources: list[dict[str, int]] = []
@@ -203,15 +212,15 @@ def run_lanes(
             groups, scorer, obs.base_xy, obs.theta, horizon, candidate_noise[:, t], t
         )
         plan_seconds[t] = time.perf_counter() - started
-        theta_bar = np.empty_like(obs.theta)
+        theta_bar, u_mpc = np.empty_like(obs.theta), np.empty_like(u)
         for (_, group), plan in zip(groups, plans, strict=True):
-            theta_bar[group] = plan.theta_bar
+            theta_bar[group], u_mpc[group] = plan.theta_bar, plan.u_mpc
         commands[:, t] = u
         nxt = world.step(t, u)
         ee[:, t + 1], thetas[:, t + 1], references[:, t + 1] = nxt.ee_pose, nxt.theta, nxt.human
         bases[:, t + 1] = nxt.base_xy
         costs[:, :, t] = transition_costs(
-            weights, nxt.ee_pose, nxt.human, nxt.u_executed, theta_bar, obs.theta
+            weights, nxt.ee_pose, nxt.human, u_mpc, theta_bar, obs.theta, nxt.u_executed
         )
         step_sources: Counter[str] = Counter()
         for plan in plans:
@@ -220,12 +229,15 @@ def run_lanes(
         if on_step is not None:
             on_step(t, plans)
         obs = nxt
-    step_cost = costs.sum(axis=0)
+    tracking, mpc_input, pose, executed_input = costs.sum(axis=2)
+    step_cost = costs[:3].sum(axis=0)
     return ClosedLoopResult(
         cost_total=step_cost.sum(axis=1),
-        tracking_cost=costs[0].sum(axis=1),
-        input_cost=costs[1].sum(axis=1),
-        pose_cost=costs[2].sum(axis=1),
+        cost_total_executed=tracking + executed_input + pose,
+        tracking_cost=tracking,
+        input_cost=mpc_input,
+        executed_input_cost=executed_input,
+        pose_cost=pose,
         step_cost=step_cost,
         ee_poses=ee,
         bases=bases,

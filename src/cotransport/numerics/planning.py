@@ -134,6 +134,7 @@ class Plan(NamedTuple):
     """One control step for a batch of trials."""
 
     u: FloatArray  # (trials, 9) the command, within the speed and position limits
+    u_mpc: FloatArray  # (trials, 9) the MPC's input u*(0) at θ̄*, before the pose change
     theta_bar: FloatArray  # (trials, 8) the selected pose θ̄*
     candidates: FloatArray  # (trials, N, 8) the candidate set Θ (index 0 is θ₀)
     costs: FloatArray  # (trials, N) J* per candidate; inf where refused (gimbal lock)
@@ -388,7 +389,7 @@ class Planner:
         sources = {scores.origins[i]: int(c) for i, c in zip(labels, counts, strict=True)}
         if u0 is None and wrong.any():
             sources[LOCAL] = sources.get(LOCAL, 0) + int(wrong.sum()) * costs.shape[1]
-        return Plan(u, theta_bar, block.candidates, costs, best, sources, faults)
+        return Plan(u, u0_best, theta_bar, block.candidates, costs, best, sources, faults)
 
     def plan(
         self,
