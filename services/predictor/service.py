@@ -55,7 +55,7 @@ class PredictorRun:
     steps: int = 0  # observations received
     key: bytes = field(default_factory=auth.new_key)  # signs its horizons
     tags: dict[int, bytes] = field(default_factory=dict)  # the observations' tags, by step
-    heard_at: float = field(default_factory=time.monotonic)  # its last observation
+    heard_at: float = field(default_factory=time.monotonic)  # its planner's last command
 
     def busy(self) -> str | None:
         """Why another run may not replace this one now (None: it may)."""
@@ -111,7 +111,8 @@ class Predictor:
         return {"lanes": len(setup.trials), "run_key": run.key.hex()}
 
     def _on_command(self, sample: zenoh.Sample) -> None:
-        """The planner's ``final`` command (signed for this predictor too) ends its run."""
+        """The planner's commands are signed for this predictor too: they alone keep its run
+        live (observations are taken unsigned, so anyone could), and ``final`` ends it."""
         payload = sample.payload.to_bytes()
         try:
             head = self.contract.decode_frame("command", payload).header
@@ -119,12 +120,13 @@ class Predictor:
             return  # the robot side's to report: commands are its input
         run = self.runs.get(head["robot"])
         if (
-            head.get("final")
-            and run is not None
+            run is not None
             and head["run_id"] == run.setup.run_id
             and auth.signed_by(run.key, payload, auth.attachment_of(sample))
         ):
-            run.steps = run.observed.shape[1]  # at its end: the robot may be set up again
+            run.heard_at = time.monotonic()
+            if head.get("final"):
+                run.steps = run.observed.shape[1]  # at its end: the robot may be set up again
 
     def _on_human(self, sample: zenoh.Sample) -> None:
         kind = "human_observation"
@@ -145,10 +147,6 @@ class Predictor:
             self.contract.report(log, exc)
             return
         if step == run.steps:
-            # Only a new step keeps the run live: anyone can repeat the last observation
-            # (unsigned ones are taken, and the planner finds them out), and a run held
-            # live by repeats would answer every setup for this robot busy for ever.
-            run.heard_at = time.monotonic()
             run.observed[:, step] = frame.arrays["pose"]
             tag = auth.attachment_of(sample) or b""
             run.tags[step] = tag if len(tag) == auth.TAG_BYTES else b""  # one tag, or none

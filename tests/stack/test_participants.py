@@ -224,9 +224,10 @@ def test_the_next_run_starts_at_once_after_the_planner_ends_one(
     assert time.monotonic() - started < 5.0  # not the 5 s of an abandoned run, then the run
 
 
-def test_repeated_observations_do_not_hold_an_abandoned_run(stack: Stack) -> None:
-    """A run whose planner went away is free for a new setup after 5 s, however often
-    someone repeats its last human observation to the predictor (only a new step counts)."""
+def test_observations_from_elsewhere_do_not_hold_an_abandoned_run(stack: Stack) -> None:
+    """A run whose planner went away is free for a new setup after 5 s, whatever human
+    observations someone publishes to the predictor meanwhile (repeated or new steps: only
+    commands signed by the run's planner keep it live)."""
     contract = Contract()
     spec = RunSpec(trajectory="A", n_points=30, reference="predicted").model_dump(mode="json")
 
@@ -240,17 +241,18 @@ def test_repeated_observations_do_not_hold_an_abandoned_run(stack: Stack) -> Non
 
     with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
         assert setup(session, "abandoned")["ok"]
-        header = {"robot": ROBOT, "run_id": "abandoned", "step": 0, "lanes": 1}
+        header = {"robot": ROBOT, "run_id": "abandoned", "lanes": 1}
         repeats = 0
         end = time.monotonic() + 6.5  # past ABANDONED_AFTER_S
         while time.monotonic() < end:
             frame = contract.encode_frame(
-                "human_observation", {**header, "stamp_ns": time.time_ns()},
+                "human_observation",
+                {**header, "step": repeats // 2, "stamp_ns": time.time_ns()},  # each twice
                 [("pose", np.zeros((1, 6)))],
             )  # fmt: skip
             session.put(keys.human(ROBOT), frame)
             repeats += 1
             time.sleep(0.1)
         answer = setup(session, "next")
-    print(f"{repeats} repeats of step 0; then {answer}")
+    print(f"{repeats} observations of steps 0 to {repeats // 2}; then {answer}")
     assert answer["ok"], answer

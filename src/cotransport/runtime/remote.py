@@ -278,7 +278,10 @@ class RemoteWorld:
         return self.n_points
 
     def _command(self, payload: bytes) -> None:
-        self._commands.put(payload, attachment=auth.sign(self._robot_key, payload))
+        """Signed for the robot side (it executes it) and the predictor (it keeps the run
+        live on its planner's commands alone)."""
+        tags = auth.sign(self._robot_key, payload) + auth.sign(self._predictor_key, payload)
+        self._commands.put(payload, attachment=tags)
 
     def _resend(self) -> None:
         """The robot side answers a repeated command with its current state again."""

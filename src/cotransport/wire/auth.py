@@ -13,8 +13,9 @@ holds them:
 
 A tag is the first 16 bytes of HMAC-SHA256(key, payload), sent as the sample's Zenoh
 attachment; a frame's bytes are unchanged (recordings and the JSON schemas stay as they are).
-The planner's ``final`` command carries two tags end to end, the robot side's and the
-predictor's: both end the run at once and free the robot for the next setup.
+The planner's commands carry two tags end to end, the robot side's and the predictor's:
+both keep the run live on them alone, and a ``final`` command ends it on both at once and
+frees the robot for the next setup.
 """
 
 from __future__ import annotations
