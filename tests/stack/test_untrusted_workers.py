@@ -46,6 +46,13 @@ def plus_inf(costs: np.ndarray) -> np.ndarray:
     return np.full_like(costs, np.inf)
 
 
+def locked_pose(costs: np.ndarray) -> np.ndarray:
+    """Honest but for θ₀, claimed at gimbal lock (+inf): that would end the run."""
+    lied = costs.copy()
+    lied[:, 0] = np.inf
+    return lied
+
+
 def keep_the_pose(costs: np.ndarray) -> np.ndarray:
     """Honest for θ₀, a thousand times the truth for every other candidate: θ₀ always wins,
     with its true J* (only the check of a second candidate sees it)."""
@@ -58,12 +65,19 @@ class Rogue:
     """Answers every candidate request it gets with ``lie`` of the honest costs."""
 
     def __init__(
-        self, endpoint: str, key: str, lie: Lie, token: str | None, truthful: bool = False
+        self,
+        endpoint: str,
+        key: str,
+        lie: Lie,
+        token: str | None,
+        truthful: bool = False,
+        spoil_first: bool = False,
     ) -> None:
         self.contract = Contract()
         self.honest = PoseWorker("rogue")
         self.lie = lie
         self.truthful = truthful  # computes the true costs first (slower); else zeros
+        self.spoil_first = spoil_first  # its first reply names another request
         self.asked = 0
         self._lock = threading.Lock()
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
@@ -84,7 +98,8 @@ class Rogue:
                 costs = [np.zeros((b["trials"], b["candidates"])) for b in blocks]
             arrays = [(f"b{j}.costs", self.lie(c)) for j, c in enumerate(costs)]
             header = {  # it claims to be fast
-                "request_id": request["request_id"], "worker": "rogue", "elapsed_us": 1.0,
+                "request_id": "x" if self.spoil_first and not self.asked else request["request_id"],
+                "worker": "rogue", "elapsed_us": 1.0,
                 "blocks": blocks,
             }  # fmt: skip
             query.reply(
@@ -111,14 +126,14 @@ def step_events(session: zenoh.Session, contract: Contract) -> tuple[Any, list[d
 
 
 @pytest.mark.parametrize(
-    "lie", [zeros, minus_inf, plus_inf, keep_the_pose], ids=lambda f: f.__name__
+    "lie", [zeros, minus_inf, plus_inf, locked_pose, keep_the_pose], ids=lambda f: f.__name__
 )
 def test_a_lying_worker_is_caught_and_changes_nothing(
     stack: Stack, planner: Planner, lie: Lie
 ) -> None:
     rogue = Rogue(
         stack.endpoint, keys.worker_evaluate("rogue"), lie, keys.worker_token("rogue"),
-        truthful=lie is keep_the_pose,
+        truthful=lie in (keep_the_pose, locked_pose),
     )  # fmt: skip
     subscriber, events = step_events(planner.session, planner.contract)
     try:
@@ -133,9 +148,10 @@ def test_a_lying_worker_is_caught_and_changes_nothing(
     assert abs(result.cost_total - expected) <= 1e-9 * expected
     stats = planner.pool.stats["rogue"]
     assert all(not planner.pool.stats[w].faulty for w in planner.pool.live() if w != "rogue")
-    if lie is minus_inf:  # refused as it came: never taken, the worker benched
+    if lie is minus_inf:  # its probe's answer is refused: never pinned, never asked
         assert stats.served == 0
-        assert stats.fallbacks >= 1
+        assert not stats.replier
+        assert "rogue" not in planner.pool.usable()
         return
     assert stats.faulty
     assert stats.faults >= 1
@@ -164,23 +180,55 @@ def test_a_queryable_without_a_token_is_never_taken(stack: Stack, planner: Plann
     assert not any(s.faulty for s in planner.pool.stats.values())  # nor blamed on one
 
 
-def test_two_sessions_answering_a_new_workers_key_exclude_it(
+def test_a_worker_whose_key_another_session_answers_is_asked_once_that_one_is_gone(
     stack: Stack, planner: Planner
 ) -> None:
-    """An impostor already answering when a worker joins: the worker's first request gets
-    replies from two sessions, so nobody can tell which is the worker's; it is excluded."""
+    """An impostor already answering when a worker joins: the worker's probe gets valid
+    replies from two sessions, so nobody can tell which is the worker's. It is not asked
+    (no cost from either reaches a run, nobody is blamed) and is probed again until only
+    one session answers: then it is pinned to that one and asked."""
     rogue = Rogue(stack.endpoint, keys.worker_evaluate("late"), zeros, token=None)
     late = Rogue(
-        stack.endpoint, keys.worker_evaluate("late"), lambda c: c, keys.worker_token("late")
-    )
+        stack.endpoint, keys.worker_evaluate("late"), lambda c: c, keys.worker_token("late"),
+        truthful=True,
+    )  # fmt: skip
     try:
         assert wait_until(
-            lambda: planner.pool.stats.get("late") and planner.pool.stats["late"].faulty
+            lambda: "late" in planner.pool.stats and planner.pool.stats["late"].probed.is_set()
         )
+        assert "late" not in planner.pool.usable()
+        result = planner.run(robot=ROBOT, **SPEC)
+        asked_while_ambiguous = late.asked
+        rogue.close()
+        assert wait_until(lambda: "late" in planner.pool.usable(), 30.0)
+        again = planner.run(robot=ROBOT, **SPEC)
+    finally:
+        late.close()
+    expected = in_process_cost(SPEC)
+    for outcome in (result, again):
+        assert abs(outcome.cost_total - expected) <= 1e-9 * expected
+    assert not planner.pool.stats["late"].faulty
+    assert late.asked > asked_while_ambiguous  # asked once pinned
+    print(f"probes while two sessions answered: {asked_while_ambiguous}; asked in all {late.asked}")
+
+
+def test_an_impostor_that_spoils_the_probe_is_not_pinned(stack: Stack, planner: Planner) -> None:
+    """An impostor on the key answers the worker's probe with another request's id and the
+    real requests first, with zeros: the probe pins the worker's own session (the only
+    valid answer), and the impostor's replies are ignored and counted."""
+    rogue = Rogue(stack.endpoint, keys.worker_evaluate("late"), zeros, token=None, spoil_first=True)
+    late = Rogue(
+        stack.endpoint, keys.worker_evaluate("late"), lambda c: c, keys.worker_token("late"),
+        truthful=True,
+    )  # fmt: skip
+    try:
+        assert wait_until(lambda: "late" in planner.pool.usable())
         result = planner.run(robot=ROBOT, **SPEC)
     finally:
         late.close()
         rogue.close()
-    assert "several sessions answer its key" in planner.pool.stats["late"].faulty
     expected = in_process_cost(SPEC)
     assert abs(result.cost_total - expected) <= 1e-9 * expected
+    assert not planner.pool.stats["late"].faulty
+    assert late.asked >= 2
+    assert planner.pool.impostors >= 1

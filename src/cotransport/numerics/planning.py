@@ -330,10 +330,12 @@ class Planner:
         """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command.
 
         Costs that came from elsewhere only rank the candidates: the winner's J* and u*(0)
-        are computed here, and a random candidate of one trial in :data:`SPOT_EVERY` (a
-        scorer that inflates the costs of good poses is caught too, at some step of a run);
-        a scorer whose cost of any of them disagrees is reported to ``scorer`` as a fault
-        and the trial scored again here.
+        are computed here, and so are a random candidate of one trial in
+        :data:`SPOT_EVERY` (a scorer that keeps inflating the costs of good poses is caught
+        at some step; a lie now and then about a candidate not checked can change which
+        pose wins, never the command's J* or u*(0)) and θ₀ wherever its cost is claimed
+        infinite. A scorer whose cost of any of them disagrees is reported to ``scorer`` as
+        a fault and the trial scored again here.
 
         Raises:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
@@ -344,11 +346,15 @@ class Planner:
         rows = np.arange(len(best))
         if u0 is None:
             # The winners (their u*(0) makes the command) and one random candidate in every
-            # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate.
+            # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate;
+            # θ₀ too wherever its cost is claimed infinite (a run would end at gimbal lock).
             k, n = costs.shape
             spot_rows = self._spot.choice(k, size=-(-k // SPOT_EVERY), replace=False)
-            at_rows = np.concatenate([rows, spot_rows])
-            at_cols = np.concatenate([best, self._spot.integers(0, n, size=len(spot_rows))])
+            locked = np.flatnonzero(~np.isfinite(costs[:, 0]))
+            at_rows = np.concatenate([rows, spot_rows, locked])
+            at_cols = np.concatenate(
+                [best, self._spot.integers(0, n, size=len(spot_rows)), np.zeros_like(locked)]
+            )
             checked = block._replace(
                 candidates=block.candidates[at_rows, at_cols, None],
                 base_xy=block.base_xy[at_rows],

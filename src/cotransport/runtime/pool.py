@@ -16,12 +16,14 @@ per worker, one request each, queried concurrently:
   for a while (1 s, doubling to 30 s) and then tried again;
 * **trust**: only workers with a liveliness token are asked, on their own key; a reply is
   taken only if it answers the request it was sent for, with the shapes that were sent,
-  and comes from the Zenoh session that answered the worker's first request (anything
-  else that declares a queryable matching the key, ``cotransport/evaluate/**``, is
-  ignored and counted; two sessions answering that first request exclude the worker).
-  Costs only rank candidates: the planner evaluates each winner itself
-  (:meth:`~cotransport.numerics.planning.Planner.select`) and reports a disagreement here
-  as a fault, which excludes the worker for good (counted, shown in ``GET /workers``).
+  and comes from the Zenoh session pinned by the worker's probe (the one session whose
+  reply answered it; anything else answering the key, a queryable on
+  ``cotransport/evaluate/**`` say, is ignored and counted; while several sessions answer
+  the probe validly the worker is not asked, and probed again with a growing delay).
+  Costs only rank candidates: the planner evaluates each winner itself, and some other
+  candidates (:meth:`~cotransport.numerics.planning.Planner.select`), and reports a
+  disagreement here as a fault, which excludes the worker for good (counted, shown in
+  ``GET /workers``).
 """
 
 from __future__ import annotations
@@ -106,7 +108,9 @@ class WorkerStats:
     benched_until: float = 0.0  # monotonic time until which it is left out
     backoff_s: float = BACKOFF_S[0]
     faulty: str = ""  # why it is excluded for good (empty: it is not)
-    replier: str = ""  # Zenoh id of the session that answered its first request
+    replier: str = ""  # Zenoh id of the session that answered its probe, alone
+    probing: bool = False  # a probe is in flight
+    probe_after: float = 0.0  # monotonic time of its next probe while not pinned
     probed: threading.Event = field(default_factory=threading.Event)  # first round trip done
 
 
@@ -213,6 +217,7 @@ class WorkerPool:
                 stats = self.stats.setdefault(worker, WorkerStats())
                 stats.benched_until, stats.backoff_s = 0.0, BACKOFF_S[0]
                 stats.probed = threading.Event()
+                stats.replier, stats.probing = "", True  # a new process: pinned anew
             else:
                 self._live.discard(worker)
         log.info("worker %s %s", worker, "joined" if joined else "left")
@@ -221,19 +226,45 @@ class WorkerPool:
 
     def _probe(self, worker: str, stats: WorkerStats) -> None:
         """A first request of one candidate: it opens the route to the worker (a new
-        route's first request can take tens of ms) and measures its round trip."""
+        route's first request can take tens of ms), measures its round trip, and pins the
+        Zenoh session whose reply answers it (every reply is read): from then on only that
+        session's replies count. No valid reply, or valid ones from several sessions (some
+        other service answers the worker's key too): the worker is not asked, and probed
+        again later."""
         one = [PROBE]
         pieces = [Piece(0, slice(None), slice(None))]
+        valid: dict[str, float] = {}  # session -> its reply's round trip
+        work = 0.0
         try:
             request_id, sent_at, replies = self._send(worker, one, pieces, PROBE_TIMEOUT_S)
-            self._collect(worker, one, pieces, request_id, sent_at, replies)
-            others = {_replier(r) for r in replies} - {stats.replier, ""}
-            if stats.replier and others:
-                self.fault(worker, f"several sessions answer its key: {sorted(others)}")
+            work = sum(p.work(one) for p in pieces)
+            for reply in replies:  # every session's, until the query ends
+                if reply.ok is None:
+                    continue
+                try:
+                    self._costs_of(reply, request_id, one, pieces)
+                except BadMessage:
+                    continue
+                valid.setdefault(_replier(reply), time.monotonic() - sent_at)
         except zenoh.ZError as exc:
             log.warning("worker %s: probe not sent: %s", worker, exc)
-        finally:
-            stats.probed.set()
+        with self._lock:
+            self._busy[worker] -= work
+            stats.probing = False
+            if len(valid) == 1 and "" not in valid:
+                (stats.replier, round_trip_s), *_ = valid.items()
+                stats.latency_s = round_trip_s
+            else:
+                stats.probe_after = time.monotonic() + stats.backoff_s
+                stats.backoff_s = min(2 * stats.backoff_s, BACKOFF_S[1])
+        if len(valid) > 1:
+            log.warning(
+                "worker %s: several sessions answer its key (%s); not asked, probed again",
+                worker, ", ".join(sorted(valid)),
+            )  # fmt: skip
+        elif not stats.replier:
+            log.warning("worker %s: no valid answer to its probe; probed again later", worker)
+        stats.probed.set()
 
     def live(self) -> list[str]:
         """Workers with a liveliness token, by id."""
@@ -248,13 +279,25 @@ class WorkerPool:
             ok = sorted(
                 w
                 for w in self._live
-                if not self.stats[w].faulty and self.stats[w].benched_until <= now
+                if not self.stats[w].faulty
+                and self.stats[w].replier
+                and self.stats[w].benched_until <= now
             )
+            again = [
+                w
+                for w in self._live
+                if not (self.stats[w].replier or self.stats[w].probing)
+                and self.stats[w].probe_after <= now
+            ]
+            for w in again:
+                self.stats[w].probing = True
             self._turn += 1
             if ok:
                 turn = self._turn % len(ok)
                 ok = ok[turn:] + ok[:turn]
             ok.sort(key=lambda w: self._busy[w] / self.stats[w].rate)  # stable: turns stay
+        for w in again:  # not pinned yet: probed again, asked once pinned
+            threading.Thread(target=self._probe, args=(w, self.stats[w]), daemon=True).start()
         return ok[: self.max_workers]
 
     def wait_for(self, n: int, timeout_s: float) -> bool:
@@ -409,6 +452,21 @@ class WorkerPool:
         )
         return request_id, sent_at, replies
 
+    def _costs_of(
+        self, reply: Any, request_id: str, blocks: Sequence[Block], pieces: list[Piece]
+    ) -> tuple[list[FloatArray], float]:
+        """A reply's costs of each piece and its compute time; raises BadMessage for one
+        that breaks the contract or answers another request."""
+        frame = self.contract.decode_frame("candidate_reply", reply.ok.payload.to_bytes())
+        if frame.header["request_id"] != request_id:
+            raise BadMessage("candidate_reply", "request_id", "not the request's")
+        shapes = [p.of(blocks).candidates.shape[:2] for p in pieces]
+        got = [(b["trials"], b["candidates"]) for b in frame.header["blocks"]]
+        if got != shapes:
+            raise BadMessage("candidate_reply", "blocks", f"{got}, sent {shapes}")
+        costs = [frame.arrays[f"b{j}.costs"] for j in range(len(pieces))]
+        return costs, frame.header["elapsed_us"] * 1e-6
+
     def _collect(
         self,
         worker: str,
@@ -434,16 +492,7 @@ class WorkerPool:
                 why = "no reply in time" if late else f"error reply {error!r}"
                 break
             try:
-                frame = self.contract.decode_frame("candidate_reply", reply.ok.payload.to_bytes())
-                if frame.header["request_id"] != request_id:
-                    raise BadMessage("candidate_reply", "request_id", "not the request's")
-                shapes = [p.of(blocks).candidates.shape[:2] for p in pieces]
-                got = [(b["trials"], b["candidates"]) for b in frame.header["blocks"]]
-                if got != shapes:
-                    raise BadMessage("candidate_reply", "blocks", f"{got}, sent {shapes}")
-                answer = [frame.arrays[f"b{j}.costs"] for j in range(len(pieces))]
-                elapsed_s = frame.header["elapsed_us"] * 1e-6
-                stats.replier = stats.replier or replier
+                answer, elapsed_s = self._costs_of(reply, request_id, blocks, pieces)
             except BadMessage as exc:
                 why = str(exc)
             break
