@@ -19,6 +19,7 @@ the predictor and the costs work unchanged against the real robot.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import queue
@@ -447,7 +448,12 @@ class Bridge(RobotSide):
                 raise BadMessage("estop", "robot", "does not match the key")
         except BadMessage as exc:
             self.contract.report(log, exc)
-            return
+            if not self._asks_to_stop(payload):
+                return
+            # Stopping is never refused: an engagement that breaks the contract elsewhere
+            # (a long reason, a field too many) still engages, as anyone's.
+            message = {"robot": self.config.robot, "engaged": True, "stamp_ns": 0}
+            message["reason"] = f"malformed e-stop message ({exc})"
         authority = operators.authority_of(
             message.get("authority"), payload, tags, self.config.estop_keys
         )
@@ -490,6 +496,19 @@ class Bridge(RobotSide):
                     who,
                     ", ".join(sorted(self.estop.holders)),
                 )
+
+    def _asks_to_stop(self, payload: bytes) -> bool:
+        """Whether a message the contract refused is still, as JSON, an engagement of this
+        robot: an object with ``"engaged": true`` and this robot's name."""
+        try:
+            message = json.loads(payload)
+        except (ValueError, RecursionError):
+            return False
+        return (
+            isinstance(message, dict)
+            and message.get("engaged") is True
+            and message.get("robot") == self.config.robot
+        )
 
     # ------------------------------------------------------------------ posture
 

@@ -157,16 +157,16 @@ ESTOP_WINDOW_NS = 30_000_000_000
 
 @dataclass
 class EStopLatch:
-    """The e-stop: once engaged, it stays engaged until a release stamped no earlier, from the
-    authority that engaged it.
+    """The e-stop: once engaged, it stays engaged until a release stamped after the
+    engagement reached this machine, from the authority that engaged it.
 
-    A release older than the engagement it would clear is ignored, so a delayed or replayed
-    release can never undo a newer e-stop. Stamps are read against this machine's clock
-    (``now_ns``): a release stamped more than ``window_ns`` away from it is refused (a
-    forged one stamped far ahead would otherwise clear every engagement to come); an
-    engagement always engages (stopping is never refused), its stamp taken at most ``now``
-    (one stamped far ahead would otherwise never be released) and at least
-    ``now − window``.
+    An engagement always engages (stopping is never refused) and is dated by this
+    machine's clock when it arrives (``now_ns``), whatever its stamp says: a stamp far
+    ahead would make it impossible to release, one far behind easy to release with an old
+    message. A release must be stamped within ``window_ns`` of this clock (one stamped far
+    ahead would clear every engagement to come), no earlier than the newest engagement, and
+    later than every release taken before from the same authority: a release recorded off
+    the bus and sent again is refused.
 
     Authorities are operators whose signature was verified (``wire.operators``); "" is
     anyone. Each verified engagement holds the latch until its authority releases it; an
@@ -175,9 +175,10 @@ class EStopLatch:
 
     Attributes:
         engaged: whether commands are refused.
-        stamp_ns: the stamp a release must reach (0 when never engaged).
+        stamp_ns: when the newest engagement arrived: a release must be stamped later.
         reason: what the engaging message said.
         holders: the authorities whose engagements are not yet released.
+        released_ns: per authority, the stamp of the last release taken.
     """
 
     engaged: bool = False
@@ -186,12 +187,12 @@ class EStopLatch:
     window_ns: int = ESTOP_WINDOW_NS
     signed_only: bool = False
     holders: set[str] = field(default_factory=set)
+    released_ns: dict[str, int] = field(default_factory=dict)
 
     def engage(self, stamp_ns: int, reason: str, now_ns: int, authority: str = "") -> None:
-        """Engage (again); the newest engagement's stamp is the one a release must reach."""
+        """Engage (again), dated ``now_ns`` (``stamp_ns`` is the sender's, not trusted)."""
         self.engaged = True
-        effective = min(max(stamp_ns, now_ns - self.window_ns), now_ns)
-        self.stamp_ns = max(self.stamp_ns, effective)
+        self.stamp_ns = max(self.stamp_ns, now_ns)
         self.reason = reason
         if authority:
             self.holders.add(authority)
@@ -201,7 +202,9 @@ class EStopLatch:
         if abs(stamp_ns - now_ns) > self.window_ns:
             return f"stamped more than {self.window_ns // 1_000_000_000} s from this clock"
         if stamp_ns < self.stamp_ns:
-            return f"older than the engagement ({self.stamp_ns})"
+            return f"stamped before the engagement arrived ({self.stamp_ns})"
+        if stamp_ns <= self.released_ns.get(authority, -1):
+            return "not newer than the last release taken from it (a replay)"
         if self.signed_only and not authority:
             return "not signed by an operator"
         if self.holders and authority not in self.holders:
@@ -213,6 +216,7 @@ class EStopLatch:
         now released (it is not while another authority's engagement still holds)."""
         if self.refusal(stamp_ns, now_ns, authority):
             return False
+        self.released_ns[authority] = stamp_ns
         self.holders.discard(authority)
         self.engaged = bool(self.holders)
         return not self.engaged

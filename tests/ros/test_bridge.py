@@ -258,7 +258,7 @@ def test_estop_latches_until_released(start_bridge: BridgeStarter, wire_of: Any)
     log = bridge.log()
     assert "E-STOP engaged by anyone (operator pressed it)" in log
     assert log.count("command refused, e-stop engaged") == 2
-    assert "release by anyone ignored: older than the engagement" in log
+    assert "release by anyone ignored: stamped before the engagement arrived" in log
     assert "e-stop released" in log
 
 

@@ -453,7 +453,7 @@ def test_estop_latches_until_released(make: Any) -> None:
     assert len(h.robot.of("drive")) == moves_before, "nothing moved while engaged"
     assert h.bridge.estop.engaged
 
-    h.estop(False, engaged_at)
+    h.estop(False)  # stamped now: after the engagement arrived
     h.command(1, u_of(v=0.3))
     state = h.out.state(2)
     assert state is not None
@@ -478,17 +478,19 @@ def test_estop_in_a_realtime_run_stops_every_period(make: Any) -> None:
 def test_estop_latch_unit() -> None:
     now = 10**18
     latch = EStopLatch()
-    latch.engage(now + 100, "a", now + 100)
-    latch.engage(now + 50, "b", now + 150)  # an older message does not lower the bar
-    assert not latch.release(now + 99, now + 200)
+    latch.engage(now + 10**12, "a", now + 100)  # dated when it arrives, not by its stamp
+    assert latch.stamp_ns == now + 100
+    latch.engage(now + 50, "b", now + 150)
+    assert not latch.release(now + 149, now + 200)  # before the newest engagement arrived
     assert latch.engaged
-    assert latch.release(now + 100, now + 200)
+    assert latch.release(now + 150, now + 200)
     assert not latch.engaged
 
 
 def test_estop_stamps_are_read_against_the_robots_clock() -> None:
     """Forged stamps: a release stamped 2**63 - 1 does not clear an engagement, and an
-    engagement stamped 10**30 is still released by the operator's current release."""
+    engagement stamped 10**30 or 0 is dated by the robot's clock, so the operator's next
+    release clears it and no older release does."""
     now = time.time_ns()
     latch = EStopLatch()
     latch.engage(now, "operator", now)
@@ -496,14 +498,32 @@ def test_estop_stamps_are_read_against_the_robots_clock() -> None:
     for forged in (2**63 - 1, at + latch.window_ns + 1, 0, now - 1):
         assert not latch.release(forged, at)
         assert latch.engaged
-    latch = EStopLatch()
-    latch.engage(10**30, "forged", now)  # engages: stopping is never refused
+    for stamp in (10**30, 0):
+        latch = EStopLatch()
+        latch.engage(stamp, "forged", now)  # engages: stopping is never refused
+        assert latch.engaged
+        assert latch.stamp_ns == now
+        assert not latch.release(now - 1_000_000, now + 1_000_000)  # from before it
+        assert latch.release(now + 1_000_000, now + 1_000_000)
+
+
+def test_a_release_recorded_off_the_bus_is_refused_when_sent_again() -> None:
+    """Replays within the window: an operator's signed release, recorded and sent again
+    after a new engagement (anyone's, or the operator's own from a console whose clock is
+    2 s ahead of the robot's), clears nothing."""
+    now = time.time_ns()
+    s = 1_000_000_000
+    latch = EStopLatch(signed_only=True)
+    latch.engage(now, "alice", now, "alice")
+    recorded = now + 2 * s  # alice's console runs 2 s ahead
+    assert latch.release(recorded, now + s // 10, "alice")
+    latch.engage(recorded + s // 2, "alice again", now + s // 2, "alice")
+    assert not latch.release(recorded, now + s, "alice")  # the recorded one, sent again
     assert latch.engaged
-    assert latch.stamp_ns == now
-    assert latch.release(now + 1_000_000, now + 1_000_000)
-    latch.engage(0, "stamped at 1970", now)  # engages too, and a stale release cannot undo it
-    assert latch.engaged
-    assert not latch.release(now - latch.window_ns - 1, now)
+    latch.engage(0, "a button with no clock", now + 3 * s)
+    assert not latch.release(recorded, now + 3 * s, "alice")
+    assert latch.release(now + 4 * s, now + 4 * s, "alice")  # alice's next one
+    assert not latch.engaged
 
 
 OPERATORS = {"alice": auth.new_key(), "bob": auth.new_key()}
@@ -563,6 +583,25 @@ def test_anyones_estop_engages_and_any_operator_releases_it(make: Any) -> None:
     assert not moves(h, 0)
     h.estop(False, authority="bob", key=OPERATORS["bob"])
     assert moves(h, 0)
+
+
+@pytest.mark.parametrize(
+    "malformed",
+    [{"reason": "x" * 501}, {"extra": 1}, {"stamp_ns": -1}, {"authority": "a" * 65}],
+    ids=["long reason", "extra field", "negative stamp", "long authority"],
+)
+def test_an_engagement_that_breaks_the_contract_still_stops(
+    make: Any, malformed: dict[str, Any]
+) -> None:
+    h = make(estop_keys=OPERATORS)
+    assert h.setup()["ok"]
+    assert moves(h, 0)
+    message = {"robot": ROBOT, "engaged": True, "stamp_ns": time.time_ns(), **malformed}
+    h.bridge.handle_estop(json.dumps(message).encode())
+    assert h.bridge.estop.engaged
+    assert not moves(h, 1)
+    h.bridge.handle_estop(json.dumps({**message, "engaged": False}).encode())  # no release
+    assert h.bridge.estop.engaged
 
 
 def test_without_operator_keys_anyone_releases(make: Any) -> None:

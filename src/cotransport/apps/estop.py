@@ -35,18 +35,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
+    """Publish the message. An engagement goes out whatever is wrong with the signing (it
+    is then anyone's: stopping is never refused); a release that cannot be signed does not."""
     import zenoh
 
-    tags = None
-    message = operators.estop_message(
-        args.robot, args.action == "engage", args.reason, args.authority
-    )
+    engage = args.action == "engage"
+    authority, key = args.authority, None
+    if authority:
+        try:
+            key = operators.keys_from(args.estop_keys).get(authority)
+            if key is None:
+                raise ParameterError("as", "an operator of the key file", authority)
+        except ParameterError as exc:
+            if not engage:
+                raise
+            print(f"cotransport estop: {exc}; engaging unsigned", file=sys.stderr)
+            authority = None
+    message = operators.estop_message(args.robot, engage, args.reason[:500], authority)
     payload = Contract().encode("estop", message)
-    if args.authority:
-        known = operators.keys_from(args.estop_keys)
-        if args.authority not in known:
-            raise ParameterError("as", "an operator of the key file", args.authority)
-        tags = auth.sign(known[args.authority], payload)
+    tags = auth.sign(key, payload) if key and authority else None
     with zenoh.open(zenoh_config.from_args(args)) as session:
         zenoh_config.control_publisher(session, keys.estop(args.robot)).put(
             payload, attachment=tags
