@@ -20,6 +20,8 @@ from cotransport.wire.messages import GENERATED, generated_schema, schema_dir
 #: Every field away from its default: what the entry-point tests send (tests/api).
 OFF_DEFAULT: dict[str, Any] = {
     "trajectory": "B",
+    # a path of one's own (it replaces B): 40 poses, 1.5 cm a step along x, a slow turn
+    "path": [[0.015 * i, 0.0005 * i * i / 40, 0.0, 0.0, 0.0, 0.005 * i] for i in range(40)],
     "reference": "predicted",
     "algorithms": ["pPO-HU", "PO-NHU"],
     "trials": 2,
@@ -80,7 +82,7 @@ def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentP
     [
         (build_parser, "run", set()),
         (build_parser, "stack", set()),
-        (build_parser, "table1", set(GRID_FIELDS)),
+        (build_parser, "table1", {*GRID_FIELDS, "path"}),
         (planner_parser, "run", set()),
     ],
 )

@@ -129,7 +129,7 @@ def write_trial_artifacts(
                      "" if np.isnan(plan_us) else plan_us, bool(table["deadline_met"][t])]
                 )  # fmt: skip
     nominal = config.spec().nominal(kinematics)
-    title = f"Trajectory {config.trajectory.value}, q = {config.q:g}"
+    title = f"Trajectory {config.spec().trajectory_name}, q = {config.q:g}"
     _plot_paths(out / ArtifactName.PATHS.value, nominal, tables, title)
     _plot_cost(out / ArtifactName.COST.value, tables, title)
     return [ArtifactName.STEPS, ArtifactName.PATHS, ArtifactName.COST]

@@ -33,7 +33,16 @@ from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigm
 from cotransport.numerics.human import human_path
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import PlannerConfig, Sampling, ScoreError, Variant
-from cotransport.numerics.trajectories import N_POINTS, TrajectoryName, trajectory
+from cotransport.numerics.trajectories import (
+    MAX_PATH_POINTS,
+    MAX_STEP_M,
+    MAX_STEP_RAD,
+    N_POINTS,
+    TrajectoryName,
+    check_path,
+    custom,
+    trajectory,
+)
 
 #: The LSTM predicts at most this many steps (the shipped network's horizon).
 PREDICTED_MAX_HORIZON = 10
@@ -83,6 +92,15 @@ class RunSpec(BaseModel):
         TrajectoryName.A,
         description="Reference trajectory: A (smooth slalom) or B (sharp turns), 500 poses "
         "0.1 s apart from the robot's carry pose.",
+    )
+    path: list[list[float]] | None = Field(
+        None,
+        max_length=MAX_PATH_POINTS,
+        description="A path of one's own instead of `trajectory`: rows [x, y, z, roll, pitch, "
+        f"yaw] (m, rad) one every τ = 0.1 s, 2 to {MAX_PATH_POINTS}, taken as offsets from "
+        "its first row and started at the robot's carry pose; every step within "
+        f"{MAX_STEP_M} m and {MAX_STEP_RAD} rad of the one before (`cotransport run "
+        "--trajectory FILE.csv` reads one). null: the built-in trajectory.",
     )
     reference: Reference = Field(
         Reference.NOMINAL,
@@ -171,9 +189,9 @@ class RunSpec(BaseModel):
     n_points: int | None = Field(
         None,
         ge=2,
-        le=N_POINTS,
-        description=f"Run only the first n_points poses of the trajectory (2 to {N_POINTS}); "
-        f"null: all {N_POINTS}.",
+        le=MAX_PATH_POINTS,
+        description=f"Run only the first n_points poses of the trajectory (2 to {N_POINTS}, "
+        f"or to the length of `path`); null: all of them.",
     )
     backend: BackendName = Field(
         BackendName.KINEMATIC,
@@ -215,6 +233,24 @@ class RunSpec(BaseModel):
     def _sigma_matrix(cls, value: list[list[float]] | None) -> list[list[float]] | None:
         return None if value is None else _checked_matrix(value, "Sigma", 3, definite=False)
 
+    @field_validator("path")
+    @classmethod
+    def _followable_path(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+        if value is None:
+            return None
+        try:
+            check_path(value)
+        except ParameterError as exc:
+            raise ValueError(f"expected {exc.expected}, got {exc.got}") from None
+        return value
+
+    @model_validator(mode="after")
+    def _points_in_the_path(self) -> Self:
+        available = len(self.path) if self.path is not None else N_POINTS
+        if self.n_points is not None and self.n_points > available:
+            raise ValueError(f"n_points: at most {available}, the poses of the trajectory")
+        return self
+
     @field_validator("horizon")
     @classmethod
     def _predicted_reach(cls, value: int | None, info: ValidationInfo) -> int | None:
@@ -235,7 +271,14 @@ class RunSpec(BaseModel):
 
     def points(self) -> int:
         """T, the number of trajectory points a trial runs."""
-        return self.n_points if self.n_points is not None else N_POINTS
+        if self.n_points is not None:
+            return self.n_points
+        return len(self.path) if self.path is not None else N_POINTS
+
+    @property
+    def trajectory_name(self) -> str:
+        """ "A", "B", or "custom" for a path of one's own."""
+        return "custom" if self.path is not None else self.trajectory.value
 
     def digest(self) -> str:
         """SHA-256 of the canonical JSON: services echo it, so a planner knows that they act
@@ -249,6 +292,8 @@ class RunSpec(BaseModel):
     def nominal(self, kinematics: FetchKinematics) -> FloatArray:
         """r̃ (T, 6): the trajectory from the EE pose of the carry posture, base at the origin."""
         start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+        if self.path is not None:
+            return custom(start, check_path(self.path)).poses[: self.points()]
         return trajectory(self.trajectory, start).poses[: self.points()]
 
     def human_path(self, trial: int, kinematics: FetchKinematics) -> FloatArray:
@@ -330,7 +375,7 @@ class Cell(BaseModel):
     def name(self) -> str:
         """``A_P``, ``B_N``...: the trajectory and the reference, as the paper names rows."""
         reference = "P" if self.spec.reference is Reference.PREDICTED else "N"
-        return f"{self.spec.trajectory.value}_{reference}"
+        return f"{self.spec.trajectory_name}_{reference}"
 
     @property
     def key(self) -> str:
@@ -354,6 +399,10 @@ class Experiment(BaseModel):
 
     @model_validator(mode="after")
     def _cells_valid(self) -> Self:
+        if self.run.path is not None and self.grid.trajectory is not None:
+            raise ValueError(
+                "run.path replaces the trajectory: set grid.trajectory to null to sweep it"
+            )
         self.cells()  # every combination must be a valid run (a predicted horizon, say)
         return self
 

@@ -176,7 +176,7 @@ def check_claims(
         figure = sweep.cell("A", Reference.NOMINAL, FIGURE_CELL["Q"], FIGURE_CELL["q"])
     except KeyError:
         figure = None
-    if figure is not None and {"PO-HU", "NPO-HU"} <= algs:
+    if figure is not None and figure.spec.path is None and {"PO-HU", "NPO-HU"} <= algs:
         ratios = {}
         for a in ("PO-HU", "NPO-HU"):
             per_step = cost(figure, a, "step_cost").mean(axis=0)

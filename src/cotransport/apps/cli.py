@@ -23,7 +23,7 @@ def describe(spec: RunSpec) -> str:
     """One line that says what a run is."""
     Q = f"{spec.Q:g}·I6" if isinstance(spec.Q, float) else "a 6x6 matrix"
     return (
-        f"trajectory {spec.trajectory} ({spec.reference}), Q = {Q}, q = {spec.q:g} "
+        f"trajectory {spec.trajectory_name} ({spec.reference}), Q = {Q}, q = {spec.q:g} "
         f"(Σ read as {spec.sigma}), H = {spec.horizon_steps}, {spec.trials} trial(s), "
         f"seed {spec.seed}, {spec.backend} backend"
     )
@@ -63,11 +63,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     nominal = spec.nominal(kin)
     plot = plot_paths(
-        out / f"paths_{spec.trajectory}.png",
+        out / f"paths_{spec.trajectory_name}.png",
         nominal,
         paths,
-        f"Trajectory {spec.trajectory}, Q = {spec.Q if isinstance(spec.Q, float) else 'matrix'}"
-        f", q = {spec.q:g}",
+        f"Trajectory {spec.trajectory_name}, "
+        f"Q = {spec.Q if isinstance(spec.Q, float) else 'matrix'}, q = {spec.q:g}",
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "spec.json").write_text(spec.model_dump_json(indent=2))
@@ -215,6 +215,27 @@ def cmd_bench_experiments(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_trajectories(args: argparse.Namespace) -> int:
+    """The built-in trajectories and any CSV path given, checked: figures and a picture."""
+    from cotransport.apps.plots import plot_trajectories
+    from cotransport.numerics.trajectories import DT_S, TrajectoryName, read_path_csv
+
+    kin = FetchKinematics()
+    specs = {name.value: RunSpec(trajectory=name) for name in TrajectoryName}
+    specs |= {Path(f).name: RunSpec(path=read_path_csv(f)) for f in args.files}
+    poses = {name: spec.nominal(kin) for name, spec in specs.items()}
+    for name, p in poses.items():
+        step = np.linalg.norm(np.diff(p[:, :3], axis=0), axis=1)
+        yaw = np.abs(np.diff(np.unwrap(p[:, 5])))
+        print(
+            f"{name:12s} {len(p):4d} poses, {(len(p) - 1) * DT_S:5.1f} s, {step.sum():5.2f} m; "
+            f"fastest {step.max() / DT_S:.2f} m/s, yaw {yaw.max() / DT_S:.2f} rad/s"
+        )
+    out = plot_trajectories(Path(args.out) / "trajectories.png", poses)
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from cotransport.apps.bench import run_benchmark
 
@@ -245,12 +266,20 @@ def build_parser() -> argparse.ArgumentParser:
     stack.set_defaults(func=cmd_stack)
 
     table1 = sub.add_parser("table1", help="reproduce the paper's Table I and figures")
-    add_spec_arguments(table1, exclude=GRID_FIELDS, defaults=TABLE1_RUN)
+    add_spec_arguments(table1, exclude=(*GRID_FIELDS, "path"), defaults=TABLE1_RUN)
     table1.add_argument("--out", default="results/table1")
     table1.add_argument("--chunk", type=int, default=25, help="trials per unit of work")
     table1.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
     table1.add_argument("--lstm-weights", help="LSTM weights for the P cells (default: shipped)")
     table1.set_defaults(func=cmd_table1)
+
+    paths = sub.add_parser(
+        "trajectories",
+        help="the built-in trajectories (and CSV paths of one's own, checked) with a picture",
+    )
+    paths.add_argument("files", nargs="*", help="CSV files t,x,y,z,roll,pitch,yaw to check")
+    paths.add_argument("--out", default="results/trajectories")
+    paths.set_defaults(func=cmd_trajectories)
 
     bench = sub.add_parser("bench", help="planning-step benchmark (prints figures, ratios)")
     bench.add_argument("--json", help="also write the headline figures to this file")

@@ -18,6 +18,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from cotransport.errors import RefusedValueError
+from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
 from cotransport.spec import RunSpec
 
 #: The namespace attribute of field ``name`` (kept apart from the command's own options).
@@ -73,12 +74,21 @@ def parse_value(name: str, text: str) -> Any:
 
 
 def given_fields(args: argparse.Namespace) -> dict[str, Any]:
-    """The RunSpec fields set on the command line, parsed."""
-    return {
+    """The RunSpec fields set on the command line, parsed. ``--trajectory`` takes a CSV
+    file of one's own path too (``t,x,y,z,roll,pitch,yaw``): it becomes ``path``.
+
+    Raises:
+        ParameterError: a path file that cannot be read or followed.
+    """
+    fields = {
         key.removeprefix(PREFIX): parse_value(key.removeprefix(PREFIX), value)
         for key, value in vars(args).items()
         if key.startswith(PREFIX)
     }
+    chosen = fields.get("trajectory")
+    if isinstance(chosen, str) and chosen not in set(TrajectoryName):
+        fields["path"] = read_path_csv(fields.pop("trajectory"))
+    return fields
 
 
 def spec_from_args(

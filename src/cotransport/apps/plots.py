@@ -44,3 +44,25 @@ def plot_paths(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_trajectories(path: Path, trajectories: Mapping[str, FloatArray]) -> Path:
+    """One column per trajectory (T, 6): its x-y and x-z views, the start marked."""
+    fig, axes = plt.subplots(2, len(trajectories), figsize=(4.5 * len(trajectories), 7))
+    axes = axes.reshape(2, -1)
+    for col, (name, poses) in enumerate(trajectories.items()):
+        for row, (j, label) in enumerate([(1, "y [m]"), (2, "z [m]")]):
+            ax = axes[row, col]
+            ax.plot(poses[:, 0], poses[:, j], lw=1.2)
+            ax.plot(poses[:1, 0], poses[:1, j], "go", label="start")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0, col].set_aspect("equal", adjustable="datalim")
+        axes[0, col].set_title(name)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -200,10 +200,9 @@ def figure_paths(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> P
     names = list(dict.fromkeys((c.spec.trajectory, c.spec.reference) for c in sweep.cells))
     fig, axes = plt.subplots(2, len(names), figsize=(4.5 * len(names), 7), squeeze=False)
     kin = FetchKinematics()
-    start = kin.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
     for col, (traj, ref) in enumerate(names):
         cell = sweep.cell(traj, ref, FIGURE_CELL["Q"], FIGURE_CELL["q"])
-        nominal = trajectory(traj, start).poses[: sweep.run.points()]
+        nominal = cell.spec.nominal(kin)
         for algorithm in sweep.run.algorithms:
             ee = _figure_units(sweep, units, cell, algorithm, "ee_positions")[:20]
             for row, j in enumerate((1, 2)):

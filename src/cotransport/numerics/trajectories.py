@@ -24,11 +24,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from pathlib import Path
 
 import numpy as np
 
 from cotransport.checks import FloatArray, as_float_array
-from cotransport.errors import UnknownNameError
+from cotransport.errors import ParameterError, UnknownNameError
 
 N_POINTS = 500
 DT_S = 0.1
@@ -125,6 +126,107 @@ TRAJECTORIES: dict[str, Callable[[FloatArray], Trajectory]] = {
     "A": trajectory_a,
     "B": trajectory_b,
 }
+
+
+#: A path of one's own: at most this many poses (5 minutes at τ), ...
+MAX_PATH_POINTS = 3000
+#: ... each within this of the one before: the base's 1 m/s, and its 4.5 rad/s of yaw,
+#: over one period τ (the arm adds reach, not speed to count on).
+MAX_STEP_M = 0.1
+MAX_STEP_RAD = 0.45
+PATH_COLUMNS = ("t", "x", "y", "z", "roll", "pitch", "yaw")
+
+
+def check_path(rows: object) -> FloatArray:
+    """A path of one's own as (T, 6) offsets [x, y, z, roll, pitch, yaw] from its first pose.
+
+    Raises:
+        ParameterError: not 2 to MAX_PATH_POINTS rows of 6 finite numbers, or a step the
+            robot cannot follow (named by row, from 0, and column).
+    """
+    try:
+        poses = np.asarray(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError("path", "rows of 6 numbers", "rows of other lengths") from None
+    if poses.ndim != 2 or poses.shape[1] != 6 or not 2 <= len(poses) <= MAX_PATH_POINTS:
+        raise ParameterError(
+            "path", f"2 to {MAX_PATH_POINTS} rows of 6 numbers", f"shape {poses.shape}"
+        )
+    bad = np.argwhere(~np.isfinite(poses))
+    if len(bad):
+        row, col = bad[0]
+        raise ParameterError(
+            "path", "finite numbers", f"{poses[row, col]} at row {row}, {PATH_COLUMNS[col + 1]}"
+        )
+    step = np.diff(poses, axis=0)
+    moved = np.linalg.norm(step[:, :3], axis=1)
+    turned = np.abs((step[:, 3:] + np.pi) % (2 * np.pi) - np.pi)
+    if (far := np.flatnonzero(moved > MAX_STEP_M)).size:
+        row = int(far[0]) + 1
+        raise ParameterError(
+            "path",
+            f"steps of at most {MAX_STEP_M} m (the base's 1 m/s over τ = {DT_S} s)",
+            f"{moved[row - 1]:.3f} m from row {row - 1} to row {row}",
+        )
+    if (wide := np.argwhere(turned > MAX_STEP_RAD)).size:
+        row, col = int(wide[0][0]) + 1, int(wide[0][1])
+        raise ParameterError(
+            "path",
+            f"angle steps of at most {MAX_STEP_RAD} rad over τ = {DT_S} s",
+            f"{turned[row - 1, col]:.3f} rad of {PATH_COLUMNS[col + 4]} "
+            f"from row {row - 1} to row {row}",
+        )
+    return poses - poses[0]
+
+
+def read_path_csv(path: str | Path) -> list[list[float]]:
+    """A path from a CSV file with the header t,x,y,z,roll,pitch,yaw (s, m, rad), one row
+    every τ from t = 0; returns its rows' poses (x..yaw).
+
+    Raises:
+        ParameterError: unreadable, another header, t not 0, τ, 2τ..., or (check_path) a
+            path the robot cannot follow.
+    """
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError("trajectory", "a readable UTF-8 CSV file", f"{path}: {exc}") from None
+    header = [h.strip() for h in (lines[0].split(",") if lines else [])]
+    if header != list(PATH_COLUMNS):
+        raise ParameterError(
+            "trajectory", f"a header {','.join(PATH_COLUMNS)}", f"{path}: {header}"
+        )
+    rows: list[list[float]] = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        try:
+            values = [float(c) for c in cells]
+        except ValueError:
+            raise ParameterError(
+                "trajectory", "numbers", f"{path}, line {number}: {line!r}"
+            ) from None
+        if len(values) != len(PATH_COLUMNS):
+            raise ParameterError(
+                "trajectory",
+                f"{len(PATH_COLUMNS)} columns",
+                f"{path}, line {number}: {len(values)}",
+            )
+        expected_t = (len(rows)) * DT_S
+        if not abs(values[0] - expected_t) <= 1e-6:
+            raise ParameterError(
+                "trajectory", f"one row every τ = {DT_S} s from t = 0",
+                f"{path}, line {number}: t = {values[0]}, expected {expected_t:g}",
+            )  # fmt: skip
+        rows.append(values[1:])
+    check_path(rows)
+    return rows
+
+
+def custom(start: FloatArray, offsets: FloatArray) -> Trajectory:
+    """A path of one's own (``check_path`` offsets) from the EE pose ``start``."""
+    return Trajectory("custom", as_float_array(start, "start", (6,)) + offsets, DT_S)
 
 
 def trajectory(name: str, start: FloatArray) -> Trajectory:

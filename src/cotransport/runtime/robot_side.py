@@ -205,7 +205,7 @@ class RobotSide:
                 old.ended = True  # stops its clock; its commands are dropped from now on
         log.info(
             "robot %s: run %s, %d lane(s) of %s (%d points, %s, %s clock)",
-            setup.robot, setup.run_id, lanes, spec.trajectory, human.shape[1],
+            setup.robot, setup.run_id, lanes, spec.trajectory_name, human.shape[1],
             spec.backend, spec.clock,
         )  # fmt: skip
         with run.lock:

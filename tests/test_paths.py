@@ -1,0 +1,110 @@
+"""Paths of one's own: the CSV reader, the checks a robot needs, and a run along one."""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from cotransport.errors import ParameterError
+from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.trajectories import MAX_PATH_POINTS, check_path, read_path_csv
+from cotransport.spec import Experiment, Grid, RunSpec
+
+HEADER = "t,x,y,z,roll,pitch,yaw"
+
+
+def walk(n: int = 60) -> list[str]:
+    """A person walking 0.15 m/s along a gentle curve, one row every τ."""
+    rows = []
+    for i in range(n):
+        y, yaw = 0.2 * math.sin(0.05 * i), 0.05 * math.sin(0.05 * i)
+        rows.append(f"{0.1 * i:.1f},{0.015 * i:.4f},{y:.4f},0,0,0,{yaw:.4f}")
+    return rows
+
+
+def write(tmp_path: Path, lines: list[str], name: str = "walk.csv") -> Path:
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_path_is_read_as_offsets_from_its_first_pose(tmp_path: Path) -> None:
+    rows = read_path_csv(write(tmp_path, [HEADER, *walk()]))
+    assert len(rows) == 60
+    spec = RunSpec(path=rows)
+    kin = FetchKinematics()
+    r_tilde = spec.nominal(kin)
+    start = RunSpec().nominal(kin)[0]  # the carry pose, where A starts too
+    np.testing.assert_allclose(r_tilde[0], start)
+    np.testing.assert_allclose(r_tilde - start, np.array(rows) - rows[0], atol=1e-12)
+    assert spec.points() == 60
+    assert spec.trajectory_name == "custom"
+
+
+@pytest.mark.parametrize(
+    ("lines", "said"),
+    [
+        (["x,y,z", "0,0,0"], "a header t,x,y,z,roll,pitch,yaw"),
+        ([HEADER, "0,0,0,0,0,0,0", "0.2,0,0,0,0,0,0"], "line 3: t = 0.2, expected 0.1"),
+        ([HEADER, "0,0,0,0,0,0,0", "0.1,0,zero,0,0,0,0"], "line 3"),
+        ([HEADER, "0,0,0,0,0,0,0", "0.1,0,0,0,0,0"], "7 columns"),
+        ([HEADER, "0,0,0,0,0,0,0", "0.1,0.3,0,0,0,0,0"], "0.300 m from row 0 to row 1"),
+        ([HEADER, "0,0,0,0,0,0,0", "0.1,0,0,0,0,0,1.0"], "1.000 rad of yaw from row 0 to row 1"),
+        ([HEADER, "0,0,0,0,0,0,0", "0.1,nan,0,0,0,0,0"], "finite numbers"),
+        ([HEADER, "0,0,0,0,0,0,0"], "2 to 3000 rows"),
+    ],
+)
+def test_a_bad_file_is_refused_naming_where(tmp_path: Path, lines: list[str], said: str) -> None:
+    with pytest.raises(ParameterError, match=re.escape(said)):
+        read_path_csv(write(tmp_path, lines))
+
+
+def test_a_yaw_that_wraps_is_a_small_step() -> None:
+    rows = [[0.0, 0, 0, 0, 0, 3.1], [0.01, 0, 0, 0, 0, -3.1]]  # 0.08 rad across ±π
+    check_path(rows)
+
+
+def test_the_specification_checks_a_path_from_the_api_too() -> None:
+    with pytest.raises(ValidationError, match=r"steps of at most 0\.1 m"):
+        RunSpec(path=[[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]])
+    with pytest.raises(ValidationError, match="n_points: at most 2"):
+        RunSpec(path=[[0, 0, 0, 0, 0, 0], [0.01, 0, 0, 0, 0, 0]], n_points=10)
+    with pytest.raises(ValidationError):
+        RunSpec(path=[[0.0] * 6] * (MAX_PATH_POINTS + 1))
+    with pytest.raises(ValidationError, match=r"set grid\.trajectory to null"):
+        Experiment(run=RunSpec(path=[[0.0] * 6] * 3))
+    cells = Experiment(run=RunSpec(path=[[0.0] * 6] * 3), grid=Grid(trajectory=None)).cells()
+    assert {c.name for c in cells} == {"custom_P", "custom_N"}
+
+
+def test_run_and_trajectories_take_a_file(tmp_path: Path) -> None:
+    csv = write(tmp_path, [HEADER, *walk(40)])
+    cli = [sys.executable, "-m", "cotransport.apps.cli"]
+    run = subprocess.run(
+        [*cli, "run", "--trajectory", str(csv), "--trials", "1", "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "trajectory custom" in run.stdout
+    assert RunSpec.model_validate_json((tmp_path / "r" / "spec.json").read_text()).points() == 40
+    shown = subprocess.run(
+        [*cli, "trajectories", str(csv), "--out", str(tmp_path / "t")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert shown.returncode == 0, shown.stderr
+    assert "walk.csv" in shown.stdout
+    assert (tmp_path / "t" / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
+    bad = write(tmp_path, [HEADER, "0,0,0,0,0,0,0", "0.1,0.5,0,0,0,0,0"], "bad.csv")
+    refused = subprocess.run(
+        [*cli, "run", "--trajectory", str(bad), "--out", str(tmp_path / "b")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert refused.returncode == 2
+    assert "0.500 m from row 0 to row 1" in refused.stderr
