@@ -34,8 +34,8 @@ OFF_DEFAULT: dict[str, Any] = {
     "kappa": 2.0,
     "horizon": 4,
     "candidates": 6,
-    "sampling": "nullspace",
-    "radius": 0.02,
+    "sampling": "random",
+    "radius": 0.03,
     "period": 3,
     "score_error": "current",
     "n_points": 30,
@@ -156,10 +156,15 @@ def test_paper_defaults_and_derived_quantities() -> None:
     config = RunSpec(**OFF_DEFAULT).planner_config(RunSpec(**OFF_DEFAULT).algorithms[0])
     assert (config.horizon, config.n_candidates, config.period) == (4, 6, 3)
     assert (config.radius_rad, config.sampling.value, config.score_error.value) == (
-        0.02,
-        "nullspace",
+        0.03,
+        "random",
         "current",
     )
+    # ours beyond Table I, the paper's in it (and in an experiment's run unless given)
+    assert (RunSpec().sampling.value, RunSpec().radius_rad) == ("nullspace", 0.02)
+    assert RunSpec(sampling="random").radius_rad == 0.05
+    table1 = Experiment.model_validate({"run": {"trials": 5}}).run
+    assert (table1.sampling.value, len(table1.algorithms), table1.trials) == ("random", 4, 5)
 
 
 def test_table1_grid_is_the_papers() -> None:

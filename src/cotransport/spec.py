@@ -50,6 +50,16 @@ PREDICTED_MAX_HORIZON = 10
 PAPER_HORIZON = {"predicted": 3, "nominal": 8}
 #: Largest seed: every integer up to 2⁵³ − 1 is exact in a double (JSON readers' numbers).
 MAX_SEED = 2**53 - 1
+#: The sampling radius of each sampling when none is given (rad): the best of the radii
+#: measured (docs/results.md, "Beyond the paper").
+SAMPLING_RADIUS = {Sampling.RANDOM: 0.05, Sampling.NULLSPACE: 0.02}
+#: Table I's run, the default of an experiment's: every algorithm, 100 trials and the
+#: paper's random sampling; fields an experiment's run leaves out take these.
+TABLE1_RUN: dict[str, Any] = {
+    "algorithms": [v.value for v in Variant],
+    "trials": 100,
+    "sampling": Sampling.RANDOM.value,
+}
 
 
 class Reference(StrEnum):
@@ -167,16 +177,20 @@ class RunSpec(BaseModel):
         12, ge=1, le=1024, description="Candidate poses |Θ| per step, θ₀ included (paper: 12)."
     )
     sampling: Sampling = Field(
-        Sampling.RANDOM,
-        description="Candidate sampling: 'random' (the paper's: each coordinate of θ₀ "
-        "± U(−ρ, ρ)) or 'nullspace' (the same draws turned into the null space of J(θ₀)).",
+        Sampling.NULLSPACE,
+        description="Candidate sampling: 'nullspace' (ours, the default: the draws turned "
+        "into the null space of J(θ₀), so a candidate keeps the EE where it is; the best in 15 "
+        "of Table I's 16 cells, docs/results.md) or 'random' (the paper's: each coordinate of "
+        "θ₀ ± U(−ρ, ρ); Table I's and an experiment's default).",
     )
-    radius: float = Field(
-        0.05,
+    radius: float | None = Field(
+        None,
         ge=0,
         le=1.0,
         allow_inf_nan=False,
-        description="Sampling radius ρ (rad): the largest change of one coordinate of θ.",
+        description="Sampling radius ρ (rad): the largest change of one coordinate of θ. "
+        f"null: {SAMPLING_RADIUS[Sampling.NULLSPACE]} with 'nullspace', "
+        f"{SAMPLING_RADIUS[Sampling.RANDOM]} with 'random' (each the best measured).",
     )
     period: int = Field(
         5, ge=1, le=1000, description="pPO-HU optimizes the pose every `period` steps (paper: 5)."
@@ -276,6 +290,11 @@ class RunSpec(BaseModel):
         return len(self.path) if self.path is not None else N_POINTS
 
     @property
+    def radius_rad(self) -> float:
+        """ρ: the given radius, or the sampling's default."""
+        return self.radius if self.radius is not None else SAMPLING_RADIUS[self.sampling]
+
+    @property
     def trajectory_name(self) -> str:
         """ "A", "B", or "custom" for a path of one's own."""
         return "custom" if self.path is not None else self.trajectory.value
@@ -318,7 +337,7 @@ class RunSpec(BaseModel):
             variant=variant,
             horizon=self.horizon_steps,
             n_candidates=self.candidates,
-            radius_rad=self.radius,
+            radius_rad=self.radius_rad,
             sampling=self.sampling,
             period=self.period,
             score_error=self.score_error,
@@ -392,10 +411,17 @@ class Experiment(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     run: RunSpec = Field(
-        default_factory=lambda: RunSpec(algorithms=list(Variant), trials=100),
-        description="Every setting the grid does not sweep (algorithms, trials, seed...).",
+        default_factory=lambda: RunSpec(**TABLE1_RUN),
+        description="Every setting the grid does not sweep (algorithms, trials, seed...); "
+        "a field left out is Table I's: all four algorithms, 100 trials, the paper's "
+        "'random' sampling.",
     )
     grid: Grid = Field(default_factory=Grid, description="The values swept.")
+
+    @field_validator("run", mode="before")
+    @classmethod
+    def _table1_defaults(cls, value: Any) -> Any:
+        return {**TABLE1_RUN, **value} if isinstance(value, dict) else value
 
     @model_validator(mode="after")
     def _cells_valid(self) -> Self:

@@ -16,7 +16,7 @@ from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.apps.plots import plot_paths
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.spec import Experiment, RunSpec
+from cotransport.spec import TABLE1_RUN, Experiment, RunSpec
 
 
 def describe(spec: RunSpec) -> str:
@@ -133,8 +133,6 @@ def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list
 
 #: The grid's fields: table1 sweeps them, so they are not options of the base run.
 GRID_FIELDS = ("trajectory", "reference", "Q", "q")
-#: Table I's run: every algorithm, 100 trials.
-TABLE1_RUN = {"algorithms": ["PO-HU", "pPO-HU", "NPO-HU", "PO-NHU"], "trials": 100}
 
 
 def table1_sweep(args: argparse.Namespace) -> Any:

@@ -71,7 +71,7 @@ def write_markdown(
         "# Table I: C_total, ours beside the paper's",
         "",
         f"{run.trials} trials per entry, seed {run.seed}, {run.backend} backend, Σ read "
-        f"as `{run.sigma}`, sampling radius {run.radius} rad ({run.sampling}); "
+        f"as `{run.sigma}`, sampling radius {run.radius_rad} rad ({run.sampling}); "
         f"computed in {seconds:.0f} s. Ours: mean ± 95 % CI (paper's mean in brackets). "
         "**Bold**: the best of the row.",
         "",
