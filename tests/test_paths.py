@@ -74,7 +74,7 @@ def test_a_yaw_that_wraps_is_a_small_step() -> None:
 def test_the_specification_checks_a_path_from_the_api_too() -> None:
     with pytest.raises(ValidationError, match=r"steps of at most 0\.1 m"):
         RunSpec(path=[[0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0]])
-    with pytest.raises(ValidationError, match="n_points: at most 2"):
+    with pytest.raises(ValidationError, match="less than or equal to 2"):
         RunSpec(path=[[0, 0, 0, 0, 0, 0], [0.01, 0, 0, 0, 0, 0]], n_points=10)
     with pytest.raises(ValidationError):
         RunSpec(path=[[0.0] * 6] * (MAX_PATH_POINTS + 1))

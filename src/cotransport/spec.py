@@ -258,12 +258,16 @@ class RunSpec(BaseModel):
             raise ValueError(f"expected {exc.expected}, got {exc.got}") from None
         return value
 
-    @model_validator(mode="after")
-    def _points_in_the_path(self) -> Self:
-        available = len(self.path) if self.path is not None else N_POINTS
-        if self.n_points is not None and self.n_points > available:
-            raise ValueError(f"n_points: at most {available}, the poses of the trajectory")
-        return self
+    @field_validator("n_points")
+    @classmethod
+    def _points_in_the_path(cls, value: int | None, info: ValidationInfo) -> int | None:
+        path = info.data.get("path")
+        available = len(path) if path is not None else N_POINTS
+        if value is not None and value > available:
+            raise ValueError(
+                f"Input should be less than or equal to {available} (the trajectory's poses)"
+            )
+        return value
 
     @field_validator("horizon")
     @classmethod

@@ -339,11 +339,11 @@ class WorkerPool:
         costs = [np.empty(b.candidates.shape[:2]) for b in blocks]
         origin = [np.zeros(b.candidates.shape[:2], dtype=np.intp) for b in blocks]
         origins = [LOCAL]
-        pending = [(w, pieces, *self._send(w, blocks, pieces, self._deadline(t)))
-                   for w, pieces, t in shares]  # fmt: skip
+        pending = [(w, pieces, self._deadline(t)) for w, pieces, t in shares]
+        sent = [(w, pieces, d, *self._send(w, blocks, pieces, d)) for w, pieces, d in pending]
         missed: list[Piece] = []
-        for worker, pieces, request_id, sent_at, replies in pending:
-            answer = self._collect(worker, blocks, pieces, request_id, sent_at, replies)
+        for worker, pieces, deadline_s, request_id, sent_at, replies in sent:
+            answer = self._collect(worker, blocks, pieces, request_id, sent_at, replies, deadline_s)
             if answer is None:
                 missed += pieces
                 continue
@@ -475,9 +475,12 @@ class WorkerPool:
         request_id: str,
         sent_at: float,
         replies: Any,
+        deadline_s: float,
     ) -> list[FloatArray] | None:
         """The costs of each piece from one worker's reply, or None (none in time, an error,
-        a reply that breaks the contract or answers another request)."""
+        a reply that breaks the contract or answers another request). A query that ends at
+        its deadline with no reply at all (unconsolidated, Zenoh may say nothing of the
+        timeout) was late, not gone."""
         answer, why, elapsed_s, late = None, "gone (no reply)", 0.0, False
         stats = self.stats.setdefault(worker, WorkerStats())
         for reply in replies:  # ends at the worker's reply or at the timeout
@@ -497,6 +500,8 @@ class WorkerPool:
                 why = str(exc)
             break
         round_trip_s = time.monotonic() - sent_at
+        if answer is None and why == "gone (no reply)" and round_trip_s >= 0.9 * deadline_s:
+            late, why = True, "no reply in time"
         outcome = "ok" if answer is not None else "late" if late else "failed"
         self._account(worker, outcome, round_trip_s, blocks, pieces, elapsed_s)
         if answer is None:
