@@ -245,15 +245,17 @@ def test_workers_on_two_hosts_join_and_do_the_work(stack: Stack, hosts: Hosts) -
 
 def test_an_experiment_with_workers_on_two_hosts(stack: Stack, hosts: Hosts) -> None:
     """A batch of 100 trials: every step's candidates split between both hosts' workers,
-    every trial's C_total that of the in-process engine."""
-    spec = {"trajectory": "B", "n_points": 60, "lanes": 100}
+    every trial's C_total that of the in-process engine. (150 steps, about 4 s: a worker
+    late twice on a cold route is left out for 1 s by design, which a shorter run would
+    make most of the run.)"""
+    spec = {"trajectory": "B", "n_points": 150, "lanes": 100}
     planner(stack, hosts, "plan-batch", spec)
     done = finished(stack, "plan-batch")
     assert done.result is not None
     costs = done.result["cost_total"]
     assert len(costs) == 100
     for trial in (0, 37, 99):
-        expected = in_process_cost({"variant": "PO-HU", "trajectory": "B", "n_points": 60,
+        expected = in_process_cost({"variant": "PO-HU", "trajectory": "B", "n_points": 150,
                                     "trial": trial})  # fmt: skip
         assert abs(costs[trial] - expected) <= 1e-9 * expected
     both = [s for s in done.steps if {"w-b", "w-c"} <= set(s["sources"])]

@@ -233,7 +233,7 @@ class WorkerPool:
         again later."""
         one = [PROBE]
         pieces = [Piece(0, slice(None), slice(None))]
-        valid: dict[str, float] = {}  # session -> its reply's round trip
+        valid: dict[str, tuple[float, float]] = {}  # session -> round trip, compute time
         work = 0.0
         try:
             request_id, sent_at, replies = self._send(worker, one, pieces, PROBE_TIMEOUT_S)
@@ -242,21 +242,24 @@ class WorkerPool:
                 if reply.ok is None:
                     continue
                 try:
-                    self._costs_of(reply, request_id, one, pieces)
+                    _, elapsed_s = self._costs_of(reply, request_id, one, pieces)
                 except BadMessage:
                     continue
-                valid.setdefault(_replier(reply), time.monotonic() - sent_at)
+                valid.setdefault(_replier(reply), (time.monotonic() - sent_at, elapsed_s))
         except zenoh.ZError as exc:
             log.warning("worker %s: probe not sent: %s", worker, exc)
+        pinned = len(valid) == 1 and "" not in valid
         with self._lock:
-            self._busy[worker] -= work
             stats.probing = False
-            if len(valid) == 1 and "" not in valid:
-                (stats.replier, round_trip_s), *_ = valid.items()
-                stats.latency_s = round_trip_s
+            if pinned:
+                stats.replier = next(iter(valid))
             else:
+                self._busy[worker] -= work
                 stats.probe_after = time.monotonic() + stats.backoff_s
                 stats.backoff_s = min(2 * stats.backoff_s, BACKOFF_S[1])
+        if pinned:  # its round trip is learnt as any request's
+            round_trip_s, elapsed_s = next(iter(valid.values()))
+            self._account(worker, "ok", round_trip_s, one, pieces, elapsed_s)
         if len(valid) > 1:
             log.warning(
                 "worker %s: several sessions answer its key (%s); not asked, probed again",
