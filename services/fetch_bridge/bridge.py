@@ -452,8 +452,12 @@ class Bridge(RobotSide):
                 return
             # Stopping is never refused: an engagement that breaks the contract elsewhere
             # (a long reason, a field too many) still engages, as anyone's.
-            message = {"robot": self.config.robot, "engaged": True, "stamp_ns": 0}
-            message["reason"] = f"malformed e-stop message ({exc})"
+            message = {
+                "robot": self.config.robot,
+                "engaged": True,
+                "stamp_ns": 0,
+                "reason": f"malformed e-stop message ({exc})",
+            }
         authority = operators.authority_of(
             message.get("authority"), payload, tags, self.config.estop_keys
         )

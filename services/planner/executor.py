@@ -329,13 +329,7 @@ class RunExecutor:
                 misses = int(np.sum(result.plan_seconds > DT_S))
                 rows = [
                     TrialPublic(
-                        algorithm=lane.variant, trial=lane.trial,
-                        cost_total=float(result.cost_total[j]),
-                        cost_total_executed=float(result.cost_total_executed[j]),
-                        tracking=float(result.tracking_cost[j]),
-                        input=float(result.input_cost[j]),
-                        input_executed=float(result.executed_input_cost[j]),
-                        pose=float(result.pose_cost[j]),
+                        algorithm=lane.variant, trial=lane.trial, **result.totals(j),
                         steps=len(result.plan_seconds), deadline_misses=misses,
                     )
                     for j, lane in enumerate(batch)

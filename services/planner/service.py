@@ -57,12 +57,7 @@ def trial_lines(spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult) -> l
         {
             "variant": lane.variant.value,
             "trial": lane.trial,
-            "cost_total": float(result.cost_total[i]),
-            "cost_total_executed": float(result.cost_total_executed[i]),
-            "tracking": float(result.tracking_cost[i]),
-            "input": float(result.input_cost[i]),
-            "input_executed": float(result.executed_input_cost[i]),
-            "pose": float(result.pose_cost[i]),
+            **result.totals(i),
             "steps": len(result.plan_seconds),
             "deadline_misses": misses,
             "scored_by_workers": remote,

@@ -300,7 +300,7 @@ class RunSpec(BaseModel):
 
     @property
     def trajectory_name(self) -> str:
-        """ "A", "B", or "custom" for a path of one's own."""
+        """The trajectory's name: A, B, or "custom" for a path of one's own."""
         return "custom" if self.path is not None else self.trajectory.value
 
     def digest(self) -> str:

@@ -271,26 +271,29 @@ def summarize(sweep: Sweep, units: dict[str, dict[str, Any]]) -> list[dict[str, 
     for cell in sweep.cells:
         for algorithm in sweep.run.algorithms:
             parts = [units[unit_name(cell, algorithm, t)] for t in sweep.chunks()]
+            alike = {
+                "traj": cell.name,
+                "Q": cell.spec.Q,
+                "q": cell.spec.q,
+                "algorithm": algorithm.value,
+                "joint_limit_fraction": float(
+                    np.concatenate([p["joint_limit_fraction"] for p in parts]).mean()
+                ),
+                "pose_cost": float(np.concatenate([p["pose"] for p in parts]).mean()),
+            }
             for accounting, key in ACCOUNTINGS.items():
                 cost = np.concatenate([p[key] for p in parts])
                 n = len(cost)
                 std = float(cost.std(ddof=1)) if n > 1 else 0.0
                 rows.append(
                     {
-                        "traj": cell.name,
-                        "Q": cell.spec.Q,
-                        "q": cell.spec.q,
-                        "algorithm": algorithm.value,
+                        **alike,
                         "accounting": accounting,
                         "mean": float(cost.mean()),
                         "std": std,
                         "ci95": 1.96 * std / math.sqrt(n),
                         "n": n,
                         "median": float(np.median(cost)),
-                        "joint_limit_fraction": float(
-                            np.concatenate([p["joint_limit_fraction"] for p in parts]).mean()
-                        ),
-                        "pose_cost": float(np.concatenate([p["pose"] for p in parts]).mean()),
                     }
                 )
     return rows

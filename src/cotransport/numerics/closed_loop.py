@@ -80,6 +80,18 @@ class ClosedLoopResult(NamedTuple):
     plan_seconds: FloatArray  # (T−1,) wall time of each step's planning, scoring included
     sources: list[dict[str, int]]  # (T−1,) who scored how many candidates at each step
 
+    def totals(self, lane: int) -> dict[str, float]:
+        """Lane ``lane``'s C_total in both accountings and its terms, by the names the
+        API's trials and the planner's trial lines use."""
+        return {
+            "cost_total": float(self.cost_total[lane]),
+            "cost_total_executed": float(self.cost_total_executed[lane]),
+            "tracking": float(self.tracking_cost[lane]),
+            "input": float(self.input_cost[lane]),
+            "input_executed": float(self.executed_input_cost[lane]),
+            "pose": float(self.pose_cost[lane]),
+        }
+
 
 def transition_costs(
     weights: CostWeights,

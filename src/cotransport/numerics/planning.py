@@ -349,7 +349,7 @@ class Planner:
             # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate;
             # θ₀ too wherever its cost is claimed infinite (a run would end at gimbal lock).
             k, n = costs.shape
-            spot_rows = self._spot.choice(k, size=-(-k // SPOT_EVERY), replace=False)
+            spot_rows = self._spot.integers(0, k, size=-(-k // SPOT_EVERY))  # repeats: harmless
             locked = np.flatnonzero(~np.isfinite(costs[:, 0]))
             at_rows = np.concatenate([rows, spot_rows, locked])
             at_cols = np.concatenate(
