@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import struct
 from typing import Any
 
@@ -20,7 +21,7 @@ HEAD = {
     "robot": "fetch0",
     "run_id": "run-1",
     "step": 3,
-    "stamp_ns": 1_700_000_000_000_000_000,
+    "stamp_us": 1_700_000_000_000_000,
     "lanes": 2,
 }
 POSE = [0.92, 0.0, 0.91, 0.0, 0.0, 0.0]
@@ -80,13 +81,14 @@ EXAMPLES: dict[str, dict[str, Any]] = {
         "robot": "fetch0",
         "run_id": "run-1",
         "kind": "step",
-        "stamp_ns": 1,
+        "stamp_us": 1,
         "step": 4,
         "lanes": 2,
         "tick_us": 800.0,
         "sources": {"w0": 20, "local": 2},
     },
-    "estop": {"robot": "fetch0", "engaged": True, "stamp_ns": 1, "reason": "operator"},
+    "estop": {"robot": "fetch0", "engaged": True, "stamp_us": 1, "reason": "operator"},
+    "error_reply": {"ok": False, "service": "w0", "error": "bad candidate_request message: $"},
 }
 
 
@@ -138,7 +140,7 @@ def test_frames_round_trip_and_headers_pass_both_validators(contract: Contract, 
         ("run_setup", {"spec": {**SPEC, "clock": "fast"}}, "spec.clock"),
         ("run_setup", {"robot": "a/b"}, "robot"),
         ("run_setup", {"trials": []}, "trials"),
-        ("estop", {"stamp_ns": -1}, "stamp_ns"),
+        ("estop", {"stamp_us": -1}, "stamp_us"),
         ("run_event", {"kind": "step", "step": -1}, "step"),
     ],
 )
@@ -159,7 +161,7 @@ def test_bad_fields_are_named(
         ("robot_state", {"robot": "a/b"}, {}, "robot"),
         ("command", {"step": -1}, {}, "step"),
         ("command", {"lanes": 3}, {}, "arrays"),  # the arrays say 2
-        ("robot_state", {}, {"theta": np.zeros((2, 7))}, "arrays"),
+        ("robot_state", {}, {"theta": np.zeros((2, 7))}, "arrays[1][1][1]"),  # 8 joints
         ("reference_horizon", {"horizon": 9}, {}, "arrays"),
         ("command", {}, {"u": np.full((2, 9), np.nan)}, "u"),
         ("command", {}, {"u": np.full((2, 9), np.inf)}, "u"),
@@ -217,3 +219,38 @@ def test_plus_infinity_is_a_cost(contract: Contract) -> None:
 
 def _dumps(header: dict[str, Any]) -> bytes:
     return json.dumps(header).encode()
+
+
+def _nodes(node: Any, path: str = "$") -> Any:
+    if isinstance(node, dict):
+        yield path, node
+        for key, value in node.items():
+            yield from _nodes(value, f"{path}/{key}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _nodes(value, f"{path}/{i}")
+
+
+def test_schemas_bound_everything_a_receiver_holds() -> None:
+    """Every integer has bounds that a double holds exactly, every string and array a
+    length, every object its fields: what a receiver refuses is written in the schema."""
+    safe = 2**53 - 1
+    unbounded = []
+    for kind, schema in load_schemas().items():
+        for path, node in _nodes(schema):
+            kinds = node.get("type")
+            kinds = kinds if isinstance(kinds, list) else [kinds]
+            if "integer" in kinds and not (
+                -safe <= node.get("minimum", -(2**64)) and node.get("maximum", 2**64) <= safe
+            ):
+                unbounded.append((kind, path, "integer bounds"))
+            anchored = re.fullmatch(r"\^[^*+]*\$", node.get("pattern", ""))  # ^[a-z]{1,64}$
+            if "string" in kinds and not ({"maxLength", "enum", "const"} & set(node) or anchored):
+                unbounded.append((kind, path, "string length"))
+            if "array" in kinds and "maxItems" not in node:
+                unbounded.append((kind, path, "array length"))
+            if "object" in kinds and not (
+                node.get("additionalProperties") is False or "maxProperties" in node
+            ):
+                unbounded.append((kind, path, "object fields"))
+    assert not unbounded, unbounded

@@ -455,7 +455,7 @@ class Bridge(RobotSide):
             message = {
                 "robot": self.config.robot,
                 "engaged": True,
-                "stamp_ns": 0,
+                "stamp_us": 0,
                 "reason": f"malformed e-stop message ({exc})",
             }
         authority = operators.authority_of(
@@ -467,7 +467,7 @@ class Bridge(RobotSide):
         reason, now_ns = message.get("reason", ""), time.time_ns()
         with self._motion_lock:
             if message["engaged"]:
-                self.estop.engage(message["stamp_ns"], reason, now_ns, authority)
+                self.estop.engage(message["stamp_us"] * 1000, reason, now_ns, authority)
                 self.counts["estop"] += 1
                 self._stop_locked(f"E-STOP engaged: {reason or 'no reason given'}", True)
                 log.error(
@@ -477,7 +477,7 @@ class Bridge(RobotSide):
                     reason or "no reason given",
                 )
                 return
-            refusal = self.estop.refusal(message["stamp_ns"], now_ns, authority)
+            refusal = self.estop.refusal(message["stamp_us"] * 1000, now_ns, authority)
             if refusal:
                 self.counts["release_refused"] += 1
                 log.error(
@@ -486,7 +486,7 @@ class Bridge(RobotSide):
                     who,
                     refusal,
                 )
-            elif self.estop.release(message["stamp_ns"], now_ns, authority):
+            elif self.estop.release(message["stamp_us"] * 1000, now_ns, authority):
                 log.warning(
                     "robot %s: e-stop released by %s (%s); commands are accepted again",
                     self.config.robot,

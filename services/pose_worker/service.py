@@ -96,7 +96,8 @@ class PoseWorker:
                 query.reply(query.key_expr, self.evaluate(payload))
             except BadMessage as exc:
                 self.contract.report(log, exc)
-                query.reply_err(str(exc).encode())
+                refusal = {"ok": False, "service": self.worker_id, "error": str(exc)[:2000]}
+                query.reply_err(self.contract.encode("error_reply", refusal))
 
 
 def default_worker_id() -> str:

@@ -29,7 +29,7 @@ from cotransport.runtime.setup import ABANDONED_AFTER_S, RobotBusyError, RunSetu
 from cotransport.runtime.zenoh_config import Publishers
 from cotransport.spec import Reference, RunSpec
 from cotransport.wire import auth, keys
-from cotransport.wire.messages import BadMessage, Contract
+from cotransport.wire.messages import BadMessage, Contract, now_us
 
 log = logging.getLogger("cotransport.predictor")
 
@@ -156,7 +156,7 @@ class Predictor:
         poses = run.source.horizon(step, run.observed[:, : step + 1])
         header = {**{k: head[k] for k in ("robot", "run_id", "step", "lanes")}}
         header |= {
-            "stamp_ns": time.time_ns(),
+            "stamp_us": now_us(),
             "horizon": poses.shape[1] - 1,
             "observed_tag": run.tags.get(step, b"").hex(),
         }

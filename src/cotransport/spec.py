@@ -103,7 +103,7 @@ class RunSpec(BaseModel):
         description="Reference trajectory: A (smooth slalom) or B (sharp turns), 500 poses "
         "0.1 s apart from the robot's carry pose.",
     )
-    path: list[list[float]] | None = Field(
+    path: list[Row6] | None = Field(
         None,
         max_length=MAX_PATH_POINTS,
         description="A path of one's own instead of `trajectory`: rows [x, y, z, roll, pitch, "
@@ -139,6 +139,7 @@ class RunSpec(BaseModel):
     )
     q: float = Field(
         0.4,
+        title="q",  # not "Q", the tracking weight's title
         ge=0,
         le=10,
         allow_inf_nan=False,
@@ -383,7 +384,10 @@ class Grid(BaseModel):
         default_factory=lambda: [1000.0, 500.0], min_length=1, description="Scales c of Q = c·I₆."
     )
     q: list[Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)]] | None = Field(
-        default_factory=lambda: [0.4, 0.7], min_length=1, description="Disturbance strengths q."
+        default_factory=lambda: [0.4, 0.7],
+        min_length=1,
+        title="q",
+        description="Disturbance strengths q.",
     )
 
 

@@ -44,6 +44,10 @@ SINGULAR_R = np.diag([1.0] * 8 + [0.0]).tolist()
         ({"target": "robot"}, "target", "fetch"),
         ({"recording": "maybe"}, "recording", "boolean"),
         ({"horizon": "eight"}, "horizon", "integer"),
+        # limits across fields: what a run would fail on later is refused now
+        ({"reference": "predicted", "horizon": 50}, "horizon", "at most 10"),
+        ({"path": [[0.0] * 6] * 3, "n_points": 5}, "n_points", "less than or equal to 3"),
+        ({"path": [[0.0] * 7] * 3}, "path", "at most 6"),
         ({"speed": 2}, "speed", "Extra inputs are not permitted"),
         # the real robot: asked for explicitly, and on the wall clock
         ({"target": "fetch", "clock": "realtime"}, "confirm_real_robot", "real robot"),

@@ -80,7 +80,7 @@ CONTRACT = Contract()
 
 
 def state_message(robot: str, step: int) -> bytes:
-    head = {"robot": robot, "run_id": "unit", "step": step, "stamp_ns": 17 * 10**17 + step}
+    head = {"robot": robot, "run_id": "unit", "step": step, "stamp_us": 17 * 10**14 + step}
     arrays = [
         ("base_xy", np.array([[0.01 * step, 0.0]])),
         ("theta", np.full((1, 8), 0.1)),
@@ -138,7 +138,7 @@ def test_a_file_cut_anywhere_gives_back_a_prefix(tmp_path: Path) -> None:
 
 def test_other_keys_are_recorded_as_they_come(tmp_path: Path) -> None:
     path = tmp_path / "keys.mcap"
-    estop = {"robot": ROBOT, "engaged": True, "stamp_ns": 5, "reason": "test"}
+    estop = {"robot": ROBOT, "engaged": True, "stamp_us": 5, "reason": "test"}
     with McapRecorder(path) as recorder:
         assert recorder.write(f"cotransport/{ROBOT}/estop", json.dumps(estop).encode())
         assert recorder.write("cotransport/other/thing", b'{"any": [1, 2]}')  # no schema
@@ -147,11 +147,12 @@ def test_other_keys_are_recorded_as_they_come(tmp_path: Path) -> None:
     messages = {m.topic: m for m in read_messages(path)}
     assert set(messages) == {f"cotransport/{ROBOT}/estop", "cotransport/other/thing"}
     assert messages[f"cotransport/{ROBOT}/estop"].schema == "estop"
-    assert messages[f"cotransport/{ROBOT}/estop"].publish_time_ns == 5
+    assert messages[f"cotransport/{ROBOT}/estop"].publish_time_ns == 5000  # µs to ns
     assert messages["cotransport/other/thing"].schema == ""
 
 
 NODE_READER = Path(__file__).parents[1] / "node" / "read_mcap.mjs"
+NODE_VALIDATOR = Path(__file__).parents[1] / "node" / "validate.mjs"
 
 
 def foxglove_read(path: Path) -> dict[str, Any]:
@@ -166,7 +167,15 @@ def foxglove_read(path: Path) -> dict[str, Any]:
 
 
 def same_as_ours(path: Path, messages: list[RecordedMessage]) -> None:
-    """Foxglove's reader and ours read the same channels and messages."""
+    """Foxglove's reader and ours read the same channels and messages, and ajv (under node)
+    finds every message valid against the JSON Schema its channel carries."""
+    checked = subprocess.run(
+        ["node", str(NODE_VALIDATOR), "mcap", str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert checked.returncode == 0, (checked.stdout[-2000:], checked.stderr[-2000:])
+    verdict = json.loads(checked.stdout)
+    assert verdict["messages"] == len(messages)
+    assert verdict["schemas"] == len({m.schema for m in messages if m.schema})
     theirs = foxglove_read(path)
     assert theirs["messages"] == dict(Counter(m.topic for m in messages))
     assert theirs["parsed"] == len(messages)
@@ -183,7 +192,7 @@ def test_what_no_viewer_could_read_is_left_out(tmp_path: Path) -> None:
     big = str(10**400)
     hostile = {
         f"cotransport/{ROBOT}/state/ee_pose": b'{"pose": 1}',  # the recorder's own topic
-        f"cotransport/{ROBOT}/events": b'{"stamp_ns": ' + str(2**64).encode() + b"}",
+        f"cotransport/{ROBOT}/events": b'{"stamp_us": ' + str(2**64).encode() + b"}",
         "cotransport/other/a": b'{"x": ' + big.encode() + b"}",
         "cotransport/other/b": b"[" * 100_000 + b"]" * 100_000,
         "cotransport/other/c": '{"x": 1}'.encode("utf-16"),
@@ -275,7 +284,7 @@ def check_typed(messages: list[RecordedMessage], robot: str) -> None:
         assert np.allclose(rotation, rotation_rpy(roll, pitch, yaw), atol=1e-12)
         assert pose["frame_id"] == "world"
         stamp = pose["timestamp"]
-        assert stamp["sec"] * 10**9 + stamp["nsec"] == state["stamp_ns"]
+        assert stamp["sec"] * 10**9 + stamp["nsec"] == 1000 * state["stamp_us"]
     transforms = [m.json()["transforms"][0] for m in topics[f"cotransport/{robot}/state/tf"]]
     assert {t["child_frame_id"] for t in transforms} == {f"{robot}/base_link"}
 

@@ -16,7 +16,7 @@ from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
 from cotransport.spec import RunSpec
 from cotransport.wire import auth, keys
-from cotransport.wire.messages import Contract
+from cotransport.wire.messages import Contract, now_us
 from stack.helpers import TrialOutcome, one_trial
 
 ROBOT = "fetch0"
@@ -96,7 +96,7 @@ class Wire:
         message = {
             "robot": self.robot,
             "engaged": engaged,
-            "stamp_ns": time.time_ns() if stamp_ns is None else stamp_ns,
+            "stamp_us": (time.time_ns() if stamp_ns is None else stamp_ns) // 1000,
             "reason": reason,
         }
         sent = time.time()
@@ -143,7 +143,7 @@ def command_frame(
     contract: Contract, robot: str, run_id: str, step: int, u: list[float] | Any, **extra: Any
 ) -> bytes:
     """A one-lane ``command`` frame (``extra``: more header fields, ``final``)."""
-    head = {"robot": robot, "run_id": run_id, "step": step, "stamp_ns": time.time_ns(), "lanes": 1}
+    head = {"robot": robot, "run_id": run_id, "step": step, "stamp_us": now_us(), "lanes": 1}
     head |= extra
     return contract.encode_frame("command", head, [("u", np.array([u], dtype=np.float64))])
 

@@ -153,7 +153,7 @@ def test_commands_are_clipped_scaled_and_refused(start_bridge: BridgeStarter, wi
     probe = bridge.graph.start_probe("listen", "--duration-s", "1.5")
     probe.wait_ready()
     # What the decoder refuses never reaches the robot.
-    valid = {"robot": ROBOT, "run_id": run_id, "step": 0, "stamp_ns": 1, "u": [0.1] * 9}
+    valid = {"robot": ROBOT, "run_id": run_id, "step": 0, "stamp_us": 1, "u": [0.1] * 9}
     text = json.dumps(valid)
     for token in ("NaN", "Infinity", "1e999"):
         wire.raw_command(text.replace("0.1]", f"{token}]").encode())

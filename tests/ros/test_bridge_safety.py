@@ -39,7 +39,7 @@ from cotransport.services.sim.service import Simulator
 from cotransport.spec import RunSpec
 from cotransport.wire import auth, frames, keys
 from cotransport.wire.frames import Frame
-from cotransport.wire.messages import Contract
+from cotransport.wire.messages import Contract, now_us
 
 from .bridge_helpers import command_frame, setup_message
 
@@ -178,7 +178,7 @@ class Harness:
         message: dict[str, Any] = {
             "robot": ROBOT,
             "engaged": engaged,
-            "stamp_ns": time.time_ns() if stamp_ns is None else stamp_ns,
+            "stamp_us": (time.time_ns() if stamp_ns is None else stamp_ns) // 1000,
             "reason": "test",
         }
         if authority:
@@ -315,7 +315,7 @@ def test_non_finite_command_never_reaches_the_robot(
     for bad in (math.nan, math.inf, -math.inf, 1e308 * 10):
         h.bridge.handle_command(
             frames.pack(
-                {"robot": ROBOT, "run_id": h.run_id, "step": 0, "stamp_ns": 1, "lanes": 1},
+                {"robot": ROBOT, "run_id": h.run_id, "step": 0, "stamp_us": 1, "lanes": 1},
                 [("u", np.array([u_of(pan=bad)]))],
                 lambda header: json.dumps(header).encode(),
             )
@@ -587,7 +587,7 @@ def test_anyones_estop_engages_and_any_operator_releases_it(make: Any) -> None:
 
 @pytest.mark.parametrize(
     "malformed",
-    [{"reason": "x" * 501}, {"extra": 1}, {"stamp_ns": -1}, {"authority": "a" * 65}],
+    [{"reason": "x" * 501}, {"extra": 1}, {"stamp_us": -1}, {"authority": "a" * 65}],
     ids=["long reason", "extra field", "negative stamp", "long authority"],
 )
 def test_an_engagement_that_breaks_the_contract_still_stops(
@@ -596,7 +596,7 @@ def test_an_engagement_that_breaks_the_contract_still_stops(
     h = make(estop_keys=OPERATORS)
     assert h.setup()["ok"]
     assert moves(h, 0)
-    message = {"robot": ROBOT, "engaged": True, "stamp_ns": time.time_ns(), **malformed}
+    message = {"robot": ROBOT, "engaged": True, "stamp_us": now_us(), **malformed}
     h.bridge.handle_estop(json.dumps(message).encode())
     assert h.bridge.estop.engaged
     assert not moves(h, 1)

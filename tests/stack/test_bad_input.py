@@ -19,7 +19,7 @@ from cotransport.wire.messages import MAX_PAYLOAD_BYTES
 from .helpers import Planner, in_process_cost
 
 ROBOT = "fetch0"
-HEAD = {"robot": ROBOT, "run_id": "intruder", "step": 1, "stamp_ns": 1}
+HEAD = {"robot": ROBOT, "run_id": "intruder", "step": 1, "stamp_us": 1}
 VALID = {
     "state": {
         **HEAD,
@@ -53,7 +53,7 @@ def malformed(valid: dict[str, Any]) -> list[bytes]:
         text.replace("0]", "Infinity]", 1).encode(),
         text.replace("0]", "1e999]", 1).encode(),
         text.replace("0]", f"{10**400}]", 1).encode(),  # an integer no array can hold
-        json.dumps({**valid, "stamp_ns": 2**64}).encode(),
+        json.dumps({**valid, "stamp_us": 2**64}).encode(),
         b"\xef\xbb\xbf" + text.encode(),  # UTF-8 with a byte-order mark
         text.encode("utf-16"),
         b"[" * 20_000 + b"]" * 20_000,  # deeper than any parser recurses
@@ -61,7 +61,7 @@ def malformed(valid: dict[str, Any]) -> list[bytes]:
     # frames whose header holds integers no receiver could store
     arrays = [(k, np.array([v], dtype=np.float64)) for k, v in valid.items() if isinstance(v, list)]
     header = {k: v for k, v in valid.items() if not isinstance(v, list)} | {"lanes": 1}
-    for field, value in (("stamp_ns", 10**400), ("step", 2**64), ("lanes", -(2**63) - 1)):
+    for field, value in (("stamp_us", 10**400), ("step", 2**64), ("lanes", -(2**63) - 1)):
         bad.append(frames.pack({**header, field: value}, arrays, lambda h: json.dumps(h).encode()))
     return bad
 

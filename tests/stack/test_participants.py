@@ -26,7 +26,7 @@ from cotransport.runtime import zenoh_config
 from cotransport.runtime.remote import RunError
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
-from cotransport.wire.messages import Contract
+from cotransport.wire.messages import Contract, now_us
 
 from .helpers import Planner, in_process_cost
 
@@ -65,7 +65,7 @@ class Intruder:
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         header = self.contract.decode_frame("robot_state", sample.payload.to_bytes()).header
-        if header["stamp_ns"] != OWN_STAMP:  # not one of its own
+        if header["stamp_us"] != OWN_STAMP:  # not one of its own
             self._seen.put(header)
 
     def _work(self) -> None:
@@ -75,7 +75,7 @@ class Intruder:
 
     def publish(self, name: str, kind: str, header: dict[str, Any], arrays: Any) -> None:
         """A well-formed frame, with a made-up signature (or none)."""
-        payload = self.contract.encode_frame(kind, {**header, "stamp_ns": OWN_STAMP}, arrays)
+        payload = self.contract.encode_frame(kind, {**header, "stamp_us": OWN_STAMP}, arrays)
         tag = secrets.token_bytes(16) if self.sent % 2 else None
         self.publishers[name].put(payload, attachment=tag)
         self.sent += 1
@@ -92,7 +92,7 @@ def head(state: dict[str, Any], step: int) -> dict[str, Any]:
         "robot": ROBOT,
         "run_id": state["run_id"],
         "step": step,
-        "stamp_ns": time.time_ns(),
+        "stamp_us": now_us(),
         "lanes": state["lanes"],
     }
 
@@ -250,7 +250,7 @@ def test_observations_from_elsewhere_do_not_hold_an_abandoned_run(stack: Stack) 
         while time.monotonic() < end:
             frame = contract.encode_frame(
                 "human_observation",
-                {**header, "step": repeats // 2, "stamp_ns": time.time_ns()},  # each twice
+                {**header, "step": repeats // 2, "stamp_us": now_us()},  # each twice
                 [("pose", np.zeros((1, 6)))],
             )  # fmt: skip
             session.put(keys.human(ROBOT), frame)

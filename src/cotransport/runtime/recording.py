@@ -14,7 +14,7 @@ schemas, so Foxglove's 3D panel draws them without a converter:
   the planner tracks.
 
 Log times are Unix-epoch nanoseconds of reception; publish times are the sender's
-``stamp_ns``. The file is written in chunks of ``chunk_size`` bytes, and the chunk in
+``stamp_us``. The file is written in chunks of ``chunk_size`` bytes, and the chunk in
 progress is closed and flushed to the OS at least every ``flush_interval_s``: a recorder
 killed with SIGKILL leaves a file without summary or footer whose chunks up to the last
 flush :func:`recover_messages` reads back (and :func:`repair` rewrites as a valid file).
@@ -170,7 +170,7 @@ def foxglove_pose(pose: Sequence[float]) -> dict[str, Any]:
 def foxglove_views(kind: str, message: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
     """The Foxglove messages drawn from one project message: (topic suffix, schema, data).
     Of a frame of several lanes (an experiment's robots), the first lane is drawn."""
-    stamp = foxglove_time(message["stamp_ns"])
+    stamp = foxglove_time(1000 * message["stamp_us"])
     if kind in PER_LANE:
         message = {k: v[0] if isinstance(v, list) else v for k, v in message.items()}
     if kind == "robot_state":
@@ -315,8 +315,8 @@ class McapRecorder:
             if count <= 10 or count % 1000 == 0:  # a flood is counted, not logged line by line
                 log.warning("%s: left out of the recording (%d so far): %s", key, count, exc)
             return False
-        stamp = message.get("stamp_ns")
-        publish_ns = stamp if isinstance(stamp, int) and stamp >= 0 else log_time_ns
+        stamp = message.get("stamp_us")
+        publish_ns = 1000 * stamp if isinstance(stamp, int) and stamp >= 0 else log_time_ns
         views = foxglove_views(kind, message) if self.foxglove and kind is not None else []
         with self._lock:
             if self._closed:

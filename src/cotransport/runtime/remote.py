@@ -36,7 +36,7 @@ from cotransport.runtime.zenoh_config import control_publisher
 from cotransport.spec import RunSpec
 from cotransport.wire import auth, keys
 from cotransport.wire.frames import Frame
-from cotransport.wire.messages import BadMessage, Contract
+from cotransport.wire.messages import BadMessage, Contract, now_us
 
 log = logging.getLogger("cotransport.planner.runs")
 
@@ -319,7 +319,7 @@ class RemoteWorld:
             "robot": self.robot,
             "run_id": self.run_id,
             "step": step,
-            "stamp_ns": time.time_ns(),
+            "stamp_us": now_us(),
             "lanes": len(u),
         }
         payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
@@ -339,7 +339,7 @@ class RemoteWorld:
         if self._robot_key:
             header = {
                 "robot": self.robot, "run_id": self.run_id, "step": 0,
-                "stamp_ns": time.time_ns(), "lanes": len(self.trials), "final": True,
+                "stamp_us": now_us(), "lanes": len(self.trials), "final": True,
             }  # fmt: skip
             zero = np.zeros((len(self.trials), 9))
             payload = self.contract.encode_frame("command", header, [("u", zero)])
@@ -397,7 +397,7 @@ def run_batch(
     )
 
     def event(kind: str, **fields: Any) -> None:
-        message = {"robot": robot, "run_id": run_id, "kind": kind, "stamp_ns": time.time_ns()}
+        message = {"robot": robot, "run_id": run_id, "kind": kind, "stamp_us": now_us()}
         events.put(contract.encode("run_event", {**message, **fields}))
 
     groups = []

@@ -38,7 +38,7 @@ from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.setup import ABANDONED_AFTER_S, RunSetup, parse_setup
 from cotransport.spec import Clock
 from cotransport.wire import auth, keys
-from cotransport.wire.messages import BadMessage, Contract
+from cotransport.wire.messages import BadMessage, Contract, now_us
 
 log = logging.getLogger("cotransport.robot")
 
@@ -302,7 +302,7 @@ class RobotSide:
             "robot": setup.robot,
             "run_id": setup.run_id,
             "step": run.step,
-            "stamp_ns": time.time_ns(),
+            "stamp_us": now_us(),
             "lanes": run.lanes,
         }
         arrays = [("base_xy", run.base_xy), ("theta", run.theta), ("ee_pose", ee)]

@@ -46,6 +46,7 @@ KINDS = (
     "setup_reply",
     "run_event",
     "estop",
+    "error_reply",
 )
 
 
@@ -64,44 +65,74 @@ class BadMessage(CotransportError):  # noqa: N818 (a message, not an error of ou
         super().__init__(f"bad {kind} message: {field}: {reason}")
 
 
-#: Integers anywhere in a message lie in the signed 64-bit range (a nanosecond stamp fits;
-#: 10**400 would overflow every array and every MCAP field it reached). Fields may narrow it.
-INT_RANGE = (-(2**63), 2**63 - 1)
+#: Integers anywhere in a message are ones every JSON reader holds exactly: a double has
+#: 53 bits (10**400 would overflow every array and MCAP field it reached). Fields narrow it.
+MAX_SAFE_INTEGER = 2**53 - 1
+INT_RANGE = (-MAX_SAFE_INTEGER, MAX_SAFE_INTEGER)
+
+
+def now_us() -> int:
+    """A message's ``stamp_us``: Unix epoch time in µs (exact in a double until 2255)."""
+    return time.time_ns() // 1000
 
 
 def _reject_constant(token: str) -> float:
     raise ValueError(f"non-finite number {token}")
 
 
-def _finite_float(text: str) -> float:
+def _finite_float(text: str) -> float | int:
+    """A number with a fraction or exponent; an integral one that is exact (``3.0``,
+    ``1e3``) is the integer it equals, as every JSON Schema validator takes it."""
     value = float(text)
     if not math.isfinite(value):
         raise ValueError(f"number {text} overflows")
+    if value.is_integer() and abs(value) <= MAX_SAFE_INTEGER:
+        return int(value)
     return value
 
 
-def _int64(text: str) -> int:
-    if len(text) > 20:  # longer than any 64-bit integer: refused before converting it
-        raise ValueError(f"integer of {len(text)} digits, outside the 64-bit range")
+def _safe_int(text: str) -> int:
+    if len(text) > 17:  # longer than any safe integer: refused before converting it
+        raise ValueError(f"integer of {len(text)} digits, outside ±(2**53 - 1)")
     value = int(text)
     if not INT_RANGE[0] <= value <= INT_RANGE[1]:
-        raise ValueError(f"integer {text} outside the 64-bit range")
+        raise ValueError(f"integer {text} outside ±(2**53 - 1)")
     return value
+
+
+#: Deepest nesting of arrays and objects in any message (a run's path, in its spec, is 4).
+MAX_JSON_DEPTH = 8
+
+
+def _depth_within(value: Any, limit: int) -> bool:
+    """Whether arrays and objects nest at most ``limit`` deep (level by level, no recursion)."""
+    level, depth = [value], 0
+    while containers := [node for node in level if isinstance(node, dict | list)]:
+        depth += 1
+        if depth > limit:
+            return False
+        level = [child for node in containers for child in (
+            node.values() if isinstance(node, dict) else node)]  # fmt: skip
+    return True
 
 
 def parse_json(payload: bytes) -> Any:
     """UTF-8 JSON (no byte-order mark, not UTF-16 or UTF-32, which ``json.loads`` would
-    guess) with NaN, Infinity, overflowing numbers and integers outside the 64-bit range
-    refused, and nesting too deep for the parser: ValueError."""
+    guess) with NaN, Infinity, overflowing numbers, integers outside ±(2**53 - 1) and
+    nesting deeper than :data:`MAX_JSON_DEPTH` refused: ValueError."""
     if payload.startswith(b"\xef\xbb\xbf"):
         raise ValueError("a byte-order mark: messages are UTF-8 without one")
     text = payload.decode("utf-8")  # UnicodeDecodeError is a ValueError
     try:
-        return json.loads(
-            text, parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_int64
+        value = json.loads(
+            text, parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_safe_int
         )
     except RecursionError:
-        raise ValueError("nested too deeply") from None
+        value = None
+    else:
+        if _depth_within(value, MAX_JSON_DEPTH):
+            return value
+    raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels")
 
 
 #: Schema files generated from the library's types (a test holds them current).

@@ -14,12 +14,12 @@ from __future__ import annotations
 import json
 import os
 import re
-import time
 from pathlib import Path
 
 from cotransport.errors import ParameterError
 
 from . import auth
+from .messages import now_us
 
 #: An operator's name, as in the ``authority`` field of ``schemas/estop.json``.
 OPERATOR_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -77,7 +77,7 @@ def estop_message(
     message: dict[str, object] = {
         "robot": robot,
         "engaged": engaged,
-        "stamp_ns": time.time_ns(),
+        "stamp_us": now_us(),
         "reason": reason,
     }
     if authority:
