@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 from cotransport.apps.cli import GRID_FIELDS, build_parser
 from cotransport.apps.options import PREFIX, add_spec_arguments, spec_from_args
 from cotransport.errors import ParameterError
+from cotransport.numerics.actuators import FETCH, IDEAL
 from cotransport.services.planner.models import RunCreate
 from cotransport.services.planner.service import build_parser as planner_parser
 from cotransport.spec import Experiment, Reference, RunSpec
@@ -41,6 +43,9 @@ OFF_DEFAULT: dict[str, Any] = {
     "n_points": 30,
     "backend": "mujoco",
     "clock": "realtime",
+    # actuators of one's own (JSON, as a settings file holds them), planned for as they come
+    "actuators": {"wheel_speed": 1.0, "acceleration": [1.5] * 9, "latency_steps": 1, "lag_s": 0.02},
+    "compensation": False,
 }
 
 
@@ -132,6 +137,10 @@ def test_flags_parse_into_the_specification() -> None:
         (["--Sigma", "[[1, 0, 0], [0, -1, 0], [0, 0, 1]]"], "positive semi-definite"),
         (["--seed", str(2**53)], "--seed"),
         (["--algorithms", "PO-HU,PO-HU"], "twice"),
+        (["--actuators", "/nonexistent/fetch.json"], "actuators"),
+        (["--actuators", '{"latency_steps": 11}'], "--actuators"),
+        (["--actuators", '{"lag_s": -1}'], "--actuators"),
+        (["--actuators", '{"speed": [1, 2]}'], "--actuators"),
     ],
 )
 def test_bad_values_name_the_flag(argv: list[str], named: str) -> None:
@@ -139,6 +148,18 @@ def test_bad_values_name_the_flag(argv: list[str], named: str) -> None:
     add_spec_arguments(parser)
     with pytest.raises(ParameterError, match=named):
         spec_from_args(parser.parse_args(argv))
+
+
+def test_actuators_from_a_preset_or_a_settings_file(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    add_spec_arguments(parser)
+    assert spec_from_args(parser.parse_args([])).actuator_model() == IDEAL
+    assert spec_from_args(parser.parse_args(["--actuators", "fetch"])).actuator_model() == FETCH
+    settings = tmp_path / "slow.json"
+    settings.write_text(json.dumps({"latency_steps": 2, "acceleration": [0.5] * 9}))
+    model = spec_from_args(parser.parse_args(["--actuators", str(settings)])).actuator_model()
+    assert (model.name, model.latency_steps, model.acceleration) == ("custom", 2, (0.5,) * 9)
+    assert model.wheel_speed is None  # left out: not modelled
 
 
 def test_paper_defaults_and_derived_quantities() -> None:

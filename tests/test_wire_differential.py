@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from cotransport.spec import RunSpec
 from cotransport.wire import frames
 from cotransport.wire.messages import (
     KINDS,
@@ -46,11 +47,17 @@ def valid_messages() -> dict[str, dict[str, Any]]:
         messages[kind] = json.loads(text)
     messages["run_event_started"] = {**EXAMPLES["run_event"], "kind": "started"}
     messages["setup_refused"] = {"ok": False, "service": "sim", "error": "busy", "busy": True}
+    own_actuators = {"wheel_speed": 1.0, "acceleration": [1.5] * 9, "latency_steps": 1}
+    messages["run_setup_actuators"] = {
+        **EXAMPLES["run_setup"],
+        "spec": RunSpec(actuators=own_actuators, compensation=False).model_dump(mode="json"),
+    }
     return messages
 
 
 def kind_of(name: str) -> str:
-    return {"run_event_started": "run_event", "setup_refused": "setup_reply"}.get(name, name)
+    other = {"run_event_started": "run_event", "setup_refused": "setup_reply"}
+    return other.get(name, name.removesuffix("_actuators"))
 
 
 def boundaries(schemas: dict[str, dict[str, Any]]) -> list[Any]:

@@ -344,7 +344,9 @@ class Bridge(RobotSide):
         sent, or None (refused: the robot is stopped, or the e-stop holds it)."""
         try:
             reading = self._reading()
-            guarded = self.guard.check(u, run.body.express(reading)[1])
+            guarded = self.guard.check(
+                u, run.body.express(reading)[1], run.u_executed[0], run.setup.spec.actuator_model()
+            )
         except (RobotDataError, CommandRefusedError) as exc:
             self.counts["refused"] += 1
             log.error("robot %s: step %d: %s", self.config.robot, step, exc)

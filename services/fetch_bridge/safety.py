@@ -15,6 +15,7 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
+from cotransport.numerics.actuators import IDEAL, Actuators
 from cotransport.numerics.kinematics import ARM_JOINTS, N_INPUT, N_THETA, Limits
 
 #: Names of the entries of u, for logs: v (m/s), η (rad/s), then the arm joint rates.
@@ -74,12 +75,21 @@ class CommandGuard:
         self.speed_scale = speed_scale
         self.arm_only = arm_only
 
-    def check(self, u: FloatArray, theta: FloatArray) -> GuardedCommand:
+    def check(
+        self,
+        u: FloatArray,
+        theta: FloatArray,
+        previous: FloatArray | None = None,
+        actuators: Actuators = IDEAL,
+    ) -> GuardedCommand:
         """Refuse what cannot be sent, clip the rest.
 
         Args:
             u: (9,) the command as received.
             theta: (8,) the robot's measured θ, from which the command is executed.
+            previous: (9,) the command sent before it (zeros: at rest).
+            actuators: The run's actuators: a command outside their wheel speeds, caps or
+                accelerations is projected as the sim does (``Actuators.limit``).
 
         Raises:
             CommandRefusedError: u is not 9 numbers, or u or θ holds NaN or infinity (the
@@ -97,7 +107,13 @@ class CommandGuard:
             raise CommandRefusedError(f"non-finite {', '.join(bad)}")
         if not np.all(np.isfinite(theta)):
             raise CommandRefusedError("the measured robot state is not finite")
-        sent = self.limits.clip_command(u, theta, self.dt_s)
+        if actuators.ideal:
+            sent = self.limits.clip_command(u, theta, self.dt_s)
+        else:
+            before = (
+                np.zeros(N_INPUT) if previous is None else np.asarray(previous, dtype=np.float64)
+            )
+            sent = actuators.limit(u[None], before[None], theta[None], self.limits, self.dt_s)[0]
         changed = np.abs(sent - u) > CLIP_TOLERANCE * np.maximum(1.0, np.abs(u))
         if self.arm_only:  # the operator's choice, so not reported as clipping
             sent[:2] = 0.0

@@ -39,7 +39,9 @@ class Simulator(RobotSide):
 
     def _prepare(self, setup: RunSetup) -> tuple[FloatArray, FloatArray, Backend]:
         lanes = len(setup.trials)
-        backend = make_backend(setup.spec.backend, self.kinematics, DT_S)
+        backend = make_backend(
+            setup.spec.backend, self.kinematics, DT_S, setup.spec.actuator_model()
+        )
         base_xy, theta = np.zeros((lanes, 2)), np.tile(np.array(CARRY_POSTURE), (lanes, 1))
         backend.reset(base_xy, theta)
         return base_xy, theta, backend

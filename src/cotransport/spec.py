@@ -28,6 +28,7 @@ from pydantic import (
 
 from cotransport.checks import FloatArray, symmetric_matrix
 from cotransport.errors import ParameterError
+from cotransport.numerics.actuators import PRESETS, Actuators
 from cotransport.numerics.backends import BackendName
 from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigma_from_q
 from cotransport.numerics.human import human_path
@@ -87,6 +88,45 @@ Matrix3 = Annotated[list[Row3], Field(min_length=3, max_length=3)]
 Matrix6 = Annotated[list[Row6], Field(min_length=6, max_length=6)]
 Matrix9 = Annotated[list[Row9], Field(min_length=9, max_length=9)]
 Scale = Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)]
+Rate = Annotated[float, Field(gt=0, le=1e3, allow_inf_nan=False)]
+Rates9 = Annotated[list[Rate], Field(min_length=9, max_length=9)]
+
+
+class ActuatorName(StrEnum):
+    """The actuator models that come with the project (numerics/actuators.py)."""
+
+    IDEAL = "ideal"  # the paper's robot: every command at once and exactly
+    FETCH = "fetch"  # the Fetch's wheels, caps, accelerations, latency and lag
+
+
+class ActuatorSettings(BaseModel):
+    """Actuators of one's own (``--actuators FILE.json``); fields left out are not modelled."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    wheel_speed: Rate | None = Field(
+        None, description="Largest rim speed of a wheel (m/s; the Fetch: 1.053)."
+    )
+    track: Rate = Field(0.37476, description="Distance between the wheels (m).")
+    speed: Rates9 | None = Field(
+        None,
+        description="Speed caps of u = [v (m/s), η (rad/s), 7 joint rates (rad/s)], beside "
+        "the model file's.",
+    )
+    acceleration: Rates9 | None = Field(
+        None,
+        description="Largest change per second of each entry of u (m/s², rad/s²).",
+    )
+    latency_steps: int = Field(
+        0, ge=0, le=10, description="Control periods (0.1 s) between a command and its effect."
+    )
+    lag_s: float = Field(
+        0.0,
+        ge=0,
+        le=10,
+        allow_inf_nan=False,
+        description="Time constant of the velocity's first-order lag behind the command (s).",
+    )
 
 
 class RunSpec(BaseModel):
@@ -218,6 +258,20 @@ class RunSpec(BaseModel):
         description="'lockstep': the robot advances when a step's command arrives (as fast "
         "as the planner); 'realtime': a 10 Hz wall clock (the real robot).",
     )
+    actuators: ActuatorName | ActuatorSettings = Field(
+        ActuatorName.IDEAL,
+        description="What stands between a command and the motion: 'ideal' (the paper's: "
+        "at once and exactly), 'fetch' (the Fetch's wheel speeds, base and arm "
+        "accelerations, one period of latency, a 50 ms lag), or settings of one's own "
+        "(`--actuators FILE.json`). Both backends apply them; the planner keeps its commands "
+        "within them.",
+    )
+    compensation: bool = Field(
+        True,
+        description="With actuators other than ideal: plan from the state predicted for the "
+        "time a command takes effect (after the latency) and lead the lag; false: the "
+        "planner only keeps its commands feasible.",
+    )
 
     @field_validator("algorithms", mode="before")
     @classmethod
@@ -334,6 +388,16 @@ class RunSpec(BaseModel):
         return CostWeights(
             Q=_as_matrix(self.Q, NX), R=_as_matrix(self.R, NU), Sigma=Sigma, kappa=self.kappa
         )
+
+    def actuator_model(self) -> Actuators:
+        """The run's actuators (numerics/actuators.py)."""
+        if isinstance(self.actuators, ActuatorSettings):
+            settings = self.actuators.model_dump()
+            for name in ("speed", "acceleration"):
+                if settings[name] is not None:
+                    settings[name] = tuple(settings[name])
+            return Actuators(name="custom", **settings)
+        return PRESETS[self.actuators.value]
 
     def planner_config(self, variant: Variant, weights: CostWeights | None = None) -> PlannerConfig:
         """Algorithm 1's configuration for one of the run's algorithms."""

@@ -280,6 +280,26 @@ def test_arm_only_never_moves_the_base(make: Any, caplog: pytest.LogCaptureFixtu
     assert not [r for r in caplog.records if "clipped" in r.getMessage()]
 
 
+def test_the_runs_actuators_are_applied_and_logged(
+    make: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    """With the Fetch's actuators the bridge projects a command as the sim does: 1 m/s from
+    rest is 0.075 m/s after one period (0.75 m/s²), then 0.15; both are logged."""
+    h = make()
+    assert h.setup(actuators="fetch")["ok"]
+    with caplog.at_level(logging.WARNING, logger="cotransport.fetch_bridge"):
+        h.command(0, u_of(v=1.0))
+        first = h.out.state(1)
+        h.command(1, u_of(v=1.0))
+        second = h.out.state(2)
+    assert first is not None
+    assert second is not None
+    assert first["u_executed"] == pytest.approx(u_of(v=0.075))
+    assert second["u_executed"] == pytest.approx(u_of(v=0.15))
+    assert [args[0] for _, args in h.robot.of("drive")][:2] == pytest.approx([0.075, 0.15])
+    assert len([r for r in caplog.records if "v +1 -> +0.075" in r.getMessage()]) == 1
+
+
 def test_guard_settings_are_checked() -> None:
     with pytest.raises(ParameterError, match="speed_scale"):
         CommandGuard(KIN.limits, 0.1, speed_scale=0.0)

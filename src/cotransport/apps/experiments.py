@@ -139,7 +139,9 @@ def run_trials(
         np.array(CARRY_POSTURE),
         rnd,
         horizon_source=horizon_source(spec, lstm_weights),
-        backend=make_backend(spec.backend, kin, planner.dt_s),
+        backend=make_backend(spec.backend, kin, planner.dt_s, spec.actuator_model()),
+        actuators=spec.actuator_model(),
+        compensate=spec.compensation,
     )
 
 

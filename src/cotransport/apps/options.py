@@ -13,13 +13,14 @@ import argparse
 import json
 from collections.abc import Iterable, Mapping
 from enum import Enum
+from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
-from cotransport.errors import RefusedValueError
+from cotransport.errors import ParameterError, RefusedValueError
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
-from cotransport.spec import RunSpec
+from cotransport.spec import ActuatorName, RunSpec
 
 #: The namespace attribute of field ``name`` (kept apart from the command's own options).
 PREFIX = "spec."
@@ -73,12 +74,23 @@ def parse_value(name: str, text: str) -> Any:
         return text
 
 
+def read_settings(name: str, path: str) -> Any:
+    """A JSON settings file given for field ``name`` (``--actuators FILE.json``)."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ParameterError(
+            name, "a preset's name or a readable JSON file", f"{path}: {exc}"
+        ) from None
+
+
 def given_fields(args: argparse.Namespace) -> dict[str, Any]:
     """The RunSpec fields set on the command line, parsed. ``--trajectory`` takes a CSV
-    file of one's own path too (``t,x,y,z,roll,pitch,yaw``): it becomes ``path``.
+    file of one's own path too (``t,x,y,z,roll,pitch,yaw``): it becomes ``path``;
+    ``--actuators`` a JSON file of settings (ActuatorSettings) beside its presets.
 
     Raises:
-        ParameterError: a path file that cannot be read or followed.
+        ParameterError: a path or settings file that cannot be read or followed.
     """
     fields = {
         key.removeprefix(PREFIX): parse_value(key.removeprefix(PREFIX), value)
@@ -88,6 +100,9 @@ def given_fields(args: argparse.Namespace) -> dict[str, Any]:
     chosen = fields.get("trajectory")
     if isinstance(chosen, str) and chosen not in set(TrajectoryName):
         fields["path"] = read_path_csv(fields.pop("trajectory"))
+    actuators = fields.get("actuators")
+    if isinstance(actuators, str) and actuators not in set(ActuatorName):
+        fields["actuators"] = read_settings("actuators", actuators)
     return fields
 
 

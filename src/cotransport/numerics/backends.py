@@ -9,6 +9,7 @@
   base's x/y servos along the current heading at every physics step.
 
 Both enforce the robot's own limits on whatever they are sent, like the real robot does.
+:class:`ActuatedBackend` puts an actuator model (actuators.py) in front of either.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from cotransport.checks import FloatArray, finite_float
 from cotransport.errors import ParameterError, UnknownNameError
+from cotransport.numerics.actuators import IDEAL, Actuators, Motion
 from cotransport.numerics.kinematics import (
     BASE_JOINTS,
     THETA_JOINTS,
@@ -186,10 +188,44 @@ class MujocoBackend:
         return base, theta, u
 
 
-def make_backend(name: str, kinematics: FetchKinematics, dt_s: float) -> Backend:
-    """``"kinematic"`` or ``"mujoco"``."""
+class ActuatedBackend:
+    """A backend behind actuators: each command is limited (:meth:`Actuators.limit`, from
+    the previous command taken), then delayed and lagged (:class:`Motion`) before the
+    backend executes it. Reports the limited command as executed: what the robot took."""
+
+    def __init__(
+        self, inner: Backend, actuators: Actuators, kinematics: FetchKinematics, dt_s: float
+    ) -> None:
+        self.inner, self.actuators, self.kinematics, self.dt_s = inner, actuators, kinematics, dt_s
+        self.theta: FloatArray = np.zeros((0, 8))
+        self.taken: FloatArray = np.zeros((0, 9))
+        self.motion = Motion(actuators, 0, dt_s)
+
+    def reset(self, base_xy: FloatArray, theta: FloatArray) -> None:
+        self.inner.reset(base_xy, theta)
+        self.theta = np.array(theta, dtype=np.float64)
+        self.taken = np.zeros((len(self.theta), 9))
+        self.motion = Motion(self.actuators, len(self.theta), self.dt_s)
+
+    def step(self, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        self.taken = self.actuators.limit(
+            u, self.taken, self.theta, self.kinematics.limits, self.dt_s
+        )
+        base, self.theta, _ = self.inner.step(self.motion.advance(self.taken))
+        return base, self.theta, self.taken
+
+
+def make_backend(
+    name: str, kinematics: FetchKinematics, dt_s: float, actuators: Actuators = IDEAL
+) -> Backend:
+    """``"kinematic"`` or ``"mujoco"``, behind ``actuators`` unless they are ideal."""
+    backend: Backend
     if name == "kinematic":
-        return KinematicBackend(kinematics, dt_s)
-    if name == "mujoco":
-        return MujocoBackend(kinematics, dt_s)
-    raise UnknownNameError("backend", name, list(BACKENDS))
+        backend = KinematicBackend(kinematics, dt_s)
+    elif name == "mujoco":
+        backend = MujocoBackend(kinematics, dt_s)
+    else:
+        raise UnknownNameError("backend", name, list(BACKENDS))
+    if actuators.ideal:
+        return backend
+    return ActuatedBackend(backend, actuators, kinematics, dt_s)

@@ -27,7 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cotransport.checks import FloatArray, positive_int
-from cotransport.numerics.backends import Backend, KinematicBackend
+from cotransport.numerics.actuators import IDEAL, Actuators, Motion
+from cotransport.numerics.backends import Backend, KinematicBackend, integrate
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.disturbance import realized_reference
 from cotransport.numerics.human import TrialRandomness
@@ -182,6 +183,64 @@ class SimulatedWorld:
         return self._observe(step + 1, base, theta, executed)
 
 
+class ActuatorMirror:
+    """The planner's side of non-ideal actuators: every command it sends is feasible (the
+    robot's own :meth:`Actuators.limit` of it changes nothing), and, with ``compensate``,
+    planned for when it takes effect.
+
+    The planner knows what the robot does not tell it: the commands it sent that have not
+    taken effect yet (the latency) and the velocity they leave through the lag. From the
+    observed state it predicts the state at the period the new command acts in, plans from
+    there against the reference of that time (the horizon shifted by the latency, its last
+    pose held), and leads the lag (the command that makes the velocity reach the plan's in
+    one period, limited like any other).
+    """
+
+    def __init__(
+        self,
+        actuators: Actuators,
+        kinematics: FetchKinematics,
+        weights: CostWeights,
+        lanes: int,
+        dt_s: float,
+        compensate: bool,
+    ) -> None:
+        self.actuators, self.kinematics, self.dt_s = actuators, kinematics, dt_s
+        self.weights = weights
+        self.compensate = compensate
+        self.motion = Motion(actuators, lanes, dt_s)
+
+    def plan_from(
+        self, obs: Observation, horizon: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Base, θ and horizon to plan from: observed, or predicted for the command's time."""
+        if not self.compensate or not self.actuators.latency_steps:
+            return obs.base_xy, obs.theta, horizon
+        base, theta = obs.base_xy, obs.theta
+        for velocity in self.motion.ahead():
+            base, theta, _ = integrate(self.kinematics, base, theta, velocity, self.dt_s)
+        d = min(self.actuators.latency_steps, horizon.shape[1] - 1)
+        shifted = np.concatenate([horizon[:, d:], np.repeat(horizon[:, -1:], d, axis=1)], axis=1)
+        return base, theta, shifted
+
+    def command(self, u: FloatArray, obs: Observation, theta0: FloatArray) -> FloatArray:
+        """The feasible command to send for the velocity ``u`` planned at θ₀; remembered.
+        Feasible in the metric of the plan's one-step cost R + BᵀQB, so that where one
+        actuator cannot follow the others make up for it."""
+        gain = self.actuators.lag_gain(self.dt_s)
+        if self.compensate and gain < 1.0:
+            ahead = self.motion.ahead()
+            before = ahead[-1] if ahead else self.motion.velocity
+            u = before + (u - before) / gain
+        B = self.kinematics.evaluate(theta0, self.dt_s).B
+        metric = self.weights.R + np.einsum("lki,kj,ljm->lim", B, self.weights.Q, B)
+        limited = self.actuators.nearest(
+            u, metric, obs.u_executed, obs.theta, self.kinematics.limits, self.dt_s
+        )
+        self.motion.advance(limited)
+        return limited
+
+
 #: A lane group: one algorithm's planner and the lanes it plans for.
 LaneGroup = tuple[Planner, slice | NDArray[np.intp]]
 
@@ -193,6 +252,8 @@ def run_lanes(
     candidate_noise: FloatArray,
     scorer: Scorer | None = None,
     on_step: Callable[[int, list[Plan]], None] | None = None,
+    actuators: Actuators = IDEAL,
+    compensate: bool = True,
 ) -> ClosedLoopResult:
     """The closed loop of a batch of lanes, every algorithm's lanes planned in one call.
 
@@ -203,9 +264,16 @@ def run_lanes(
         candidate_noise: (lanes, T−1, N−1, 8) the lanes' candidate draws.
         scorer: Who scores candidate sets (every group's planner's own by default).
         on_step: Called after each step with its plans (progress, records).
+        actuators: The robot's actuators (the world applies them; the planner keeps its
+            commands within them, :class:`ActuatorMirror`). Ideal: nothing is changed.
+        compensate: Plan for the time a command takes effect (latency, lag).
     """
     scorer = scorer or groups[0][0].scorer
     lanes, steps = candidate_noise.shape[:2]
+    planner0 = groups[0][0]
+    mirror = None if actuators.ideal else ActuatorMirror(
+        actuators, planner0.kinematics, weights, lanes, planner0.config.dt_s, compensate
+    )  # fmt: skip
     obs = world.start()
     ee = np.empty((lanes, steps + 1, 6))
     bases = np.empty((lanes, steps + 1, 2))
@@ -220,9 +288,12 @@ def run_lanes(
     for t in range(steps):
         horizon = world.horizon(t, references[:, : t + 1])
         started = time.perf_counter()
-        u, plans = plan_lanes(
-            groups, scorer, obs.base_xy, obs.theta, horizon, candidate_noise[:, t], t
-        )
+        base0, theta0 = obs.base_xy, obs.theta
+        if mirror is not None:
+            base0, theta0, horizon = mirror.plan_from(obs, horizon)
+        u, plans = plan_lanes(groups, scorer, base0, theta0, horizon, candidate_noise[:, t], t)
+        if mirror is not None:
+            u = mirror.command(u, obs, theta0)
         plan_seconds[t] = time.perf_counter() - started
         theta_bar, u_mpc = np.empty_like(obs.theta), np.empty_like(u)
         for (_, group), plan in zip(groups, plans, strict=True):
@@ -232,7 +303,7 @@ def run_lanes(
         ee[:, t + 1], thetas[:, t + 1], references[:, t + 1] = nxt.ee_pose, nxt.theta, nxt.human
         bases[:, t + 1] = nxt.base_xy
         costs[:, :, t] = transition_costs(
-            weights, nxt.ee_pose, nxt.human, u_mpc, theta_bar, obs.theta, nxt.u_executed
+            weights, nxt.ee_pose, nxt.human, u_mpc, theta_bar, theta0, nxt.u_executed
         )
         step_sources: Counter[str] = Counter()
         for plan in plans:
@@ -269,6 +340,8 @@ def run_closed_loop(
     randomness: TrialRandomness,
     horizon_source: HorizonSource | None = None,
     backend: Backend | None = None,
+    actuators: Actuators = IDEAL,
+    compensate: bool = True,
 ) -> ClosedLoopResult:
     """Run a batch of trials of one algorithm along the nominal trajectory ``r_tilde``.
 
@@ -280,7 +353,9 @@ def run_closed_loop(
         theta_start: (8,) initial θ; the base starts at (0, 0).
         randomness: Per-trial draws (:func:`~cotransport.numerics.human.trial_randomness`).
         horizon_source: Horizon provider; nominal (:class:`NominalHorizon`) by default.
-        backend: What executes the commands; the exact kinematics by default.
+        backend: What executes the commands; the exact kinematics by default (behind
+            ``actuators`` already where they are not ideal: ``make_backend``).
+        actuators, compensate: As :func:`run_lanes`.
     """
     world = SimulatedWorld(
         kinematics,
@@ -290,4 +365,11 @@ def run_closed_loop(
         horizon_source or NominalHorizon(r_tilde, config.horizon),
     )
     planner = Planner(kinematics, config)
-    return run_lanes([(planner, slice(None))], world, config.weights, randomness.candidate_noise)
+    return run_lanes(
+        [(planner, slice(None))],
+        world,
+        config.weights,
+        randomness.candidate_noise,
+        actuators=actuators,
+        compensate=compensate,
+    )

@@ -429,7 +429,10 @@ def run_batch(
             [candidate_noise(spec.seed, lane.trial, n_points, spec.candidates) for lane in lanes]
         )
         event("started", lanes=len(lanes))
-        result = run_lanes(groups, world, spec.weights(), noise, scorer, step_done)
+        result = run_lanes(
+            groups, world, spec.weights(), noise, scorer, step_done,
+            actuators=spec.actuator_model(), compensate=spec.compensation,
+        )  # fmt: skip
         event("finished", lanes=len(lanes), steps=n_points - 1)
         return result
     except CotransportError as exc:

@@ -1,0 +1,253 @@
+"""Actuators: what stands between a command u = [v, η, 7 joint rates] and the motion.
+
+The paper's robot is ideal: a command within the speed limits is executed at once and
+exactly (:data:`IDEAL`, the default, which changes nothing). The real Fetch is not
+(``reference/fetch.md``); :data:`FETCH` models it:
+
+* **wheels**: each wheel's rim turns at most ``wheel_speed`` (17.4 rad/s × 0.0605 m), the
+  wheels ``track`` apart, so |v| + |η|·track/2 ≤ wheel_speed: a rhombus in (v, η);
+* **speed caps**: v ≤ 1.0 m/s and η ≤ 4.5 rad/s (the base controller's), and MoveIt's arm
+  limits, below the URDF's;
+* **accelerations**: the command stream changes by at most a·τ per period (the base
+  controller's 0.75 m/s² and 3.0 rad/s², MoveIt's for the arm);
+* **latency**: a command takes effect ``latency_steps`` periods after it is sent;
+* **lag**: the velocity follows the command with a first-order lag of time constant
+  ``lag_s``.
+
+:meth:`Actuators.limit` is the feasible projection, the same on the robot side (both
+backends, the bridge) and in the planner, which sends only feasible commands. What it
+changes, and why:
+
+* the base's (v, η) is scaled, never clipped axis by axis: clipping v alone changes the
+  curvature η/v, so the base would leave the arc the planner chose; scaling keeps the arc
+  and slows along it (as the Fetch's base controller does when a wheel saturates);
+* the base's acceleration moves (v, η) from the previous command towards the new one along
+  the straight line between them, as far as the limits allow: the direction of the change
+  is kept, and the result stays in the (convex) wheel rhombus;
+* each arm joint is its own actuator with its own limits, a box per joint, for which
+  clipping each joint is the Euclidean projection;
+* position limits, speed caps and wheels are hard and win over an acceleration limit that
+  cannot be met (a state outside its limits, say): whatever arrives, the result is finite
+  and within them.
+
+:class:`Motion` is the latency and the lag, in simulation only: on the real robot they are
+its physics.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cotransport.checks import FloatArray
+from cotransport.numerics.kinematics import N_INPUT, Limits
+
+#: Coordinate-descent sweeps of :meth:`Actuators.nearest`.
+NEAREST_SWEEPS = 10
+
+
+@dataclass(frozen=True)
+class Actuators:
+    """Limits and dynamics of a robot's actuators; None (or 0) leaves one out.
+
+    Attributes:
+        name: What the set is called in results (``ideal``, ``fetch``, ``custom``).
+        wheel_speed: Largest rim speed of a wheel (m/s).
+        track: Distance between the wheels (m).
+        speed: (9,) speed caps of u (m/s, rad/s), beside the model file's.
+        acceleration: (9,) largest change of each entry of u per second (m/s², rad/s²).
+        latency_steps: Control periods between a command and its effect.
+        lag_s: Time constant of the velocity's first-order lag (s).
+    """
+
+    name: str = "ideal"
+    wheel_speed: float | None = None
+    track: float = 0.37476
+    speed: tuple[float, ...] | None = None
+    acceleration: tuple[float, ...] | None = None
+    latency_steps: int = 0
+    lag_s: float = 0.0
+
+    @property
+    def ideal(self) -> bool:
+        """Whether commands are executed at once and exactly (the paper's robot)."""
+        return (
+            self.wheel_speed is None
+            and self.speed is None
+            and self.acceleration is None
+            and self.latency_steps == 0
+            and self.lag_s == 0.0
+        )
+
+    def lag_gain(self, dt_s: float) -> float:
+        """α: the share of the gap to its command a velocity closes in one period."""
+        return 1.0 if self.lag_s == 0.0 else 1.0 - math.exp(-dt_s / self.lag_s)
+
+    def hard_limit(
+        self, u: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
+    ) -> FloatArray:
+        """u (lanes, 9) within the position limits, speed caps and wheels (no acceleration
+        limit): the set every command ends in."""
+        out = limits.clip_command(u, theta, dt_s)  # NaN, ±inf, positions; arm boxes
+        raw = np.nan_to_num(np.asarray(u, dtype=np.float64)[..., :2], nan=0.0)
+        base = np.clip(raw, -limits.u_max[:2], limits.u_max[:2])  # ±inf to the caps
+        base[..., 1] = np.where(np.isfinite(theta[..., 0]), base[..., 1], 0.0)  # φ unknown
+        scale = np.ones(base.shape[:-1])
+        if self.speed is not None:
+            caps = np.minimum(np.asarray(self.speed), limits.u_max)
+            out[..., 2:] = np.clip(out[..., 2:], -caps[2:], caps[2:])
+        else:
+            caps = limits.u_max
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for i in (0, 1):  # scaled, not clipped: the base keeps its arc
+                scale = np.minimum(
+                    scale, np.where(base[..., i] == 0, 1.0, caps[i] / np.abs(base[..., i]))
+                )
+            if self.wheel_speed is not None:
+                rim = np.abs(base[..., 0]) + 0.5 * self.track * np.abs(base[..., 1])
+                scale = np.minimum(scale, np.where(rim == 0, 1.0, self.wheel_speed / rim))
+        out[..., :2] = base * scale[..., None]
+        return out
+
+    def limit(
+        self, u: FloatArray, previous: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
+    ) -> FloatArray:
+        """The feasible command nearest in the sense above to ``u`` (lanes, 9), given the
+        previous command taken (lanes, 9) and the state θ (lanes, 8); finite whatever they hold."""
+        hard = self.hard_limit(u, theta, limits, dt_s)
+        if self.acceleration is None:
+            return hard
+        step = np.asarray(self.acceleration, dtype=np.float64) * dt_s
+        prev = np.nan_to_num(
+            np.asarray(previous, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0
+        )
+        # a previous base command outside the wheels' set counts as its scaled self, so the
+        # line to the new one lies in the set (and a second limit changes nothing)
+        prev[..., :2] = self.hard_limit(prev, theta, limits, dt_s)[..., :2]
+        out = hard.copy()
+        # the base: along the straight line from the previous command, as far as allowed
+        change = hard[..., :2] - prev[..., :2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            reach = np.where(np.abs(change) > step[:2], step[:2] / np.abs(change), 1.0)
+        out[..., :2] = prev[..., :2] + change * reach.min(axis=-1, keepdims=True)
+        # each arm joint: its own box of reachable rates, within its hard box
+        out[..., 2:] = np.clip(hard[..., 2:], prev[..., 2:] - step[2:], prev[..., 2:] + step[2:])
+        # hard limits win where the previous command leaves them unreachable in one period
+        return self.hard_limit(out, theta, limits, dt_s)
+
+    def nearest(
+        self,
+        u: FloatArray,
+        metric: FloatArray,
+        previous: FloatArray,
+        theta: FloatArray,
+        limits: Limits,
+        dt_s: float,
+        sweeps: int = NEAREST_SWEEPS,
+    ) -> FloatArray:
+        """The feasible command nearest to ``u`` in the metric (lanes, 9, 9) of a cost
+        (the planner's: R + BᵀQB, so that where one actuator cannot follow, the others make
+        up for it). Coordinate descent from :meth:`limit`'s answer, every iterate feasible;
+        the base's wheel rhombus couples v and η, so each is bounded given the other."""
+        out = self.limit(u, previous, theta, limits, dt_s)
+        target = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        low, high = self._boxes(previous, theta, limits, dt_s)
+        low, high = np.minimum(low, out), np.maximum(high, out)  # the start is inside
+        diagonal = np.einsum("lii->li", metric)
+        track = 0.5 * self.track
+        rim = np.inf if self.wheel_speed is None else self.wheel_speed
+        for _ in range(sweeps):
+            for i in range(N_INPUT):
+                gradient = np.einsum("lj,lj->l", metric[:, i], out - target)
+                lo, hi = low[:, i], high[:, i]
+                if i == 0:  # the rhombus |v| + |η|·track/2 ≤ rim, given the other entry
+                    room = rim - track * np.abs(out[:, 1])
+                    lo, hi = np.maximum(lo, -room), np.minimum(hi, room)
+                elif i == 1:
+                    room = (rim - np.abs(out[:, 0])) / track
+                    lo, hi = np.maximum(lo, -room), np.minimum(hi, room)
+                out[:, i] = np.clip(out[:, i] - gradient / diagonal[:, i], lo, np.maximum(lo, hi))
+        return out
+
+    def _boxes(
+        self, previous: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Per entry, the interval of commands within the hard limits and the acceleration
+        (the hard bound nearest to the acceleration's interval where they do not meet)."""
+        lanes = len(theta)
+        high = self.hard_limit(np.full((lanes, N_INPUT), np.inf), theta, limits, dt_s)
+        low = self.hard_limit(np.full((lanes, N_INPUT), -np.inf), theta, limits, dt_s)
+        if self.speed is not None:  # the base's caps, which hard_limit scales rather than clips
+            caps = np.minimum(np.asarray(self.speed), limits.u_max)
+            high[:, :2], low[:, :2] = caps[:2], -caps[:2]
+        else:
+            high[:, :2], low[:, :2] = limits.u_max[:2], -limits.u_max[:2]
+        if self.acceleration is not None:
+            step = np.asarray(self.acceleration) * dt_s
+            prev = np.nan_to_num(
+                np.asarray(previous, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0
+            )
+            prev[:, :2] = self.hard_limit(prev, theta, limits, dt_s)[:, :2]
+            reach_low, reach_high = prev - step, prev + step
+            low, high = (
+                np.clip(reach_low, low, high),
+                np.clip(reach_high, low, high),
+            )
+        return low, high
+
+
+#: The paper's robot: every command within the model file's limits, at once and exactly.
+IDEAL = Actuators()
+#: The Fetch (reference/fetch.md): the base controller's wheels, caps and accelerations,
+#: MoveIt's arm limits (upperarm and forearm roll: 1.571 rad/s, 1.5 rad/s², MoveIt's
+#: defaults for them), one period of latency and a 50 ms lag (assumed, not measured).
+FETCH = Actuators(
+    name="fetch",
+    wheel_speed=17.4 * 0.0605,
+    track=0.37476,
+    speed=(1.0, 4.5, 1.256, 1.0, 1.571, 1.5, 1.571, 2.26, 2.26),
+    acceleration=(0.75, 3.0, 1.5, 1.0, 1.5, 1.5, 1.5, 2.5, 2.5),
+    latency_steps=1,
+    lag_s=0.05,
+)
+PRESETS = {a.name: a for a in (IDEAL, FETCH)}
+
+
+@dataclass
+class Motion:
+    """The latency and lag of a batch of lanes' actuators: what velocity each period gets.
+
+    ``advance(command)`` queues a command taken now and returns the velocity of this
+    period: the command of ``latency_steps`` periods ago, through the lag.
+    """
+
+    actuators: Actuators
+    lanes: int
+    dt_s: float
+    velocity: FloatArray = field(init=False)
+    queue: deque[FloatArray] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.velocity = np.zeros((self.lanes, N_INPUT))
+        self.queue = deque(
+            np.zeros((self.lanes, N_INPUT)) for _ in range(self.actuators.latency_steps)
+        )
+
+    def advance(self, command: FloatArray) -> FloatArray:
+        self.queue.append(np.array(command, dtype=np.float64))
+        due = self.queue.popleft()
+        self.velocity = self.velocity + self.actuators.lag_gain(self.dt_s) * (due - self.velocity)
+        return self.velocity.copy()
+
+    def ahead(self) -> list[FloatArray]:
+        """The velocities of the periods before a command sent now takes effect (one per
+        period of latency), from the commands already queued: what the planner predicts."""
+        gain, velocity = self.actuators.lag_gain(self.dt_s), self.velocity
+        out: list[FloatArray] = []
+        for due in self.queue:
+            velocity = velocity + gain * (due - velocity)
+            out.append(velocity)
+        return out
