@@ -73,6 +73,30 @@ def test_planner_tracks_trajectory_a(robot_side: RobotSide, planner: PlannerClie
         assert executed == pytest.approx(record["u"], abs=1e-9), t
 
 
+#: The fake Fetch's base as an actuator model (its controller's wheels and accelerations;
+#: lockstep measures after the period, so no latency; its arm has no acceleration limit).
+FAKE_FETCH_BASE = {"wheel_speed": 17.4 * 0.0605, "acceleration": [0.75, 3.0] + [1000.0] * 7}
+
+
+def test_a_planner_that_knows_the_actuators(robot_side: RobotSide, planner: PlannerClient) -> None:
+    """With the base's accelerations in the run's actuators, the planner sends commands the
+    fake Fetch can follow (and the robot side executes them as sent)."""
+    run_id, result = planner.run(
+        trajectory="A", variant="PO-HU", q=0.4, n_points=N_POINTS, actuators=FAKE_FETCH_BASE
+    )
+    assert result.steps == N_POINTS - 1
+    tracking = planner.tracking(run_id, N_POINTS)
+    print(f"{robot_side.name} lockstep, base accelerations known: {tracking}")
+    assert tracking.base_travel_m > 1.5
+    assert tracking.rms_m < RMS_BOUND_M[robot_side.name]
+    for t, record in enumerate(result.records):
+        executed = planner.states[(run_id, t + 1)]["u_executed"]
+        assert executed == pytest.approx(record["u"], abs=1e-9), t
+        if t:  # within 0.75 m/s² of the one before
+            before = planner.states[(run_id, t)]["u_executed"]
+            assert abs(executed[0] - before[0]) <= 0.075 + 1e-9, t
+
+
 def test_realtime_clock(robot_side: RobotSide, planner: PlannerClient) -> None:
     """Realtime: a 10 Hz clock; a step whose command came late runs with the robot stopped."""
     n_points = 40

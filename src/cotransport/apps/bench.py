@@ -13,7 +13,11 @@ Compared for N candidates and horizon H (one trial):
   in the same run;
 * what the planner's own check of costs from elsewhere adds to a step (every winner and a
   random candidate of one trial in 16 scored again here), for one trial and for 400: the
-  selection with and without it, interleaved on the same scored blocks.
+  selection with and without it, interleaved on the same scored blocks;
+* what the Fetch's actuators add to a step (``--actuators fetch``), for one trial and for
+  400: the planner's prediction of the state a command acts from, its feasible command
+  (nearest in the cost's metric), and the robot side's own limit of it, beside the
+  selection.
 
 Σ only adds a constant trace term to the QP's objective, so the QP is checked against the
 DARE with Σ = 0; the timings all use the experiment's Σ.
@@ -40,6 +44,8 @@ from cotransport.numerics.dare import (
     reference_steps,
     solve_dare,
 )
+from cotransport.numerics.actuators import FETCH
+from cotransport.numerics.closed_loop import ActuatorMirror, Observation
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import LocalScorer, Planner, PlannerConfig
 from cotransport.numerics.pose import pose_error
@@ -256,6 +262,43 @@ def _winner_check(weights: CostWeights, kin: FetchKinematics, repeats: int) -> d
     return figures
 
 
+def _actuator_costs(weights: CostWeights, kin: FetchKinematics, repeats: int) -> dict[str, float]:
+    """The parts of a step that the Fetch's actuators add, p50 and p99 (N = 12, H = 8)."""
+    figures = {}
+    config = PlannerConfig(weights=weights, horizon=8, n_candidates=12)
+    local = LocalScorer(kin)
+    for trials in (1, 400):
+        prob = problem(12, 8, weights)
+        base = np.repeat(prob["base"][None], trials, axis=0)
+        theta0 = np.repeat(prob["theta0"][None], trials, axis=0)
+        r = np.repeat(prob["r"][None], trials, axis=0)
+        rng = np.random.default_rng(4)
+        planner = Planner(kin, config)
+        mirror = ActuatorMirror(FETCH, kin, weights, trials, DT, compensate=True)
+        moving = rng.uniform(-0.2, 0.2, (trials, 9))
+        mirror.motion.advance(moving)
+        obs = Observation(base, theta0, np.zeros((trials, 6)), moving, np.zeros((trials, 6)))
+        block = planner.block(base, theta0, r, rng.uniform(-1.0, 1.0, (trials, 11, 8)), 0)
+        scores = local([block])[0]
+        u = planner.select(block, scores, local).u
+        n = repeats if trials == 1 else max(20, repeats // 10)
+        parts = {
+            "selection": lambda: planner.select(block, scores, local),
+            "prediction": lambda: mirror.plan_from(obs, r),
+            "feasible command": lambda: mirror.actuators.nearest(
+                u, mirror.metric(theta0), moving, theta0, kin.limits, DT
+            ),
+            "robot-side limit": lambda: FETCH.limit(u, moving, theta0, kin.limits, DT),
+        }
+        line = []
+        for name, part in parts.items():
+            p50, p99 = np.percentile(_times_us(part, n), [50, 99])
+            figures[f"actuators_{trials}_{name.replace(' ', '_').replace('-', '_')}_p50_us"] = p50
+            line.append(f"{name} {p50:.0f}/{p99:.0f}")
+        print(f"fetch actuators, {trials:3d} trial(s), p50/p99 us: " + ", ".join(line))
+    return figures
+
+
 def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str, float]:
     """Run all cases; ``json_path`` receives the N = 12, H = 8 figures."""
     weights = CostWeights.paper(1000, 0.4)
@@ -263,7 +306,12 @@ def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str
     gflops = _matmul_gflops()
     print(f"matrix multiply (256x256, numpy BLAS on all cores): {gflops:.1f} GFLOP/s")
     cases = {(n, H): _case(n, H, weights, kin, gflops, repeats) for n, H in CASES}
-    headline = {**cases[(12, 8)], "matmul_gflops": gflops, **_winner_check(weights, kin, repeats)}
+    headline = {
+        **cases[(12, 8)],
+        "matmul_gflops": gflops,
+        **_winner_check(weights, kin, repeats),
+        **_actuator_costs(weights, kin, repeats),
+    }
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(headline, indent=2))

@@ -46,7 +46,7 @@ from cotransport.checks import FloatArray
 from cotransport.numerics.kinematics import N_INPUT, Limits
 
 #: Coordinate-descent sweeps of :meth:`Actuators.nearest`.
-NEAREST_SWEEPS = 10
+NEAREST_SWEEPS = 4
 
 
 @dataclass(frozen=True)
@@ -86,57 +86,91 @@ class Actuators:
         """α: the share of the gap to its command a velocity closes in one period."""
         return 1.0 if self.lag_s == 0.0 else 1.0 - math.exp(-dt_s / self.lag_s)
 
+    def bounds(
+        self, theta: FloatArray, limits: Limits, dt_s: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Per entry of u (lanes, 9), the interval the hard limits allow on its own: the
+        speed caps, and for the arm the position limits within one period. The base's
+        wheel rhombus couples v and η and is applied on top (:meth:`_scaled`)."""
+        caps = limits.u_max if self.speed is None else np.minimum(self.speed, limits.u_max)
+        arm_low, arm_high = limits.rate_bounds(theta, dt_s)  # within the model file's caps
+        lanes = len(theta)
+        low = np.concatenate(
+            [np.broadcast_to(-caps[:2], (lanes, 2)), np.clip(arm_low[:, 1:], -caps[2:], caps[2:])],
+            axis=1,
+        )
+        high = np.concatenate(
+            [np.broadcast_to(caps[:2], (lanes, 2)), np.clip(arm_high[:, 1:], -caps[2:], caps[2:])],
+            axis=1,
+        )
+        lost = ~np.isfinite(theta[:, 0])
+        if lost.any():  # the heading is unknown: do not turn
+            high[lost, 1] = low[lost, 1] = 0.0
+        return low, high
+
+    def _scaled(self, base: FloatArray, high: FloatArray) -> FloatArray:
+        """(v, η) (lanes, 2) scaled into its caps ±high and the wheel rhombus: the base
+        keeps its arc (curvature η/v) and slows along it. An entry whose cap is 0 (the
+        heading unknown) is 0."""
+        base = np.where(high > 0.0, base, 0.0)
+        base = base / np.maximum(np.abs(base).max(axis=1) / 1e6, 1.0)[:, None]  # no overflow
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            over = np.where(high > 0.0, np.abs(base) / high, 0.0).max(axis=1)
+            if self.wheel_speed is not None:
+                rim = np.abs(base[:, 0]) + 0.5 * self.track * np.abs(base[:, 1])
+                over = np.maximum(over, rim / self.wheel_speed)
+        return base / np.maximum(over, 1.0)[:, None]
+
+    def _start(
+        self, u: FloatArray, previous: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """u and the previous command made finite, the hard bounds, the previous base
+        command scaled into the rhombus (so the line from it stays inside)."""
+        theta = np.asarray(theta, dtype=np.float64)
+        low, high = self.bounds(theta, limits, dt_s)
+        big = np.finfo(np.float64).max
+        target = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=0.0, posinf=big, neginf=-big)
+        prev = np.nan_to_num(
+            np.asarray(previous, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0
+        )
+        prev[:, :2] = self._scaled(prev[:, :2], high[:, :2])
+        return target, prev, low, high
+
     def hard_limit(
         self, u: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
     ) -> FloatArray:
         """u (lanes, 9) within the position limits, speed caps and wheels (no acceleration
-        limit): the set every command ends in."""
-        out = limits.clip_command(u, theta, dt_s)  # NaN, ±inf, positions; arm boxes
-        raw = np.nan_to_num(np.asarray(u, dtype=np.float64)[..., :2], nan=0.0)
-        base = np.clip(raw, -limits.u_max[:2], limits.u_max[:2])  # ±inf to the caps
-        base[..., 1] = np.where(np.isfinite(theta[..., 0]), base[..., 1], 0.0)  # φ unknown
-        scale = np.ones(base.shape[:-1])
-        if self.speed is not None:
-            caps = np.minimum(np.asarray(self.speed), limits.u_max)
-            out[..., 2:] = np.clip(out[..., 2:], -caps[2:], caps[2:])
-        else:
-            caps = limits.u_max
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            for i in (0, 1):  # scaled, not clipped: the base keeps its arc
-                scale = np.minimum(
-                    scale, np.where(base[..., i] == 0, 1.0, caps[i] / np.abs(base[..., i]))
-                )
-            if self.wheel_speed is not None:
-                rim = np.abs(base[..., 0]) + 0.5 * self.track * np.abs(base[..., 1])
-                scale = np.minimum(scale, np.where(rim == 0, 1.0, self.wheel_speed / rim))
-        out[..., :2] = base * scale[..., None]
+        limit): the set every command ends in; finite whatever u and θ hold."""
+        theta = np.asarray(theta, dtype=np.float64)
+        low, high = self.bounds(theta, limits, dt_s)
+        big = np.finfo(np.float64).max
+        out = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=0.0, posinf=big, neginf=-big)
+        out[:, :2] = self._scaled(out[:, :2], high[:, :2])
+        out[:, 2:] = np.clip(out[:, 2:], low[:, 2:], high[:, 2:])
         return out
 
     def limit(
         self, u: FloatArray, previous: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
     ) -> FloatArray:
         """The feasible command nearest in the sense above to ``u`` (lanes, 9), given the
-        previous command taken (lanes, 9) and the state θ (lanes, 8); finite whatever they hold."""
-        hard = self.hard_limit(u, theta, limits, dt_s)
+        previous command taken (lanes, 9) and the state θ (lanes, 8); finite whatever they
+        hold."""
         if self.acceleration is None:
-            return hard
-        step = np.asarray(self.acceleration, dtype=np.float64) * dt_s
-        prev = np.nan_to_num(
-            np.asarray(previous, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0
-        )
-        # a previous base command outside the wheels' set counts as its scaled self, so the
-        # line to the new one lies in the set (and a second limit changes nothing)
-        prev[..., :2] = self.hard_limit(prev, theta, limits, dt_s)[..., :2]
-        out = hard.copy()
-        # the base: along the straight line from the previous command, as far as allowed
-        change = hard[..., :2] - prev[..., :2]
+            return self.hard_limit(u, theta, limits, dt_s)
+        target, prev, low, high = self._start(u, previous, theta, limits, dt_s)
+        step = np.asarray(self.acceleration) * dt_s
+        out = np.empty_like(target)
+        # the base: on its arc within the hard limits, then along the straight line from the
+        # previous command as far as the acceleration allows (inside: the set is convex)
+        base = self._scaled(target[:, :2], high[:, :2])
+        change = base - prev[:, :2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             reach = np.where(np.abs(change) > step[:2], step[:2] / np.abs(change), 1.0)
-        out[..., :2] = prev[..., :2] + change * reach.min(axis=-1, keepdims=True)
-        # each arm joint: its own box of reachable rates, within its hard box
-        out[..., 2:] = np.clip(hard[..., 2:], prev[..., 2:] - step[2:], prev[..., 2:] + step[2:])
-        # hard limits win where the previous command leaves them unreachable in one period
-        return self.hard_limit(out, theta, limits, dt_s)
+        out[:, :2] = prev[:, :2] + change * reach.min(axis=1, keepdims=True)
+        # each arm joint: its reachable rates, and the hard box wins where they do not meet
+        arm = np.clip(target[:, 2:], prev[:, 2:] - step[2:], prev[:, 2:] + step[2:])
+        out[:, 2:] = np.clip(arm, low[:, 2:], high[:, 2:])
+        return out
 
     def nearest(
         self,
@@ -151,52 +185,29 @@ class Actuators:
         """The feasible command nearest to ``u`` in the metric (lanes, 9, 9) of a cost
         (the planner's: R + BᵀQB, so that where one actuator cannot follow, the others make
         up for it). Coordinate descent from :meth:`limit`'s answer, every iterate feasible;
-        the base's wheel rhombus couples v and η, so each is bounded given the other."""
+        the wheel rhombus couples v and η, so each is bounded given the other."""
         out = self.limit(u, previous, theta, limits, dt_s)
-        target = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-        low, high = self._boxes(previous, theta, limits, dt_s)
+        target, prev, low, high = self._start(u, previous, theta, limits, dt_s)
+        if self.acceleration is not None:  # the interval each entry can reach
+            step = np.asarray(self.acceleration) * dt_s
+            low, high = np.clip(prev - step, low, high), np.clip(prev + step, low, high)
         low, high = np.minimum(low, out), np.maximum(high, out)  # the start is inside
+        target = np.clip(target, -1e6, 1e6)  # the metric of a huge target overflows
         diagonal = np.einsum("lii->li", metric)
-        track = 0.5 * self.track
+        half_track = 0.5 * self.track
         rim = np.inf if self.wheel_speed is None else self.wheel_speed
         for _ in range(sweeps):
             for i in range(N_INPUT):
                 gradient = np.einsum("lj,lj->l", metric[:, i], out - target)
                 lo, hi = low[:, i], high[:, i]
                 if i == 0:  # the rhombus |v| + |η|·track/2 ≤ rim, given the other entry
-                    room = rim - track * np.abs(out[:, 1])
+                    room = rim - half_track * np.abs(out[:, 1])
                     lo, hi = np.maximum(lo, -room), np.minimum(hi, room)
                 elif i == 1:
-                    room = (rim - np.abs(out[:, 0])) / track
+                    room = (rim - np.abs(out[:, 0])) / half_track
                     lo, hi = np.maximum(lo, -room), np.minimum(hi, room)
                 out[:, i] = np.clip(out[:, i] - gradient / diagonal[:, i], lo, np.maximum(lo, hi))
         return out
-
-    def _boxes(
-        self, previous: FloatArray, theta: FloatArray, limits: Limits, dt_s: float
-    ) -> tuple[FloatArray, FloatArray]:
-        """Per entry, the interval of commands within the hard limits and the acceleration
-        (the hard bound nearest to the acceleration's interval where they do not meet)."""
-        lanes = len(theta)
-        high = self.hard_limit(np.full((lanes, N_INPUT), np.inf), theta, limits, dt_s)
-        low = self.hard_limit(np.full((lanes, N_INPUT), -np.inf), theta, limits, dt_s)
-        if self.speed is not None:  # the base's caps, which hard_limit scales rather than clips
-            caps = np.minimum(np.asarray(self.speed), limits.u_max)
-            high[:, :2], low[:, :2] = caps[:2], -caps[:2]
-        else:
-            high[:, :2], low[:, :2] = limits.u_max[:2], -limits.u_max[:2]
-        if self.acceleration is not None:
-            step = np.asarray(self.acceleration) * dt_s
-            prev = np.nan_to_num(
-                np.asarray(previous, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0
-            )
-            prev[:, :2] = self.hard_limit(prev, theta, limits, dt_s)[:, :2]
-            reach_low, reach_high = prev - step, prev + step
-            low, high = (
-                np.clip(reach_low, low, high),
-                np.clip(reach_high, low, high),
-            )
-        return low, high
 
 
 #: The paper's robot: every command within the model file's limits, at once and exactly.

@@ -223,6 +223,11 @@ class ActuatorMirror:
         shifted = np.concatenate([horizon[:, d:], np.repeat(horizon[:, -1:], d, axis=1)], axis=1)
         return base, theta, shifted
 
+    def metric(self, theta0: FloatArray) -> FloatArray:
+        """R + BᵀQB at θ₀ (lanes, 9, 9): the one-step cost of a command's deviation."""
+        B = self.kinematics.evaluate(theta0, self.dt_s).B
+        return self.weights.R + np.einsum("lki,kj,ljm->lim", B, self.weights.Q, B)
+
     def command(self, u: FloatArray, obs: Observation, theta0: FloatArray) -> FloatArray:
         """The feasible command to send for the velocity ``u`` planned at θ₀; remembered.
         Feasible in the metric of the plan's one-step cost R + BᵀQB, so that where one
@@ -232,10 +237,8 @@ class ActuatorMirror:
             ahead = self.motion.ahead()
             before = ahead[-1] if ahead else self.motion.velocity
             u = before + (u - before) / gain
-        B = self.kinematics.evaluate(theta0, self.dt_s).B
-        metric = self.weights.R + np.einsum("lki,kj,ljm->lim", B, self.weights.Q, B)
         limited = self.actuators.nearest(
-            u, metric, obs.u_executed, obs.theta, self.kinematics.limits, self.dt_s
+            u, self.metric(theta0), obs.u_executed, obs.theta, self.kinematics.limits, self.dt_s
         )
         self.motion.advance(limited)
         return limited

@@ -97,14 +97,8 @@ class Limits:
         """θ projected into its position limits."""
         return np.clip(theta, self.theta_lower, self.theta_upper)
 
-    def clip_command(self, u: FloatArray, theta: FloatArray, dt_s: float) -> FloatArray:
-        """u (..., 9) within the speed limits, and slowed so that θ + τ·u[1:] stays within
-        the position limits, whatever u and θ (..., 8) hold.
-
-        A joint outside its limits may only move back towards them (at most at its speed
-        limit); a non-finite θ stops its joint; a non-finite entry of u is 0 (NaN) or the
-        limit of its sign (±inf). The result is always finite and within ±u_max.
-        """
+    def rate_bounds(self, theta: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """The interval of rates (..., 8) of θ's joints that :meth:`clip_command` allows."""
         u_max = self.u_max[1:]
         theta = np.asarray(theta, dtype=np.float64)
         with np.errstate(invalid="ignore", over="ignore"):  # θ infinite or huge
@@ -113,6 +107,17 @@ class Limits:
         lost = ~np.isfinite(theta)
         if lost.any():  # a joint whose position is unknown does not move
             low, high = np.where(lost, 0.0, low), np.where(lost, 0.0, high)
+        return low, high
+
+    def clip_command(self, u: FloatArray, theta: FloatArray, dt_s: float) -> FloatArray:
+        """u (..., 9) within the speed limits, and slowed so that θ + τ·u[1:] stays within
+        the position limits, whatever u and θ (..., 8) hold.
+
+        A joint outside its limits may only move back towards them (at most at its speed
+        limit); a non-finite θ stops its joint; a non-finite entry of u is 0 (NaN) or the
+        limit of its sign (±inf). The result is always finite and within ±u_max.
+        """
+        low, high = self.rate_bounds(theta, dt_s)
         out = np.array(u, dtype=np.float64)  # a copy; ±inf are clipped below
         out[np.isnan(out)] = 0.0
         out[..., 0] = np.maximum(np.minimum(out[..., 0], self.u_max[0]), -self.u_max[0])
