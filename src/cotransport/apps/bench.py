@@ -34,6 +34,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from cotransport.numerics.actuators import FETCH
+from cotransport.numerics.closed_loop import ActuatorMirror, Observation
 from cotransport.numerics.dare import (
     NU,
     NX,
@@ -44,8 +46,6 @@ from cotransport.numerics.dare import (
     reference_steps,
     solve_dare,
 )
-from cotransport.numerics.actuators import FETCH
-from cotransport.numerics.closed_loop import ActuatorMirror, Observation
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import LocalScorer, Planner, PlannerConfig
 from cotransport.numerics.pose import pose_error
@@ -262,40 +262,49 @@ def _winner_check(weights: CostWeights, kin: FetchKinematics, repeats: int) -> d
     return figures
 
 
-def _actuator_costs(weights: CostWeights, kin: FetchKinematics, repeats: int) -> dict[str, float]:
-    """The parts of a step that the Fetch's actuators add, p50 and p99 (N = 12, H = 8)."""
-    figures = {}
-    config = PlannerConfig(weights=weights, horizon=8, n_candidates=12)
+def _actuator_parts(
+    weights: CostWeights, kin: FetchKinematics, trials: int, repeats: int
+) -> dict[str, tuple[float, float]]:
+    """p50 and p99 (µs) of each part of a step with the Fetch's actuators (N = 12, H = 8)."""
+    prob = problem(12, 8, weights)
+    base = np.repeat(prob["base"][None], trials, axis=0)
+    theta0 = np.repeat(prob["theta0"][None], trials, axis=0)
+    r = np.repeat(prob["r"][None], trials, axis=0)
+    rng = np.random.default_rng(4)
+    planner = Planner(kin, PlannerConfig(weights=weights, horizon=8, n_candidates=12))
     local = LocalScorer(kin)
+    mirror = ActuatorMirror(FETCH, kin, weights, trials, DT, compensate=True)
+    moving = rng.uniform(-0.2, 0.2, (trials, 9))
+    mirror.motion.advance(moving)
+    obs = Observation(base, theta0, np.zeros((trials, 6)), moving, np.zeros((trials, 6)))
+    block = planner.block(base, theta0, r, rng.uniform(-1.0, 1.0, (trials, 11, 8)), 0)
+    scores = local([block])[0]
+    u = planner.select(block, scores, local).u
+    parts: dict[str, Callable[[], object]] = {
+        "selection": lambda: planner.select(block, scores, local),
+        "prediction": lambda: mirror.plan_from(obs, r),
+        "feasible command": lambda: FETCH.nearest(
+            u, mirror.metric(theta0), moving, theta0, kin.limits, DT
+        ),
+        "robot-side limit": lambda: FETCH.limit(u, moving, theta0, kin.limits, DT),
+    }
+    n = repeats if trials == 1 else max(20, repeats // 10)
+    out = {}
+    for name, part in parts.items():
+        p50, p99 = np.percentile(_times_us(part, n), [50, 99])
+        out[name] = (float(p50), float(p99))
+    return out
+
+
+def _actuator_costs(weights: CostWeights, kin: FetchKinematics, repeats: int) -> dict[str, float]:
+    """What the Fetch's actuators add to a step, beside the selection, for 1 and 400 trials."""
+    figures = {}
     for trials in (1, 400):
-        prob = problem(12, 8, weights)
-        base = np.repeat(prob["base"][None], trials, axis=0)
-        theta0 = np.repeat(prob["theta0"][None], trials, axis=0)
-        r = np.repeat(prob["r"][None], trials, axis=0)
-        rng = np.random.default_rng(4)
-        planner = Planner(kin, config)
-        mirror = ActuatorMirror(FETCH, kin, weights, trials, DT, compensate=True)
-        moving = rng.uniform(-0.2, 0.2, (trials, 9))
-        mirror.motion.advance(moving)
-        obs = Observation(base, theta0, np.zeros((trials, 6)), moving, np.zeros((trials, 6)))
-        block = planner.block(base, theta0, r, rng.uniform(-1.0, 1.0, (trials, 11, 8)), 0)
-        scores = local([block])[0]
-        u = planner.select(block, scores, local).u
-        n = repeats if trials == 1 else max(20, repeats // 10)
-        parts = {
-            "selection": lambda: planner.select(block, scores, local),
-            "prediction": lambda: mirror.plan_from(obs, r),
-            "feasible command": lambda: mirror.actuators.nearest(
-                u, mirror.metric(theta0), moving, theta0, kin.limits, DT
-            ),
-            "robot-side limit": lambda: FETCH.limit(u, moving, theta0, kin.limits, DT),
-        }
-        line = []
-        for name, part in parts.items():
-            p50, p99 = np.percentile(_times_us(part, n), [50, 99])
+        parts = _actuator_parts(weights, kin, trials, repeats)
+        line = ", ".join(f"{name} {p50:.0f}/{p99:.0f}" for name, (p50, p99) in parts.items())
+        print(f"fetch actuators, {trials:3d} trial(s), p50/p99 us: {line}")
+        for name, (p50, _) in parts.items():
             figures[f"actuators_{trials}_{name.replace(' ', '_').replace('-', '_')}_p50_us"] = p50
-            line.append(f"{name} {p50:.0f}/{p99:.0f}")
-        print(f"fetch actuators, {trials:3d} trial(s), p50/p99 us: " + ", ".join(line))
     return figures
 
 
