@@ -6,8 +6,10 @@ RMS distance to the handle, with ideal actuators, with the Fetch's (``--actuator
 and the planner blind to them (``compensation`` false: it only keeps its commands
 feasible), and with the compensation. A control with no disturbance (q = 0) tells what is
 lost to the actuators themselves and what to the human's moves during the latency, which
-no planner can know. Prints a markdown table (docs/results.md, "Actuators").
-Run: ``.venv/bin/python scripts/actuator_study.py [--trials 30]`` (about 4 min here).
+no planner can know. With ``--parts``, PO-HU on A (or ``--trajectory``) with each part of
+the Fetch's model alone instead: what each costs. Prints markdown tables (docs/results.md,
+"Actuators").
+Run: ``.venv/bin/python scripts/actuator_study.py [--trials 30] [--parts]`` (4 min, 2 min).
 """
 
 from __future__ import annotations
@@ -17,12 +19,21 @@ import argparse
 import numpy as np
 
 from cotransport.apps.experiments import run_trials
+from cotransport.numerics.actuators import FETCH
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Variant
 from cotransport.spec import RunSpec
 
 SETTINGS = (("ideal", "ideal", True), ("fetch, blind", "fetch", False), ("fetch", "fetch", True))
+#: The Fetch's model part by part (numerics/actuators.py, FETCH).
+PARTS = {
+    "wheels and speed caps": {"wheel_speed": FETCH.wheel_speed, "speed": list(FETCH.speed)},
+    "accelerations": {"acceleration": list(FETCH.acceleration)},
+    "latency (1 period)": {"latency_steps": FETCH.latency_steps},
+    "lag (50 ms)": {"lag_s": FETCH.lag_s},
+    "all (fetch)": "fetch",
+}
 
 
 def ee_rms_cm(result: ClosedLoopResult) -> np.ndarray:
@@ -39,8 +50,13 @@ def mean_ci(values: np.ndarray) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=30)
+    parser.add_argument("--parts", action="store_true", help="each part of the model alone")
+    parser.add_argument("--trajectory", default="A", help="the trajectory of --parts")
     args = parser.parse_args()
     kin, trials = FetchKinematics(), range(args.trials)
+    if args.parts:
+        parts(kin, trials, args.trajectory)
+        return
     print(f"{args.trials} paired trials per cell; C_total mean ± 95 % CI; EE RMS in cm\n")
     print("| trajectory | q | algorithm | actuators | C_total | ÷ ideal | EE RMS | fetch − blind |")
     print("|---|---|---|---|---|---|---|---|")
@@ -64,6 +80,28 @@ def main() -> None:
                     f"{ee_rms_cm(result).mean():.2f} | {paired} |",
                     flush=True,
                 )
+
+
+def parts(kin: FetchKinematics, trials: range, trajectory: str) -> None:
+    print(f"PO-HU on {trajectory}, q = 0.4, {len(trials)} paired trials; C_total mean ± 95 % CI\n")
+    print("| part | blind | compensated | ÷ ideal (compensated) |")
+    print("|---|---|---|---|")
+    ideal = run_trials(
+        RunSpec(trajectory=trajectory, sampling="random"), Variant.PO_HU, trials, kinematics=kin
+    )
+    print(f"| none (ideal) | {mean_ci(ideal.cost_total)} | | 1.00 |", flush=True)
+    for name, actuators in PARTS.items():
+        costs = [
+            run_trials(
+                RunSpec(
+                    trajectory=trajectory, sampling="random", actuators=actuators, compensation=c
+                ),
+                Variant.PO_HU, trials, kinematics=kin,
+            ).cost_total
+            for c in (False, True)
+        ]  # fmt: skip
+        ratio = costs[1].mean() / ideal.cost_total.mean()
+        print(f"| {name} | {mean_ci(costs[0])} | {mean_ci(costs[1])} | {ratio:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -193,20 +193,27 @@ class Actuators:
             low, high = np.clip(prev - step, low, high), np.clip(prev + step, low, high)
         low, high = np.minimum(low, out), np.maximum(high, out)  # the start is inside
         target = np.clip(target, -1e6, 1e6)  # the metric of a huge target overflows
-        diagonal = np.einsum("lii->li", metric)
+        # rows are entries, columns lanes (contiguous); the gradient M(x − target) is kept
+        # up to date as each entry moves, one column of M at a time
+        x, low, high = out.T.copy(), low.T.copy(), high.T.copy()
+        columns = np.ascontiguousarray(metric.transpose(2, 1, 0))  # [i] = M[:, :, i]ᵀ
+        gradient = (metric @ (out - target)[:, :, None])[:, :, 0].T.copy()
+        diagonal = np.einsum("lii->il", metric)
         half_track = 0.5 * self.track
         rim = np.inf if self.wheel_speed is None else self.wheel_speed
         for _ in range(sweeps):
             for i in range(N_INPUT):
-                gradient = np.einsum("lj,lj->l", metric[:, i], out - target)
-                lo, hi = low[:, i], high[:, i]
+                lo, hi = low[i], high[i]
                 if i == 0:  # the rhombus |v| + |η|·track/2 ≤ rim, given the other entry
-                    room = rim - half_track * np.abs(out[:, 1])
+                    room = rim - half_track * np.abs(x[1])
                     lo, hi = np.maximum(lo, -room), np.minimum(hi, room)
                 elif i == 1:
-                    room = (rim - np.abs(out[:, 0])) / half_track
+                    room = (rim - np.abs(x[0])) / half_track
                     lo, hi = np.maximum(lo, -room), np.minimum(hi, room)
-                out[:, i] = np.clip(out[:, i] - gradient / diagonal[:, i], lo, np.maximum(lo, hi))
+                moved = np.clip(x[i] - gradient[i] / diagonal[i], lo, np.maximum(lo, hi))
+                gradient += columns[i] * (moved - x[i])
+                x[i] = moved
+        out = x.T.copy()
         return out
 
 

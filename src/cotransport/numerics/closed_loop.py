@@ -226,7 +226,7 @@ class ActuatorMirror:
     def metric(self, theta0: FloatArray) -> FloatArray:
         """R + BᵀQB at θ₀ (lanes, 9, 9): the one-step cost of a command's deviation."""
         B = self.kinematics.evaluate(theta0, self.dt_s).B
-        return self.weights.R + np.einsum("lki,kj,ljm->lim", B, self.weights.Q, B)
+        return self.weights.R + np.swapaxes(B, 1, 2) @ (self.weights.Q @ B)
 
     def command(self, u: FloatArray, obs: Observation, theta0: FloatArray) -> FloatArray:
         """The feasible command to send for the velocity ``u`` planned at θ₀; remembered.
