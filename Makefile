@@ -17,7 +17,7 @@ demo: $(BIN)/.installed
 system:
 	scripts/setup-system
 
-# Foxglove's own MCAP reader, which the recording tests run under node
+# Foxglove's own MCAP reader and ajv, which the recording and contract tests run under node
 tests/node/node_modules/.installed: tests/node/package.json tests/node/package-lock.json
 	cd tests/node && npm ci --no-audit --no-fund
 	touch $@
