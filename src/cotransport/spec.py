@@ -269,7 +269,8 @@ class RunSpec(BaseModel):
     compensation: bool = Field(
         True,
         description="With actuators other than ideal: plan from the state predicted for the "
-        "time a command takes effect (after the latency) and lead the lag; false: the "
+        "time a command takes effect (after the latency), lead the lag, and where "
+        "accelerations are limited pay the input's rate in the command's MPC; false: the "
         "planner only keeps its commands feasible.",
     )
 

@@ -15,9 +15,9 @@ Compared for N candidates and horizon H (one trial):
   random candidate of one trial in 16 scored again here), for one trial and for 400: the
   selection with and without it, interleaved on the same scored blocks;
 * what the Fetch's actuators add to a step (``--actuators fetch``), for one trial and for
-  400: the planner's prediction of the state a command acts from, its feasible command
-  (nearest in the cost's metric), and the robot side's own limit of it, beside the
-  selection.
+  400: the planner's prediction of the state a command acts from, its input with the rate
+  paid, its feasible command (nearest in the cost's metric), and the robot side's own
+  limit of it, beside the selection.
 
 Σ only adds a constant trace term to the QP's objective, so the QP is checked against the
 DARE with Σ = 0; the timings all use the experiment's Σ.
@@ -283,6 +283,7 @@ def _actuator_parts(
     parts: dict[str, Callable[[], object]] = {
         "selection": lambda: planner.select(block, scores, local),
         "prediction": lambda: mirror.plan_from(obs, r),
+        "rate-aware input": lambda: mirror.rate_aware(base, theta0, r, theta0),
         "feasible command": lambda: FETCH.nearest(
             u, mirror.metric(theta0), moving, theta0, kin.limits, DT
         ),

@@ -29,12 +29,20 @@ from numpy.typing import NDArray
 from cotransport.checks import FloatArray, positive_int
 from cotransport.numerics.actuators import IDEAL, Actuators, Motion
 from cotransport.numerics.backends import Backend, KinematicBackend, integrate
-from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.dare import CostWeights, reference_steps
 from cotransport.numerics.disturbance import realized_reference
 from cotransport.numerics.human import TrialRandomness
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import Plan, Planner, PlannerConfig, Scorer, plan_lanes
+from cotransport.numerics.planning import (
+    Plan,
+    Planner,
+    PlannerConfig,
+    Scorer,
+    ScoreError,
+    plan_lanes,
+)
 from cotransport.numerics.pose import pose_error
+from cotransport.numerics.rate_control import rate_aware_input, rate_weight
 
 
 class HorizonSource(Protocol):
@@ -192,8 +200,10 @@ class ActuatorMirror:
     taken effect yet (the latency) and the velocity they leave through the lag. From the
     observed state it predicts the state at the period the new command acts in, plans from
     there against the reference of that time (the horizon shifted by the latency, its last
-    pose held), and leads the lag (the command that makes the velocity reach the plan's in
-    one period, limited like any other).
+    pose held), where accelerations are limited makes the command at the chosen pose with
+    the input's rate paid (rate_control.py: the paper's MPC asks for the whole correction
+    at once and overshoots), and leads the lag (the command that makes the velocity reach
+    the plan's in one period, limited like any other).
     """
 
     def __init__(
@@ -204,9 +214,10 @@ class ActuatorMirror:
         lanes: int,
         dt_s: float,
         compensate: bool,
+        score_error: ScoreError = ScoreError.CANDIDATE,
     ) -> None:
         self.actuators, self.kinematics, self.dt_s = actuators, kinematics, dt_s
-        self.weights = weights
+        self.weights, self.score_error = weights, score_error
         self.compensate = compensate
         self.motion = Motion(actuators, lanes, dt_s)
 
@@ -227,6 +238,27 @@ class ActuatorMirror:
         """R + BᵀQB at θ₀ (lanes, 9, 9): the one-step cost of a command's deviation."""
         B = self.kinematics.evaluate(theta0, self.dt_s).B
         return self.weights.R + np.swapaxes(B, 1, 2) @ (self.weights.Q @ B)
+
+    def rate_aware(
+        self, base0: FloatArray, theta0: FloatArray, horizon: FloatArray, theta_bar: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The command and its MPC input at the chosen poses θ̄ with the input's rate paid
+        (rate_control.py): u*(0) from the velocity in effect when it acts, plus the pose
+        change (θ̄ − θ₀)/τ, as the planner's own command is made."""
+        assert self.actuators.acceleration is not None
+        ahead = self.motion.ahead()
+        before = ahead[-1] if ahead else self.motion.velocity
+        at = theta_bar if self.score_error is ScoreError.CANDIDATE else theta0
+        ee = self.kinematics.ee_pose(base0, at)
+        B = self.kinematics.evaluate(theta_bar, self.dt_s).B
+        W = rate_weight(self.actuators.acceleration, self.dt_s)
+        u_mpc = rate_aware_input(
+            B, pose_error(ee, horizon[:, 0]), reference_steps(horizon), before,
+            self.weights.Q, self.weights.R, W,
+        )  # fmt: skip
+        u = u_mpc.copy()
+        u[:, 1:] += (theta_bar - theta0) / self.dt_s
+        return u, u_mpc
 
     def command(self, u: FloatArray, obs: Observation, theta0: FloatArray) -> FloatArray:
         """The feasible command to send for the velocity ``u`` planned at θ₀; remembered.
@@ -275,7 +307,8 @@ def run_lanes(
     lanes, steps = candidate_noise.shape[:2]
     planner0 = groups[0][0]
     mirror = None if actuators.ideal else ActuatorMirror(
-        actuators, planner0.kinematics, weights, lanes, planner0.config.dt_s, compensate
+        actuators, planner0.kinematics, weights, lanes, planner0.config.dt_s, compensate,
+        planner0.config.score_error,
     )  # fmt: skip
     obs = world.start()
     ee = np.empty((lanes, steps + 1, 6))
@@ -295,12 +328,14 @@ def run_lanes(
         if mirror is not None:
             base0, theta0, horizon = mirror.plan_from(obs, horizon)
         u, plans = plan_lanes(groups, scorer, base0, theta0, horizon, candidate_noise[:, t], t)
-        if mirror is not None:
-            u = mirror.command(u, obs, theta0)
-        plan_seconds[t] = time.perf_counter() - started
         theta_bar, u_mpc = np.empty_like(obs.theta), np.empty_like(u)
         for (_, group), plan in zip(groups, plans, strict=True):
             theta_bar[group], u_mpc[group] = plan.theta_bar, plan.u_mpc
+        if mirror is not None:
+            if compensate and actuators.acceleration is not None:
+                u, u_mpc = mirror.rate_aware(base0, theta0, horizon, theta_bar)
+            u = mirror.command(u, obs, theta0)
+        plan_seconds[t] = time.perf_counter() - started
         commands[:, t] = u
         nxt = world.step(t, u)
         ee[:, t + 1], thetas[:, t + 1], references[:, t + 1] = nxt.ee_pose, nxt.theta, nxt.human
