@@ -37,8 +37,8 @@ from cotransport.numerics.planning import (
     Plan,
     Planner,
     PlannerConfig,
-    Scorer,
     ScoreError,
+    Scorer,
     plan_lanes,
 )
 from cotransport.numerics.pose import pose_error
