@@ -19,6 +19,8 @@ J*, and ideal actuators never reach this module.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from cotransport.checks import FloatArray
@@ -29,7 +31,9 @@ from cotransport.numerics.dare import NU, NX
 RATE_WEIGHT = 0.1
 
 
-def rate_weight(acceleration: FloatArray, dt_s: float, weight: float = RATE_WEIGHT) -> FloatArray:
+def rate_weight(
+    acceleration: Sequence[float] | FloatArray, dt_s: float, weight: float = RATE_WEIGHT
+) -> FloatArray:
     """W (9, 9) = w·diag(1/(a·τ)²)."""
     return weight * np.diag(1.0 / (np.asarray(acceleration, dtype=np.float64) * dt_s) ** 2)
 
@@ -62,7 +66,8 @@ def rate_aware_input(
     Peu = np.zeros((lanes, NX, NU))
     Puu = np.zeros((lanes, NU, NU))
     pe, pu = np.zeros((lanes, NX)), np.zeros((lanes, NU))
-    Hinv = X = np.zeros((lanes, NU, NX))
+    Hinv: FloatArray = np.zeros((lanes, NU, NU))
+    X: FloatArray = np.zeros((lanes, NU, NX))
     offset = np.zeros((lanes, NU))
     for k in range(steps - 1, -1, -1):
         PeeB = Pee @ B
