@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from cotransport.checks import FloatArray, positive_int
 from cotransport.numerics.actuators import IDEAL, Actuators, Motion
-from cotransport.numerics.backends import Backend, KinematicBackend, integrate
+from cotransport.numerics.backends import Backend, integrate, make_backend
 from cotransport.numerics.dare import CostWeights, reference_steps
 from cotransport.numerics.disturbance import realized_reference
 from cotransport.numerics.human import TrialRandomness
@@ -391,13 +391,13 @@ def run_closed_loop(
         theta_start: (8,) initial θ; the base starts at (0, 0).
         randomness: Per-trial draws (:func:`~cotransport.numerics.human.trial_randomness`).
         horizon_source: Horizon provider; nominal (:class:`NominalHorizon`) by default.
-        backend: What executes the commands; the exact kinematics by default (behind
-            ``actuators`` already where they are not ideal: ``make_backend``).
+        backend: What executes the commands, behind ``actuators`` already where they are
+            not ideal (``make_backend``); by default the exact kinematics behind them.
         actuators, compensate: As :func:`run_lanes`.
     """
     world = SimulatedWorld(
         kinematics,
-        backend or KinematicBackend(kinematics, config.dt_s),
+        backend or make_backend("kinematic", kinematics, config.dt_s, actuators),
         realized_reference(r_tilde, randomness.disturbance),
         theta_start,
         horizon_source or NominalHorizon(r_tilde, config.horizon),
