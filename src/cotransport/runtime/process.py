@@ -19,6 +19,12 @@ if TYPE_CHECKING:  # imported by serve(): a service's start imports nothing heav
 log = logging.getLogger("cotransport.services")
 T = TypeVar("T")
 
+#: How often a waiting main thread wakes. A signal may be delivered to any thread, one of
+#: Zenoh's too; Python then runs its handler only when the main thread next runs Python
+#: code, and a main thread blocked on a lock with no timeout never does (a SIGTERM was
+#: lost so in 1 of 4 runs of tests/stack/test_shutdown.py). Never wait without a timeout.
+SIGNAL_POLL_S = 0.1
+
 
 def run_main(module: str) -> NoReturn:
     """``python -m cotransport.services.<name>``: SIGTERM and SIGINT end the process with
@@ -69,7 +75,8 @@ def serve(
     session = interruptibly(stop, name, "reaching the Zenoh network", lambda: zenoh.open(conf))
     service = interruptibly(stop, name, "starting", lambda: build(session))
     log.info("%s ready", name)
-    stop.wait()
+    while not stop.wait(SIGNAL_POLL_S):
+        pass
     closed = close_within(close_timeout_s, name, service.close, then=session.close)
     log.info("%s stopped", name)
     # No interpreter shutdown: Zenoh's callback threads may still wake up holding objects
