@@ -132,6 +132,7 @@ def run_trials(
     planner = spec.planner_config(variant)
     r_tilde = spec.nominal(kin)
     rnd = trial_randomness(spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates)
+    actuators = spec.actuator_model()
     return run_closed_loop(
         kin,
         planner,
@@ -139,8 +140,8 @@ def run_trials(
         np.array(CARRY_POSTURE),
         rnd,
         horizon_source=horizon_source(spec, lstm_weights),
-        backend=make_backend(spec.backend, kin, planner.dt_s, spec.actuator_model()),
-        actuators=spec.actuator_model(),
+        backend=make_backend(spec.backend, kin, planner.dt_s, actuators),
+        actuators=actuators,
         compensate=spec.compensation,
     )
 

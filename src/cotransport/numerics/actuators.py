@@ -157,7 +157,13 @@ class Actuators:
         hold."""
         if self.acceleration is None:
             return self.hard_limit(u, theta, limits, dt_s)
-        target, prev, low, high = self._start(u, previous, theta, limits, dt_s)
+        return self._limited(*self._start(u, previous, theta, limits, dt_s), dt_s)
+
+    def _limited(
+        self, target: FloatArray, prev: FloatArray, low: FloatArray, high: FloatArray, dt_s: float
+    ) -> FloatArray:
+        """:meth:`limit` of what :meth:`_start` made of its arguments."""
+        assert self.acceleration is not None
         step = np.asarray(self.acceleration) * dt_s
         out = np.empty_like(target)
         # the base: on its arc within the hard limits, then along the straight line from the
@@ -186,9 +192,12 @@ class Actuators:
         (the planner's: R + BᵀQB, so that where one actuator cannot follow, the others make
         up for it). Coordinate descent from :meth:`limit`'s answer, every iterate feasible;
         the wheel rhombus couples v and η, so each is bounded given the other."""
-        out = self.limit(u, previous, theta, limits, dt_s)
-        target, prev, low, high = self._start(u, previous, theta, limits, dt_s)
-        if self.acceleration is not None:  # the interval each entry can reach
+        if self.acceleration is None:
+            out = self.hard_limit(u, theta, limits, dt_s)
+            target, _, low, high = self._start(u, previous, theta, limits, dt_s)
+        else:  # and the interval each entry can reach
+            target, prev, low, high = self._start(u, previous, theta, limits, dt_s)
+            out = self._limited(target, prev, low, high, dt_s)
             step = np.asarray(self.acceleration) * dt_s
             low, high = np.clip(prev - step, low, high), np.clip(prev + step, low, high)
         low, high = np.minimum(low, out), np.maximum(high, out)  # the start is inside
@@ -213,8 +222,7 @@ class Actuators:
                 moved = np.clip(x[i] - gradient[i] / diagonal[i], lo, np.maximum(lo, hi))
                 gradient += columns[i] * (moved - x[i])
                 x[i] = moved
-        out = x.T.copy()
-        return out
+        return x.T.copy()
 
 
 #: The paper's robot: every command within the model file's limits, at once and exactly.
@@ -259,6 +267,11 @@ class Motion:
         due = self.queue.popleft()
         self.velocity = self.velocity + self.actuators.lag_gain(self.dt_s) * (due - self.velocity)
         return self.velocity.copy()
+
+    def before_effect(self) -> FloatArray:
+        """The velocity in effect just before a command sent now takes effect."""
+        ahead = self.ahead()
+        return ahead[-1] if ahead else self.velocity
 
     def ahead(self) -> list[FloatArray]:
         """The velocities of the periods before a command sent now takes effect (one per

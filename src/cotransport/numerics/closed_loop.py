@@ -246,8 +246,7 @@ class ActuatorMirror:
         (rate_control.py): u*(0) from the velocity in effect when it acts, plus the pose
         change (θ̄ − θ₀)/τ, as the planner's own command is made."""
         assert self.actuators.acceleration is not None
-        ahead = self.motion.ahead()
-        before = ahead[-1] if ahead else self.motion.velocity
+        before = self.motion.before_effect()
         at = theta_bar if self.score_error is ScoreError.CANDIDATE else theta0
         ee = self.kinematics.ee_pose(base0, at)
         B = self.kinematics.evaluate(theta_bar, self.dt_s).B
@@ -260,20 +259,32 @@ class ActuatorMirror:
         u[:, 1:] += (theta_bar - theta0) / self.dt_s
         return u, u_mpc
 
-    def command(self, u: FloatArray, obs: Observation, theta0: FloatArray) -> FloatArray:
-        """The feasible command to send for the velocity ``u`` planned at θ₀; remembered.
-        Feasible in the metric of the plan's one-step cost R + BᵀQB, so that where one
-        actuator cannot follow the others make up for it."""
+    def command(
+        self,
+        u: FloatArray,
+        u_mpc: FloatArray,
+        obs: Observation,
+        start: tuple[FloatArray, FloatArray, FloatArray],
+        theta_bar: FloatArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        """The feasible command to send for the plan (its command ``u``, MPC input ``u_mpc``,
+        chosen poses θ̄, made from ``start`` = :meth:`plan_from`'s base, θ₀ and horizon), and
+        the MPC input it carries; remembered. With the compensation and limited
+        accelerations the command is made again with the input's rate paid
+        (:meth:`rate_aware`). Feasible in the metric of the plan's one-step cost R + BᵀQB,
+        so that where one actuator cannot follow the others make up for it."""
+        base0, theta0, horizon = start
+        if self.compensate and self.actuators.acceleration is not None:
+            u, u_mpc = self.rate_aware(base0, theta0, horizon, theta_bar)
         gain = self.actuators.lag_gain(self.dt_s)
         if self.compensate and gain < 1.0:
-            ahead = self.motion.ahead()
-            before = ahead[-1] if ahead else self.motion.velocity
+            before = self.motion.before_effect()
             u = before + (u - before) / gain
         limited = self.actuators.nearest(
             u, self.metric(theta0), obs.u_executed, obs.theta, self.kinematics.limits, self.dt_s
         )
         self.motion.advance(limited)
-        return limited
+        return limited, u_mpc
 
 
 #: A lane group: one algorithm's planner and the lanes it plans for.
@@ -332,9 +343,7 @@ def run_lanes(
         for (_, group), plan in zip(groups, plans, strict=True):
             theta_bar[group], u_mpc[group] = plan.theta_bar, plan.u_mpc
         if mirror is not None:
-            if compensate and actuators.acceleration is not None:
-                u, u_mpc = mirror.rate_aware(base0, theta0, horizon, theta_bar)
-            u = mirror.command(u, obs, theta0)
+            u, u_mpc = mirror.command(u, u_mpc, obs, (base0, theta0, horizon), theta_bar)
         plan_seconds[t] = time.perf_counter() - started
         commands[:, t] = u
         nxt = world.step(t, u)
