@@ -24,7 +24,7 @@ def kin() -> FetchKinematics:
 
 def test_mujoco_agrees_with_kinematics_on_a_smooth_trajectory(kin: FetchKinematics) -> None:
     start = np.array(CARRY_POSTURE)
-    r_tilde = trajectory("A", kin.ee_pose(np.zeros(2), start)).poses
+    r_tilde = trajectory("slalom", kin.ee_pose(np.zeros(2), start)).poses
     weights = CostWeights.paper(1000, 0.0)
     config = PlannerConfig(weights=weights)
     rnd = trial_randomness(0, range(2), weights.Sigma, len(r_tilde), 12)

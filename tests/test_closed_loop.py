@@ -62,10 +62,16 @@ def test_nominal_horizon_is_shifted_by_the_observed_offset(kin: FetchKinematics)
 
 
 def test_trajectories_are_tracked_without_disturbance(kin: FetchKinematics) -> None:
-    """Reachability: with Σ = 0 the robot follows A to a centimetre and B to its corners."""
+    """Reachability: with Σ = 0 the robot follows the smooth paths to a few centimetres (the
+    slalom to one) and the sharp ones to their corners."""
     weights = CostWeights.paper(1000, 0.0)
     config = PlannerConfig(weights=weights, variant=Variant.parse("NPO-HU"))
-    for name, rms_m, max_m in (("A", 0.005, 0.02), ("B", 0.02, 0.2)):
+    for name, rms_m, max_m in (
+        ("A", 0.005, 0.05),
+        ("slalom", 0.002, 0.02),
+        ("B", 0.02, 0.2),
+        ("meander", 0.02, 0.2),
+    ):
         r_tilde = nominal(kin, name)
         rnd = trial_randomness(0, range(1), weights.Sigma, len(r_tilde), 12)
         result = run_closed_loop(kin, config, r_tilde, np.array(CARRY_POSTURE), rnd)
@@ -100,7 +106,7 @@ def test_the_two_accountings(kin: FetchKinematics) -> None:
     the robot ran, and ‖u*(0) + Δ/τ‖² = ‖u*(0)‖² + 2 u*(0)·Δ/τ + ‖Δ‖²/τ², so a pose change
     costs about 1/τ² = 100 times its κ charge when charged through R = I."""
     weights = CostWeights.paper(1000, 0.4)
-    r_tilde = nominal(kin, "A")[:150]
+    r_tilde = nominal(kin, "slalom")[:150]  # a pace at which the limits do not bind
     rnd = trial_randomness(1, range(3), weights.Sigma, len(r_tilde), 12)
     start = np.array(CARRY_POSTURE)
     for variant in ("NPO-HU", "PO-HU"):

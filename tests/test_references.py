@@ -1,4 +1,4 @@
-"""Trajectories A and B, and the human disturbance model."""
+"""The built-in trajectories, and the human disturbance model."""
 
 from __future__ import annotations
 
@@ -14,26 +14,39 @@ from cotransport.numerics.trajectories import trajectory
 START = FetchKinematics().ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
 
 
-@pytest.mark.parametrize("name", ["A", "B"])
-def test_trajectory_shape_and_pace(name: str) -> None:
+@pytest.mark.parametrize(
+    ("name", "pace"), [("A", 0.5), ("B", 0.25), ("slalom", 0.18), ("meander", 0.18)]
+)
+def test_trajectory_shape_and_pace(name: str, pace: float) -> None:
     traj = trajectory(name, START)
+    assert traj.name == name
     assert traj.poses.shape == (500, 6)
     assert traj.dt_s == 0.1
     np.testing.assert_array_equal(traj.poses[0], START)
     speed = np.linalg.norm(np.diff(traj.poses[:, :3], axis=0), axis=1) / traj.dt_s
-    assert speed.max() < 0.25  # a walking carry, far below the base's 1 m/s
+    # the pace after the ramp from rest (the height changes add a little), below 1 m/s
+    assert pace <= np.median(speed[50:]) < 1.01 * pace
+    assert speed.max() < 1.05 * pace + 0.1
     np.testing.assert_array_equal(traj.poses[:, 3:5], np.tile(START[3:5], (500, 1)))
 
 
-def test_b_turns_sharply_and_a_does_not() -> None:
-    yaw_rate = {n: np.abs(np.diff(trajectory(n, START).poses[:, 5])) / 0.1 for n in "AB"}
-    assert yaw_rate["A"].max() < 0.3
-    assert yaw_rate["B"].max() > 1.0
-    assert yaw_rate["B"].max() < 4.5  # the base's yaw-rate limit
+def test_the_paper_paths_are_the_first_ones_at_another_pace() -> None:
+    """A is the slalom walked faster: the same curve, further along it in the same time."""
+    a, slalom = trajectory("A", START).poses, trajectory("slalom", START).poses
+    on_a = [np.min(np.linalg.norm(a[:, :2] - p, axis=1)) for p in slalom[::10, :2]]
+    assert max(on_a) < 0.05  # every slalom point lies on A (A's points are 5 cm apart)
+
+
+@pytest.mark.parametrize(("smooth", "sharp"), [("A", "B"), ("slalom", "meander")])
+def test_b_turns_sharply_and_a_does_not(smooth: str, sharp: str) -> None:
+    yaw_rate = {n: np.abs(np.diff(trajectory(n, START).poses[:, 5])) / 0.1 for n in (smooth, sharp)}
+    assert yaw_rate[smooth].max() < 0.5
+    assert yaw_rate[sharp].max() > 1.0
+    assert yaw_rate[sharp].max() < 4.5  # the base's yaw-rate limit
 
 
 def test_unknown_trajectory() -> None:
-    with pytest.raises(UnknownNameError, match="'A', 'B'"):
+    with pytest.raises(UnknownNameError, match="'A', 'B', 'meander', 'slalom'"):
         trajectory("C", START)
 
 

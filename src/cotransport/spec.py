@@ -39,6 +39,7 @@ from cotransport.numerics.trajectories import (
     MAX_STEP_M,
     MAX_STEP_RAD,
     N_POINTS,
+    PAPER_TRAJECTORIES,
     TrajectoryName,
     check_path,
     custom,
@@ -140,8 +141,10 @@ class RunSpec(BaseModel):
 
     trajectory: TrajectoryName = Field(
         TrajectoryName.A,
-        description="Reference trajectory: A (smooth slalom) or B (sharp turns), 500 poses "
-        "0.1 s apart from the robot's carry pose.",
+        description="Reference trajectory, 500 poses 0.1 s apart from the robot's carry pose: "
+        "the paper's A (smooth, 0.5 m/s) or B (sharp turns, 0.25 m/s) as reconstructed, or "
+        "'slalom' and 'meander', the same shapes at 0.18 m/s (the first A and B, "
+        "docs/results.md).",
     )
     path: list[Row6] | None = Field(
         None,
@@ -438,7 +441,9 @@ class Grid(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     trajectory: list[TrajectoryName] | None = Field(
-        default_factory=lambda: list(TrajectoryName), min_length=1, description="Trajectories."
+        default_factory=lambda: list(PAPER_TRAJECTORIES),
+        min_length=1,
+        description="Trajectories (default: the paper's A and B).",
     )
     reference: list[Reference] | None = Field(
         default_factory=lambda: [Reference.PREDICTED, Reference.NOMINAL],

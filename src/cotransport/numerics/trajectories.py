@@ -1,8 +1,7 @@
-"""The reference trajectories A and B: 500 EE poses at τ = 0.1 s.
+"""The built-in reference trajectories: 500 EE poses at τ = 0.1 s.
 
-The paper shows A and B only in a figure (A smooth, B more complex with sharp turns), so
-they are defined here. Both are paths of the carried object's robot-side handle, walked at a
-human carrying pace, starting at the robot's EE pose so that e(0) = 0 before disturbance:
+All are paths of the carried object's robot-side handle, starting at the robot's EE pose so
+that e(0) = 0 before disturbance:
 
 * the path heading ψ(s) is given as a function of arc length s, and the planar path is its
   integral (x, y) = ∫(cos ψ, sin ψ) ds, so the EE yaw can follow the walking direction;
@@ -10,13 +9,23 @@ human carrying pace, starting at the robot's EE pose so that e(0) = 0 before dis
 * roll and pitch keep their start values (the object is held level; D has no
   orientation part, paper eq. 1).
 
-A: ψ(s) = 0.6 sin(2πs / 4 m), 0.18 m/s, EE height ±5 cm over 25 s: a gentle slalom.
-B: a meander of six turns (±90°, ±60°) each completed within 0.3 m of path, 0.18 m/s,
-   and two 8 cm height changes within 1.5 s: sharp turns a predictor cannot anticipate.
+Two shapes, each walked at two paces:
 
-Speeds and turn rates stay inside the Fetch's reach with base motion: at most 0.18 m/s
-(base limit 1.0 m/s) and about 1.4 rad/s of yaw in B's corners (base 4.5 rad/s, and the
-shoulder pan adds 1.26 rad/s).
+* the slalom: ψ(s) = 0.6 sin(2πs / 4 m), EE height ±5 cm over 25 s;
+* the meander: six turns (±90°, ±60°) each completed within 0.3 m of path, and two 8 cm
+  height changes within 1.5 s: sharp turns a predictor cannot anticipate.
+
+``A`` and ``B`` are the paper's trajectories as reconstructed from what it states (500
+points at τ, A smooth, B "more complex and has sharp turns", paths in x, y and z) with the
+one thing it leaves open, the pace, fitted on the PO-HU column of Table I alone
+(``scripts/reconstruct_paths.py``; docs/results.md, "Reconstructing A and B"): A is the
+slalom at 0.5 m/s, B the meander at 0.25 m/s, its turns spread over the longer path.
+``slalom`` and ``meander`` are the same shapes at 0.18 m/s, the project's A and B until
+2026-12-16, kept so that earlier results stay reproducible.
+
+Speeds and turn rates stay inside the Fetch's reach with base motion: at most 0.5 m/s
+(base limit 1.0 m/s) and 2.1 rad/s of yaw in B's corners (base 4.5 rad/s). A walks 24 m,
+B 12 m, the slalom and the meander 8.8 m each.
 """
 
 from __future__ import annotations
@@ -33,8 +42,12 @@ from cotransport.errors import ParameterError, UnknownNameError
 
 N_POINTS = 500
 DT_S = 0.1
-SPEED_MPS = 0.18
 RAMP_S = 2.0
+#: The pace of the slalom and the meander as first defined (a slow carry).
+SPEED_MPS = 0.18
+#: The paces fitted on Table I's PO-HU column (scripts/reconstruct_paths.py).
+PAPER_A_SPEED_MPS = 0.5
+PAPER_B_SPEED_MPS = 0.25
 
 
 @dataclass(frozen=True)
@@ -46,10 +59,10 @@ class Trajectory:
     dt_s: float
 
 
-def _arc_length(t: FloatArray) -> FloatArray:
-    """s(t) walked at SPEED_MPS after a smooth (raised-cosine) ramp from rest."""
+def _arc_length(t: FloatArray, speed_mps: float) -> FloatArray:
+    """s(t) walked at ``speed_mps`` after a smooth (raised-cosine) ramp from rest."""
     ramp = np.clip(t / RAMP_S, 0.0, 1.0)
-    speed = SPEED_MPS * 0.5 * (1.0 - np.cos(np.pi * ramp))
+    speed = speed_mps * 0.5 * (1.0 - np.cos(np.pi * ramp))
     return np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
 
 
@@ -59,11 +72,14 @@ def _smooth_step(x: FloatArray) -> FloatArray:
 
 
 def _from_heading(
-    start: FloatArray, heading: Callable[[FloatArray], FloatArray], height: FloatArray
+    start: FloatArray,
+    heading: Callable[[FloatArray], FloatArray],
+    height: FloatArray,
+    speed_mps: float,
 ) -> FloatArray:
     """Poses along the planar path of heading ψ(s), integrated on a fine arc-length grid."""
     t = np.arange(N_POINTS) * DT_S
-    s = _arc_length(t)
+    s = _arc_length(t, speed_mps)
     fine = np.linspace(0.0, s[-1], 20 * N_POINTS)
     psi_fine = heading(fine)
     x = _cumulative_trapezoid(np.cos(psi_fine), fine)
@@ -80,16 +96,16 @@ def _cumulative_trapezoid(f: FloatArray, s: FloatArray) -> FloatArray:
     return np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(s))])
 
 
-def trajectory_a(start: FloatArray) -> Trajectory:
-    """The smooth trajectory A, starting at the EE pose ``start`` (heading along +x)."""
+def slalom(start: FloatArray, speed_mps: float, name: str = "slalom") -> Trajectory:
+    """The slalom walked at ``speed_mps`` from the EE pose ``start``."""
     start = as_float_array(start, "start", (6,))
     t = np.arange(N_POINTS) * DT_S
     height = 0.05 * np.sin(2 * np.pi * t / 25.0)
-    poses = _from_heading(start, lambda s: 0.6 * np.sin(2 * np.pi * s / 4.0), height)
-    return Trajectory("A", poses, DT_S)
+    poses = _from_heading(start, lambda s: 0.6 * np.sin(2 * np.pi * s / 4.0), height, speed_mps)
+    return Trajectory(name, poses, DT_S)
 
 
-_B_TURNS = (  # (arc length where the turn starts, m; heading change, rad)
+_MEANDER_TURNS = (  # (arc length where the turn starts at SPEED_MPS, m; heading change, rad)
     (1.2, np.pi / 2),
     (2.3, -np.pi / 2),
     (3.5, -np.pi / 2),
@@ -97,34 +113,67 @@ _B_TURNS = (  # (arc length where the turn starts, m; heading change, rad)
     (5.9, np.pi / 3),
     (7.0, -np.pi / 3),
 )
-_B_TURN_LENGTH_M = 0.3
+_MEANDER_TURN_M = 0.3
 
 
-def _b_heading(s: FloatArray) -> FloatArray:
-    return sum(
-        (angle * _smooth_step((s - s0) / _B_TURN_LENGTH_M) for s0, angle in _B_TURNS),
-        np.zeros_like(s),
-    )
+def meander(start: FloatArray, speed_mps: float, name: str = "meander") -> Trajectory:
+    """The meander walked at ``speed_mps`` from the EE pose ``start``. Its turns come at the
+    same times at any pace (their arc lengths scale with it), each completed within the same
+    0.3 m, so a faster walk turns faster."""
+    start = as_float_array(start, "start", (6,))
+    stretch = speed_mps / SPEED_MPS
+
+    def heading(s: FloatArray) -> FloatArray:
+        return sum(
+            (
+                angle * _smooth_step((s - s0 * stretch) / _MEANDER_TURN_M)
+                for s0, angle in _MEANDER_TURNS
+            ),
+            np.zeros_like(s),
+        )
+
+    t = np.arange(N_POINTS) * DT_S
+    height = 0.08 * (_smooth_step((t - 15.0) / 1.5) - _smooth_step((t - 35.0) / 1.5))
+    return Trajectory(name, _from_heading(start, heading, height, speed_mps), DT_S)
+
+
+def trajectory_a(start: FloatArray) -> Trajectory:
+    """The paper's smooth trajectory A (reconstructed), from the EE pose ``start``."""
+    return slalom(start, PAPER_A_SPEED_MPS, "A")
 
 
 def trajectory_b(start: FloatArray) -> Trajectory:
-    """The sharp-turn trajectory B, starting at the EE pose ``start`` (heading along +x)."""
-    start = as_float_array(start, "start", (6,))
-    t = np.arange(N_POINTS) * DT_S
-    height = 0.08 * (_smooth_step((t - 15.0) / 1.5) - _smooth_step((t - 35.0) / 1.5))
-    return Trajectory("B", _from_heading(start, _b_heading, height), DT_S)
+    """The paper's sharp-turn trajectory B (reconstructed), from the EE pose ``start``."""
+    return meander(start, PAPER_B_SPEED_MPS, "B")
+
+
+def trajectory_slalom(start: FloatArray) -> Trajectory:
+    """The gentle slalom at 0.18 m/s (the project's first A)."""
+    return slalom(start, SPEED_MPS)
+
+
+def trajectory_meander(start: FloatArray) -> Trajectory:
+    """The meander of sharp turns at 0.18 m/s (the project's first B)."""
+    return meander(start, SPEED_MPS)
 
 
 class TrajectoryName(StrEnum):
     """The built-in reference trajectories."""
 
-    A = "A"  # the smooth slalom
-    B = "B"  # the meander of sharp turns
+    A = "A"  # the paper's smooth trajectory, reconstructed
+    B = "B"  # the paper's trajectory of sharp turns, reconstructed
+    SLALOM = "slalom"  # A as first defined here, 0.18 m/s
+    MEANDER = "meander"  # B as first defined here, 0.18 m/s
 
+
+#: The paper's trajectories, the ones Table I sweeps.
+PAPER_TRAJECTORIES = (TrajectoryName.A, TrajectoryName.B)
 
 TRAJECTORIES: dict[str, Callable[[FloatArray], Trajectory]] = {
     "A": trajectory_a,
     "B": trajectory_b,
+    "slalom": trajectory_slalom,
+    "meander": trajectory_meander,
 }
 
 
@@ -230,7 +279,7 @@ def custom(start: FloatArray, offsets: FloatArray) -> Trajectory:
 
 
 def trajectory(name: str, start: FloatArray) -> Trajectory:
-    """Trajectory ``name`` ("A" or "B") from the EE pose ``start``."""
+    """Trajectory ``name`` (a TrajectoryName) from the EE pose ``start``."""
     try:
         make = TRAJECTORIES[name]
     except KeyError:
