@@ -9,7 +9,8 @@ lost to the actuators themselves and what to the human's moves during the latenc
 no planner can know. With ``--parts``, PO-HU on A (or ``--trajectory``) with each part of
 the Fetch's model alone instead: what each costs. Prints markdown tables (docs/results.md,
 "Actuators").
-Run: ``.venv/bin/python scripts/actuator_study.py [--trials 30] [--parts]`` (4 min, 2 min).
+Run: ``.venv/bin/python scripts/actuator_study.py [--trials 30] [--parts]
+[--trajectories A,B]`` (4 min, 2 min).
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=30)
     parser.add_argument("--parts", action="store_true", help="each part of the model alone")
     parser.add_argument("--trajectory", default="A", help="the trajectory of --parts")
+    parser.add_argument(
+        "--trajectories",
+        default="A,B",
+        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
+    )
     args = parser.parse_args()
     kin, trials = FetchKinematics(), range(args.trials)
     if args.parts:
@@ -60,7 +66,8 @@ def main() -> None:
     print(f"{args.trials} paired trials per cell; C_total mean ± 95 % CI; EE RMS in cm\n")
     print("| trajectory | q | algorithm | actuators | C_total | ÷ ideal | EE RMS | fetch − blind |")
     print("|---|---|---|---|---|---|---|---|")
-    for trajectory, q in (("A", 0.4), ("B", 0.4), ("A", 0.0)):
+    smooth, sharp = args.trajectories.split(",")
+    for trajectory, q in ((smooth, 0.4), (sharp, 0.4), (smooth, 0.0)):
         for variant in (Variant.PO_HU, Variant.NPO_HU):
             costs: dict[str, np.ndarray] = {}
             for label, actuators, compensation in SETTINGS:

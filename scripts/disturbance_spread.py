@@ -6,7 +6,8 @@ spread across a step's candidates is small beside the spread of J* itself, both 
 same pose. Along PO-HU trials (Q = 1000·I, q = 0.4, nominal r̃), at every 5th step, this
 prints the median over steps of both spreads and how often the two choose differently, for
 the paper's random candidates (ρ = 0.05) and null-space ones (ρ = 0.02).
-Run: ``.venv/bin/python scripts/disturbance_spread.py [--trials 5]`` (under a minute).
+Run: ``.venv/bin/python scripts/disturbance_spread.py [--trials 5] [--trajectories A,B]``
+(under a minute).
 """
 
 from __future__ import annotations
@@ -26,10 +27,15 @@ from cotransport.spec import RunSpec
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=5)
+    parser.add_argument(
+        "--trajectories",
+        default="A,B",
+        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
+    )
     args = parser.parse_args()
     kin = FetchKinematics()
     print("median over steps: spread (max − min) across the 12 candidates of a step")
-    for trajectory in ("A", "B"):
+    for trajectory in args.trajectories.split(","):
         for sampling in ("random", "nullspace"):
             spec = RunSpec(trajectory=trajectory, sampling=sampling, trials=args.trials)
             config = spec.planner_config(Variant.PO_HU)
@@ -62,7 +68,7 @@ def main() -> None:
                 f"  {trajectory}, {sampling:9s}: tr(S P) term {spread:8.4f}, "
                 f"J* {whole:9.3f} (ratio {spread / whole:.2e}); "
                 f"PO-HU and PO-NHU choose differently at {differ} of "
-                f"{len(steps) * args.trials} steps"
+                f"{len(steps) * args.trials} steps of the {args.trials} trials"
             )
 
 

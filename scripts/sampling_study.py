@@ -2,7 +2,8 @@
 
 PO-HU with random and null-space candidates at several sampling radii, against NPO-HU on
 the same humans (paired), trajectories A and B, Q = 1000·I, q = 0.4, H = 8, nominal r̃.
-Run: ``.venv/bin/python scripts/sampling_study.py [--trials 40]`` (about 2 minutes).
+Run: ``.venv/bin/python scripts/sampling_study.py [--trials 40] [--trajectories A,B]``
+(about 2 minutes).
 """
 
 from __future__ import annotations
@@ -25,6 +26,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--trajectories",
+        default="A,B",
+        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
+    )
     args = parser.parse_args()
     kin = FetchKinematics()
     theta0 = np.array(CARRY_POSTURE)
@@ -32,7 +38,7 @@ def main() -> None:
     weights = CostWeights.paper(1000, 0.4)
     n = args.trials
     print(f"PO-HU minus NPO-HU, C_total, mean ± 95 % CI over {n} paired trials (median)")
-    for name in ("A", "B"):
+    for name in args.trajectories.split(","):
         r_tilde = trajectory(name, start).poses
         rnd = trial_randomness(args.seed, range(n), weights.Sigma, len(r_tilde), 12)
         base = run_closed_loop(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import subprocess
@@ -108,3 +109,43 @@ def test_run_and_trajectories_take_a_file(tmp_path: Path) -> None:
     )  # fmt: skip
     assert refused.returncode == 2
     assert "0.500 m from row 0 to row 1" in refused.stderr
+
+
+def test_table1_sweeps_a_file_or_the_named_trajectories(tmp_path: Path) -> None:
+    """``table1 --trajectory`` takes one CSV path or built-in names (the first A and B under
+    their names reproduce earlier tables); the file's cells equal a run along it."""
+    csv = write(tmp_path, [HEADER, *walk(30)])
+    cli = [sys.executable, "-m", "cotransport.apps.cli", "table1", "--trials", "2"]
+    algorithms = ["--algorithms", "PO-HU,NPO-HU"]
+    table = subprocess.run(
+        [*cli, *algorithms, "--trajectory", str(csv), "--out", str(tmp_path / "t")],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert table.returncode == 0, table.stderr
+    rows = (tmp_path / "t" / "table1.csv").read_text().splitlines()
+    assert {row.split(",")[0] for row in rows[1:]} == {"custom_P", "custom_N"}
+    assert (tmp_path / "t" / "fig4_accumulated_cost.png").read_bytes()[:4] == b"\x89PNG"
+    nominal = next(r for r in rows if r.startswith("custom_N,1000.0000,0.4000,PO-HU,paper,"))
+    run = subprocess.run(
+        [sys.executable, "-m", "cotransport.apps.cli", "run", "--trajectory", str(csv),
+         "--trials", "2", "--algorithms", "PO-HU", "--sampling", "random",
+         "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert float(nominal.split(",")[5]) == pytest.approx(summary["PO-HU"]["C_total"], abs=1e-4)
+    named = subprocess.run(
+        [*cli, *algorithms, "--trajectory", "slalom,meander", "--n-points", "20",
+         "--out", str(tmp_path / "n")],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert named.returncode == 0, named.stderr
+    cells = {r.split(",")[0] for r in (tmp_path / "n" / "table1.csv").read_text().split()[1:]}
+    assert cells == {"slalom_P", "slalom_N", "meander_P", "meander_N"}
+    unknown = subprocess.run(
+        [*cli, "--trajectory", "A,C", "--out", str(tmp_path / "u")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert unknown.returncode == 2
+    assert "expected one of 'A', 'B', 'slalom', 'meander', got 'C'" in unknown.stderr

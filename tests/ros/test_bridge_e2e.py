@@ -23,7 +23,8 @@ from .conftest import BridgeStarter
 
 N_POINTS = 120
 WORKERS = 2
-# EE position error bounds (m). The sim tracks A to about 2 cm RMS (the human's
+# The slalom (0.18 m/s), the pace for a first run on a robot. EE position error bounds
+# (m). The sim tracks it to about 2 cm RMS (the human's
 # disturbance, q = 0.4). The fake Fetch's base reaches a commanded speed at 0.75 m/s² only,
 # which the MPC does not model, and it keeps moving while the planner plans: 3 to 4 cm RMS
 # on an idle machine (2 cm when the fake's acceleration is unlimited), up to 9 cm when the
@@ -57,9 +58,9 @@ def planner(robot_side: RobotSide) -> Iterator[PlannerClient]:
     client.close()
 
 
-def test_planner_tracks_trajectory_a(robot_side: RobotSide, planner: PlannerClient) -> None:
+def test_planner_tracks_the_slalom(robot_side: RobotSide, planner: PlannerClient) -> None:
     """Lockstep: every step's command is executed for τ, then the state is measured."""
-    run_id, result = planner.run(trajectory="A", variant="PO-HU", q=0.4, n_points=N_POINTS)
+    run_id, result = planner.run(trajectory="slalom", variant="PO-HU", q=0.4, n_points=N_POINTS)
     assert result.steps == N_POINTS - 1
     tracking = planner.tracking(run_id, N_POINTS)
     print(f"{robot_side.name} lockstep: {tracking}, C_total {result.cost_total:.1f}")
@@ -82,7 +83,7 @@ def test_a_planner_that_knows_the_actuators(robot_side: RobotSide, planner: Plan
     """With the base's accelerations in the run's actuators, the planner sends commands the
     fake Fetch can follow (and the robot side executes them as sent)."""
     run_id, result = planner.run(
-        trajectory="A", variant="PO-HU", q=0.4, n_points=N_POINTS, actuators=FAKE_FETCH_BASE
+        trajectory="slalom", variant="PO-HU", q=0.4, n_points=N_POINTS, actuators=FAKE_FETCH_BASE
     )
     assert result.steps == N_POINTS - 1
     tracking = planner.tracking(run_id, N_POINTS)
@@ -102,7 +103,7 @@ def test_realtime_clock(robot_side: RobotSide, planner: PlannerClient) -> None:
     n_points = 40
     started = time.monotonic()
     run_id, result = planner.run(
-        trajectory="A", variant="PO-HU", n_points=n_points, clock="realtime"
+        trajectory="slalom", variant="PO-HU", n_points=n_points, clock="realtime"
     )
     elapsed_s = time.monotonic() - started
     assert result.steps == n_points - 1
@@ -118,6 +119,6 @@ def test_realtime_clock(robot_side: RobotSide, planner: PlannerClient) -> None:
     print(f"{robot_side.name} realtime: {tracking}, {missed} missed steps")
     assert missed < (n_points - 1) // 2
     if missed == 0:  # a starved machine misses periods, and the robot stops in them
-        assert tracking.base_travel_m > 0.3  # A walks 0.5 m in 4 s
+        assert tracking.base_travel_m > 0.3  # the slalom walks 0.5 m in 4 s
         assert tracking.rms_m < RMS_BOUND_M[robot_side.name]
         assert tracking.max_m < MAX_BOUND_M[robot_side.name]

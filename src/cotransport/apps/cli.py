@@ -14,9 +14,10 @@ import numpy as np
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.apps.plots import plot_paths
-from cotransport.errors import CotransportError
+from cotransport.errors import CotransportError, UnknownNameError
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.spec import TABLE1_RUN, Experiment, RunSpec
+from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
+from cotransport.spec import TABLE1_RUN, Experiment, Grid, RunSpec
 
 
 def describe(spec: RunSpec) -> str:
@@ -139,9 +140,18 @@ def table1_sweep(args: argparse.Namespace) -> Any:
     from cotransport.apps.experiments import Sweep
 
     run = spec_from_args(args, TABLE1_RUN)
-    return Sweep(
-        Experiment(run=run), chunk=min(args.chunk, run.trials), lstm_weights=args.lstm_weights or ""
-    )
+    names = args.trajectory.split(",")
+    if len(names) == 1 and names[0] not in set(TrajectoryName):  # a path of one's own
+        path = read_path_csv(names[0])
+        run = RunSpec.model_validate({**run.model_dump(), "path": path})
+        experiment = Experiment(run=run, grid=Grid(trajectory=None))
+    else:
+        for name in names:
+            if name not in set(TrajectoryName):
+                raise UnknownNameError("trajectory", name, [t.value for t in TrajectoryName])
+        experiment = Experiment(run=run, grid=Grid(trajectory=names))
+    chunk = min(args.chunk, run.trials)
+    return Sweep(experiment, chunk=chunk, lstm_weights=args.lstm_weights or "")
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
@@ -167,6 +177,7 @@ def cmd_table1(args: argparse.Namespace) -> int:
         report.figure_accumulated_cost(out, sweep, units),
         report.figure_step_time(out),
     ]
+    figures = [figure for figure in figures if figure is not None]
     print(f"sweep took {seconds:.1f} s; wrote {out / 'table1.csv'}, {out / 'table1.md'}")
     for figure in figures:
         print(f"wrote {figure}")
@@ -265,6 +276,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     table1 = sub.add_parser("table1", help="reproduce the paper's Table I and figures")
     add_spec_arguments(table1, exclude=(*GRID_FIELDS, "path"), defaults=TABLE1_RUN)
+    table1.add_argument(
+        "--trajectory",
+        default="A,B",
+        help="the trajectories swept: built-in names, comma-separated (A,B: the paper's; "
+        "slalom,meander: the first A and B), or one CSV file of one's own "
+        "(t,x,y,z,roll,pitch,yaw; `cotransport trajectories FILE` checks it)",
+    )
     table1.add_argument("--out", default="results/table1")
     table1.add_argument("--chunk", type=int, default=25, help="trials per unit of work")
     table1.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")

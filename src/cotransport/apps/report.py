@@ -21,7 +21,7 @@ from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
-from cotransport.spec import Cell, Reference
+from cotransport.spec import Cell
 
 COLUMNS = ("traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n")
 
@@ -225,9 +225,14 @@ def figure_paths(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> P
     return path
 
 
-def figure_accumulated_cost(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> Path:
-    """Fig. 4: accumulated cost over time and per-step cost, A_N, Q = 1000·I, q = 0.4."""
-    cell = sweep.cell("A", Reference.NOMINAL, FIGURE_CELL["Q"], FIGURE_CELL["q"])
+def figure_accumulated_cost(
+    out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]
+) -> Path | None:
+    """Fig. 4: accumulated cost over time and per-step cost, A_N, Q = 1000·I, q = 0.4 (or
+    the sweep's figure cell); None without one."""
+    cell = sweep.figure_cell()
+    if cell is None:
+        return None
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for algorithm in sweep.run.algorithms:
         step_cost = _figure_units(sweep, units, cell, algorithm, "step_cost")
@@ -240,7 +245,7 @@ def figure_accumulated_cost(out: Path, sweep: Sweep, units: dict[str, dict[str, 
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
     top.legend()
-    top.set_title(f"A_N, Q = 1000·I, q = 0.4, mean over {sweep.run.trials} trials")
+    top.set_title(f"{cell.name}, Q = 1000·I, q = 0.4, mean over {sweep.run.trials} trials")
     fig.tight_layout()
     path = out / "fig4_accumulated_cost.png"
     fig.savefig(path, dpi=110)
