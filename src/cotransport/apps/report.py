@@ -16,12 +16,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cotransport.apps import claims
+from cotransport.apps.disturbance_term import disturbance_spread
 from cotransport.apps.experiments import ACCOUNTINGS, FIGURE_CELL, Sweep, unit_name
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
-from cotransport.spec import Cell
+from cotransport.spec import Cell, Reference
 
 COLUMNS = ("traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n")
 
@@ -184,7 +185,28 @@ def write_markdown(
             f"{value:.0f}, {value / median:.0f} times the median {median:.0f}."
         )
     lines += ["", *claims.markdown(claims.check_claims(sweep, units))]
+    lines += _disturbance_term(sweep)
     path.write_text("\n".join(lines) + "\n")
+
+
+#: PO-HU trials replayed for the disturbance term's spread (a few seconds).
+SPREAD_TRIALS = 3
+
+
+def _disturbance_term(sweep: Sweep) -> list[str]:
+    """Whether PO-HU and PO-NHU can differ at all, on the figure cell's nominal setting."""
+    cell = sweep.figure_cell()
+    if cell is None or cell.spec.reference is not Reference.NOMINAL:
+        return []
+    spread = disturbance_spread(cell.spec, SPREAD_TRIALS)
+    return [
+        "",
+        "### The disturbance term",
+        "",
+        f"PO-HU and PO-NHU differ only by the disturbance term Σ tr(S P(k+1)) of J*. Along "
+        f"{SPREAD_TRIALS} PO-HU trials of {cell.name} (Q = {cell.spec.Q:g}·I, q = "
+        f"{cell.spec.q:g}, {cell.spec.sampling} candidates), every 5th step: {spread}.",
+    ]
 
 
 def _figure_units(
