@@ -66,7 +66,10 @@ def main() -> None:
     print(f"{args.trials} paired trials per cell; C_total mean ± 95 % CI; EE RMS in cm\n")
     print("| trajectory | q | algorithm | actuators | C_total | ÷ ideal | EE RMS | fetch − blind |")
     print("|---|---|---|---|---|---|---|---|")
-    smooth, sharp = args.trajectories.split(",")
+    names = args.trajectories.split(",")
+    if len(names) != 2:
+        parser.error("--trajectories: two names, the smooth and the sharp one")
+    smooth, sharp = names
     for trajectory, q in ((smooth, 0.4), (sharp, 0.4), (smooth, 0.0)):
         for variant in (Variant.PO_HU, Variant.NPO_HU):
             costs: dict[str, np.ndarray] = {}

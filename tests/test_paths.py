@@ -149,3 +149,56 @@ def test_table1_sweeps_a_file_or_the_named_trajectories(tmp_path: Path) -> None:
     )  # fmt: skip
     assert unknown.returncode == 2
     assert "expected one of 'A', 'B', 'slalom', 'meander', got 'C'" in unknown.stderr
+
+
+def test_table1_trajectory_names_are_checked() -> None:
+    from cotransport.apps.cli import trajectory_names
+    from cotransport.errors import UnknownNameError
+
+    assert trajectory_names(" slalom, meander,") == ["slalom", "meander"]
+    with pytest.raises(ParameterError, match="each once"):
+        trajectory_names("A,A")
+    with pytest.raises(UnknownNameError, match="got 'C'"):
+        trajectory_names("A,C")
+
+
+def test_a_csv_path_with_a_comma_in_its_name(tmp_path: Path) -> None:
+    folder = tmp_path / "a,b"
+    folder.mkdir()
+    csv = write(folder, [HEADER, *walk(12)])
+    table = subprocess.run(
+        [sys.executable, "-m", "cotransport.apps.cli", "table1", "--trials", "1",
+         "--algorithms", "PO-HU", "--candidates", "1", "--trajectory", str(csv),
+         "--out", str(tmp_path / "t")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert table.returncode == 0, table.stderr
+    # one candidate: no spread to report, and the report is still written
+    text = (tmp_path / "t" / "table1.md").read_text()
+    assert "custom_N" in text
+    assert "### The disturbance term" not in text
+    too_long = subprocess.run(
+        [sys.executable, "-m", "cotransport.apps.cli", "table1", "--trajectory", str(csv),
+         "--n-points", "50", "--out", str(tmp_path / "u")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert too_long.returncode == 2
+    assert "--n-points" in too_long.stderr
+    assert "Traceback" not in too_long.stderr
+
+
+def test_a_sweep_without_the_figure_cell_still_reports(tmp_path: Path) -> None:
+    from cotransport.apps import report
+    from cotransport.apps.experiments import Sweep, run_sweep, summarize
+
+    run = RunSpec(algorithms=["PO-HU", "NPO-HU"], trials=1, n_points=8, sampling="random")
+    grid = Grid(trajectory=["slalom"], reference=["nominal"], Q=[500.0], q=[0.4])
+    sweep = Sweep(Experiment(run=run, grid=grid), chunk=1)
+    units = run_sweep(tmp_path, sweep, jobs=1)
+    report.write_markdown(tmp_path / "table1.md", sweep, summarize(sweep, units), 1.0, units)
+    assert report.figure_paths(tmp_path, sweep, units) is None
+    assert report.figure_accumulated_cost(tmp_path, sweep, units) is None
+    text = (tmp_path / "table1.md").read_text()
+    # the slalom stands in for the paper's A: its row is compared with A_N's
+    assert "slalom_N stands in for the paper's A_N" in text
+    assert "(852)" in text  # the paper's NPO-HU, A_N, Q = 500, q = 0.4

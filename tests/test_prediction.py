@@ -28,7 +28,11 @@ from cotransport.numerics.prediction.evaluation import (
 )
 from cotransport.numerics.prediction.network import FusedLstm, history_features
 from cotransport.numerics.prediction.predictor import padded_history
-from cotransport.numerics.prediction.synthetic import HELD_OUT_STREAM, TRAIN_STREAM
+from cotransport.numerics.prediction.synthetic import (
+    HELD_OUT_STREAM,
+    SPEED_RANGE_MPS,
+    TRAIN_STREAM,
+)
 
 SEED = 7
 
@@ -73,9 +77,10 @@ def test_roll_pitch_held_and_prediction_moves_forward(
 ) -> None:
     out = predictor.horizon(60, walks[:, :61])
     np.testing.assert_array_equal(out[:, 1:, 3:5], np.repeat(out[:, :1, 3:5], 8, axis=1))
-    # after the start ramp the walk goes on at 0.1-0.25 m/s: 8 steps cover 5-25 cm
+    # after the start ramp the walk goes on at SPEED_RANGE_MPS: 8 steps cover 8 τ times it
     travelled = np.linalg.norm(out[:, -1, :2] - out[:, 0, :2], axis=1)
-    assert np.all((travelled > 0.03) & (travelled < 0.35))
+    slowest, fastest = (8 * 0.1 * v for v in SPEED_RANGE_MPS)
+    assert np.all((travelled > 0.4 * slowest) & (travelled < 1.4 * fastest))
 
 
 def test_deterministic(predictor: LstmPredictor, walks: np.ndarray) -> None:
@@ -253,14 +258,16 @@ def test_synthetic_walks_seeded_and_plausible() -> None:
     assert TRAIN_STREAM != HELD_OUT_STREAM
     step = np.diff(a.nominal, axis=1)
     speed = np.linalg.norm(step[..., :2], axis=-1) / 0.1
-    assert speed.max() <= 0.25 + 1e-9
+    assert speed.max() <= SPEED_RANGE_MPS[1] + 1e-9
     assert np.all(speed[:, 0] < 0.01)  # from rest
     # the handle's yaw follows the walking direction once walking
     moving = speed > 0.05
     direction = np.arctan2(step[..., 1], step[..., 0])
     midpoint_yaw = 0.5 * (a.nominal[:, 1:, 5] + a.nominal[:, :-1, 5])
     gap = np.mod(direction - midpoint_yaw + np.pi, 2 * np.pi) - np.pi
-    assert np.abs(gap[moving]).max() < 0.02
+    # to a few hundredths: at 0.6 m/s a 120° turn within 0.2 m turns 0.6 rad in a step, and
+    # the step's chord and its midpoint yaw part by that much
+    assert np.abs(gap[moving]).max() < 0.05
     assert np.all((a.q >= 0.0) & (a.q <= 0.8))
 
 

@@ -15,7 +15,7 @@ START = FetchKinematics().ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
 
 
 @pytest.mark.parametrize(
-    ("name", "pace"), [("A", 0.5), ("B", 0.25), ("slalom", 0.18), ("meander", 0.18)]
+    ("name", "pace"), [("A", 0.6), ("B", 0.25), ("slalom", 0.18), ("meander", 0.18)]
 )
 def test_trajectory_shape_and_pace(name: str, pace: float) -> None:
     traj = trajectory(name, START)
@@ -34,13 +34,13 @@ def test_the_paper_paths_are_the_first_ones_at_another_pace() -> None:
     """A is the slalom walked faster: the same curve, further along it in the same time."""
     a, slalom = trajectory("A", START).poses, trajectory("slalom", START).poses
     on_a = [np.min(np.linalg.norm(a[:, :2] - p, axis=1)) for p in slalom[::10, :2]]
-    assert max(on_a) < 0.05  # every slalom point lies on A (A's points are 5 cm apart)
+    assert max(on_a) < 0.06  # every slalom point lies on A (A's points are 6 cm apart)
 
 
 @pytest.mark.parametrize(("smooth", "sharp"), [("A", "B"), ("slalom", "meander")])
 def test_b_turns_sharply_and_a_does_not(smooth: str, sharp: str) -> None:
     yaw_rate = {n: np.abs(np.diff(trajectory(n, START).poses[:, 5])) / 0.1 for n in (smooth, sharp)}
-    assert yaw_rate[smooth].max() < 0.5
+    assert yaw_rate[smooth].max() < 0.6
     assert yaw_rate[sharp].max() > 1.0
     assert yaw_rate[sharp].max() < 4.5  # the base's yaw-rate limit
 

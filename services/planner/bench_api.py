@@ -27,6 +27,7 @@ import httpx
 import numpy as np
 
 from cotransport.apps.stack import free_port, local_stack
+from cotransport.numerics.trajectories import TrajectoryName
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--interval", type=float, default=0.1, help="a poller's pause between requests (s)"
     )
-    parser.add_argument("--trajectory", default="A", choices=["A", "B"])
+    parser.add_argument("--trajectory", default="A", choices=[t.value for t in TrajectoryName])
     parser.add_argument("--algorithms", default="PO-HU,NPO-HU")
     parser.add_argument("--trials", type=int, default=1)
     parser.add_argument("--n-points", type=int, default=150)

@@ -39,6 +39,7 @@ from cotransport.numerics.trajectories import (
     MAX_STEP_M,
     MAX_STEP_RAD,
     N_POINTS,
+    PAPER_ROLE,
     PAPER_TRAJECTORIES,
     TrajectoryName,
     check_path,
@@ -142,8 +143,8 @@ class RunSpec(BaseModel):
     trajectory: TrajectoryName = Field(
         TrajectoryName.A,
         description="Reference trajectory, 500 poses 0.1 s apart from the robot's carry pose: "
-        "the paper's A (smooth, 0.5 m/s) or B (sharp turns, 0.25 m/s) as reconstructed, or "
-        "'slalom' and 'meander', the same shapes at 0.18 m/s (the first A and B, "
+        "the paper's A (a slalom, 0.6 m/s) or B (sharp turns, 0.25 m/s) as reconstructed, or "
+        "'slalom' and 'meander', their shapes at 0.18 m/s (the first A and B, "
         "docs/results.md).",
     )
     path: list[Row6] | None = Field(
@@ -473,6 +474,13 @@ class Cell(BaseModel):
         """``A_P``, ``B_N``...: the trajectory and the reference, as the paper names rows."""
         reference = "P" if self.spec.reference is Reference.PREDICTED else "N"
         return f"{self.spec.trajectory_name}_{reference}"
+
+    @property
+    def paper_name(self) -> str:
+        """The row of the paper's Table I this cell stands in for (``A_N`` for ``slalom_N``,
+        see trajectories.PAPER_ROLE); a path of one's own has none and keeps its name."""
+        trajectory = self.spec.trajectory_name
+        return self.name.replace(trajectory, PAPER_ROLE.get(trajectory, trajectory), 1)
 
     @property
     def key(self) -> str:

@@ -18,7 +18,7 @@ SINGULAR_R = np.diag([1.0] * 8 + [0.0]).tolist()
 @pytest.mark.parametrize(
     ("config", "field", "words"),
     [
-        ({"trajectory": "C"}, "trajectory", "'A' or 'B'"),
+        ({"trajectory": "C"}, "trajectory", "'A', 'B', 'slalom' or 'meander'"),
         ({"reference": "lstm"}, "reference", "nominal"),
         ({"algorithms": []}, "algorithms", "at least 1"),
         ({"algorithms": ["PO-HU", "XPO"]}, "algorithms", "PO-NHU"),

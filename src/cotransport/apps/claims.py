@@ -10,7 +10,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cotransport.apps.experiments import FIGURE_CELL, Sweep, unit_name
+from cotransport.apps.experiments import Sweep, unit_name
 from cotransport.spec import Cell, Reference
 
 #: Table I's significance marks: † on NPO-HU, ‡ on PO-NHU, by (cell, Q, q).
@@ -114,12 +114,12 @@ def check_claims(
 
     for baseline, marks, sign in (("NPO-HU", DAGGER, "†"), ("PO-NHU", DOUBLE_DAGGER, "‡")):
         if {"PO-HU", baseline} <= algs:
-            marked = [(c, n) for c, n in cells if n in marks]
+            marked = [(c, n) for c, n in cells if _paper_key(c) in marks]
             significant = [paired(cost(c, "PO-HU"), cost(c, baseline)).below for c, _ in marked]
             others = sum(
                 paired(cost(c, "PO-HU"), cost(c, baseline)).below
                 for c, n in cells
-                if n not in marks
+                if _paper_key(c) not in marks
             )
             claims.append(
                 Claim(
@@ -172,11 +172,8 @@ def check_claims(
             )
         )
 
-    try:
-        figure = sweep.cell("A", Reference.NOMINAL, FIGURE_CELL["Q"], FIGURE_CELL["q"])
-    except KeyError:
-        figure = None
-    if figure is not None and figure.spec.path is None and {"PO-HU", "NPO-HU"} <= algs:
+    figure = sweep.figure_cell()
+    if figure is not None and figure.paper_name == "A_N" and {"PO-HU", "NPO-HU"} <= algs:
         ratios = {}
         for a in ("PO-HU", "NPO-HU"):
             per_step = cost(figure, a, "step_cost").mean(axis=0)
@@ -185,7 +182,8 @@ def check_claims(
         explodes = ratios["NPO-HU"] > EXPLODES and ratios["PO-HU"] <= EXPLODES
         claims.append(
             Claim(
-                "towards the end of A_N (Q = 1000·I, q = 0.4) the costs of NPO-HU explode, "
+                f"towards the end of {figure.name} (Q = 1000·I, q = 0.4) the costs of NPO-HU "
+                "explode, "
                 "those with pose optimization remain stable (Fig. 4)",
                 _status(int(explodes), 1),
                 [
@@ -202,6 +200,13 @@ def _key(cell: Cell) -> tuple[str, float | None, float]:
     """(cell, Q, q) as Table I names it (Q None: a matrix, which Table I has not)."""
     Q = cell.spec.Q
     return cell.name, Q if isinstance(Q, float) else None, cell.spec.q
+
+
+def _paper_key(cell: Cell) -> tuple[str, float | None, float]:
+    """(the paper's row, Q, q): where Table I's marks are looked up (``slalom_N`` stands in
+    for ``A_N``)."""
+    _, Q, q = _key(cell)
+    return cell.paper_name, Q, q
 
 
 def _name(key: tuple[str, float | None, float]) -> str:

@@ -14,7 +14,7 @@ import numpy as np
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.apps.plots import plot_paths
-from cotransport.errors import CotransportError, UnknownNameError
+from cotransport.errors import CotransportError, ParameterError, UnknownNameError
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
 from cotransport.spec import TABLE1_RUN, Experiment, Grid, RunSpec
@@ -136,20 +136,27 @@ def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list
 GRID_FIELDS = ("trajectory", "reference", "Q", "q")
 
 
+def trajectory_names(text: str) -> list[str]:
+    """``--trajectory A,B``: built-in names, each once (spaces and empty items ignored)."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    known = [t.value for t in TrajectoryName]
+    for name in names:
+        if name not in known:
+            raise UnknownNameError("trajectory", name, known)
+    if not names or len(set(names)) != len(names):
+        raise ParameterError("trajectory", "built-in names, each once", repr(text))
+    return names
+
+
 def table1_sweep(args: argparse.Namespace) -> Any:
     from cotransport.apps.experiments import Sweep
 
-    run = spec_from_args(args, TABLE1_RUN)
-    names = args.trajectory.split(",")
-    if len(names) == 1 and names[0] not in set(TrajectoryName):  # a path of one's own
-        path = read_path_csv(names[0])
-        run = RunSpec.model_validate({**run.model_dump(), "path": path})
+    if Path(args.trajectory).is_file() or args.trajectory.endswith(".csv"):  # one's own path
+        run = spec_from_args(args, TABLE1_RUN, path=read_path_csv(args.trajectory))
         experiment = Experiment(run=run, grid=Grid(trajectory=None))
     else:
-        for name in names:
-            if name not in set(TrajectoryName):
-                raise UnknownNameError("trajectory", name, [t.value for t in TrajectoryName])
-        experiment = Experiment(run=run, grid=Grid(trajectory=names))
+        run = spec_from_args(args, TABLE1_RUN)
+        experiment = Experiment(run=run, grid=Grid(trajectory=trajectory_names(args.trajectory)))
     chunk = min(args.chunk, run.trials)
     return Sweep(experiment, chunk=chunk, lstm_weights=args.lstm_weights or "")
 

@@ -20,6 +20,13 @@ from cotransport.numerics.planning import Planner, Variant, score_candidates
 from cotransport.spec import Reference, RunSpec
 
 
+def replayable(spec: RunSpec) -> bool:
+    """Whether :func:`disturbance_spread` replays what the planner of ``spec`` scored."""
+    return (
+        spec.reference is Reference.NOMINAL and spec.actuator_model().ideal and spec.candidates >= 2
+    )
+
+
 class Spread(NamedTuple):
     term: float  # median over (trial, step) of the term's spread (max − min) across candidates
     total: float  # the same for J* itself
@@ -27,20 +34,27 @@ class Spread(NamedTuple):
     pairs: int  # (trial, step) pairs looked at
 
     def __str__(self) -> str:
+        share = f" ({100 * self.term / self.total:.2f} %)" if self.total > 0 else ""
         return (
             f"across a step's candidates the disturbance term spreads by {self.term:.4f} against "
-            f"{self.total:.3f} for J* ({100 * self.term / self.total:.2f} %); PO-HU and PO-NHU "
-            f"choose differently at {self.differ} of {self.pairs} (trial, step) pairs"
+            f"{self.total:.3f} for J*{share}; PO-HU and PO-NHU choose differently at "
+            f"{self.differ} of {self.pairs} (trial, step) pairs"
         )
 
 
 def disturbance_spread(
     spec: RunSpec, trials: int, every: int = 5, kinematics: FetchKinematics | None = None
 ) -> Spread:
-    """The spread along ``trials`` PO-HU trials of ``spec`` (nominal reference: the horizon
-    replayed is the one the planner saw), at every ``every``-th step."""
-    if spec.reference is not Reference.NOMINAL:
-        raise ValueError("the spread is measured with the nominal reference")
+    """The spread along ``trials`` PO-HU trials of ``spec``, at every ``every``-th step.
+
+    Raises:
+        ValueError: not a setting where the replay scores what the planner scored: the
+            nominal reference (the horizon is replayed, not predicted again), ideal
+            actuators (with others the planner plans from a predicted state) and at least
+            2 candidates.
+    """
+    if not replayable(spec):
+        raise ValueError("the spread is replayed with the nominal reference, ideal actuators")
     kin = kinematics or FetchKinematics()
     config = spec.planner_config(Variant.PO_HU)
     weights = config.weights

@@ -77,11 +77,11 @@ class Sweep:
         raise KeyError((trajectory, reference, Q, q))
 
     def figure_cell(self) -> Cell | None:
-        """Fig. 4's cell: A_N at FIGURE_CELL's weights, as the paper's; in a sweep without
-        it, the first nominal cell at those weights, then the first cell; None if no cell
-        has them."""
+        """Fig. 4's cell: A_N (or the cell standing in for it) at FIGURE_CELL's weights, as
+        the paper's; in a sweep without it, the first nominal cell at those weights, then the
+        first cell; None if no cell has them."""
         at = [c for c in self.cells if (c.spec.Q, c.spec.q) == tuple(FIGURE_CELL.values())]
-        at.sort(key=lambda c: (c.name != "A_N", c.spec.reference is not Reference.NOMINAL))
+        at.sort(key=lambda c: (c.paper_name != "A_N", c.spec.reference is not Reference.NOMINAL))
         return at[0] if at else None
 
     def to_json(self) -> dict[str, Any]:

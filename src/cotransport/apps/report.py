@@ -16,13 +16,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cotransport.apps import claims
-from cotransport.apps.disturbance_term import disturbance_spread
+from cotransport.apps.disturbance_term import disturbance_spread, replayable
 from cotransport.apps.experiments import ACCOUNTINGS, FIGURE_CELL, Sweep, unit_name
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
-from cotransport.spec import Cell, Reference
+from cotransport.spec import Cell
 
 COLUMNS = ("traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n")
 
@@ -74,7 +74,12 @@ def write_markdown(
         f"{run.trials} trials per entry, seed {run.seed}, {run.backend} backend, Σ read "
         f"as `{run.sigma}`, sampling radius {run.radius_rad} rad ({run.sampling}); "
         f"computed in {seconds:.0f} s. Ours: mean ± 95 % CI (paper's mean in brackets). "
-        "**Bold**: the best of the row.",
+        "**Bold**: the best of the row."
+        + "".join(
+            f" {ours} stands in for the paper's {theirs}."
+            for ours, theirs in dict.fromkeys((c.name, c.paper_name) for c in sweep.cells)
+            if ours != theirs
+        ),
         "",
         "C_total in the paper's accounting: ‖e‖²_Q + ‖u‖²_R + κ‖θ̄ − θ‖² with u the MPC's",
         "input u*(0), the pose change paid through κ. The second table charges the executed",
@@ -85,9 +90,10 @@ def write_markdown(
         "|---|---|---|" + "---|" * len(algs) + "---|---|---|",
     ]
     not_po_hu = []
+    paper_row = {c.name: c.paper_name for c in sweep.cells}
     for (traj, Q, q), entries in by_cell.items():
         best = min(entries, key=lambda a: entries[a]["mean"])
-        theirs = paper.get((traj, Q, q), {})
+        theirs = paper.get((paper_row.get(traj, traj), Q, q), {})
         best_paper = min(theirs, key=theirs.__getitem__) if theirs else "-"
         cells = []
         for a in algs:
@@ -196,7 +202,7 @@ SPREAD_TRIALS = 3
 def _disturbance_term(sweep: Sweep) -> list[str]:
     """Whether PO-HU and PO-NHU can differ at all, on the figure cell's nominal setting."""
     cell = sweep.figure_cell()
-    if cell is None or cell.spec.reference is not Reference.NOMINAL:
+    if cell is None or not replayable(cell.spec):
         return []
     spread = disturbance_spread(cell.spec, SPREAD_TRIALS)
     return [
@@ -217,9 +223,13 @@ def _figure_units(
     )
 
 
-def figure_paths(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> Path:
-    """Fig. 3: x-y and x-z dot clouds of the tracked paths (Q = 1000·I, q = 0.4)."""
-    names = list(dict.fromkeys((c.spec.trajectory, c.spec.reference) for c in sweep.cells))
+def figure_paths(out: Path, sweep: Sweep, units: dict[str, dict[str, Any]]) -> Path | None:
+    """Fig. 3: x-y and x-z dot clouds of the tracked paths (Q = 1000·I, q = 0.4); None if
+    the sweep has no cell at those weights."""
+    at = [c.spec for c in sweep.cells if (c.spec.Q, c.spec.q) == tuple(FIGURE_CELL.values())]
+    names = list(dict.fromkeys((spec.trajectory, spec.reference) for spec in at))
+    if not names:
+        return None
     fig, axes = plt.subplots(2, len(names), figsize=(4.5 * len(names), 7), squeeze=False)
     kin = FetchKinematics()
     for col, (traj, ref) in enumerate(names):

@@ -9,23 +9,25 @@ that e(0) = 0 before disturbance:
 * roll and pitch keep their start values (the object is held level; D has no
   orientation part, paper eq. 1).
 
-Two shapes, each walked at two paces:
+Two shapes:
 
 * the slalom: ψ(s) = 0.6 sin(2πs / 4 m), EE height ±5 cm over 25 s;
 * the meander: six turns (±90°, ±60°) each completed within 0.3 m of path, and two 8 cm
   height changes within 1.5 s: sharp turns a predictor cannot anticipate.
 
 ``A`` and ``B`` are the paper's trajectories as reconstructed from what it states (500
-points at τ, A smooth, B "more complex and has sharp turns", paths in x, y and z) with the
-one thing it leaves open, the pace, fitted on the PO-HU column of Table I alone
+points at τ; B "more complex" than A, "with sharp turns"; paths in x, y and z) with the one
+thing it leaves open, the pace, fitted on the PO-HU column of Table I alone
 (``scripts/reconstruct_paths.py``; docs/results.md, "Reconstructing A and B"): A is the
-slalom at 0.5 m/s, B the meander at 0.25 m/s, its turns spread over the longer path.
-``slalom`` and ``meander`` are the same shapes at 0.18 m/s, the project's A and B until
-2026-12-16, kept so that earlier results stay reproducible.
+slalom at 0.6 m/s (the same curve, walked further), B the meander at 0.25 m/s (the same
+turns at the same times, so further apart along a longer path). ``slalom`` and ``meander``
+are both at SPEED_MPS, the project's A and B until 2026-12-16, kept so that earlier results
+stay reproducible.
 
-Speeds and turn rates stay inside the Fetch's reach with base motion: at most 0.5 m/s
-(base limit 1.0 m/s) and 2.1 rad/s of yaw in B's corners (base 4.5 rad/s). A walks 24 m,
-B 12 m, the slalom and the meander 8.8 m each.
+The base's limits hold: at most 0.6 m/s (1.0 m/s) and 2.1 rad/s of yaw in B's corners
+(4.5 rad/s). At A's pace the arm's rate caps bind for about a second where its elbow
+straightens (tests/test_closed_loop.py: 12.6 cm at worst without disturbance, 1 cm RMS).
+A walks 29 m, B 12 m, the slalom and the meander 8.8 m each.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ RAMP_S = 2.0
 #: The pace of the slalom and the meander as first defined (a slow carry).
 SPEED_MPS = 0.18
 #: The paces fitted on Table I's PO-HU column (scripts/reconstruct_paths.py).
-PAPER_A_SPEED_MPS = 0.5
+PAPER_A_SPEED_MPS = 0.6
 PAPER_B_SPEED_MPS = 0.25
 
 
@@ -162,12 +164,15 @@ class TrajectoryName(StrEnum):
 
     A = "A"  # the paper's smooth trajectory, reconstructed
     B = "B"  # the paper's trajectory of sharp turns, reconstructed
-    SLALOM = "slalom"  # A as first defined here, 0.18 m/s
-    MEANDER = "meander"  # B as first defined here, 0.18 m/s
+    SLALOM = "slalom"  # A as first defined here, at SPEED_MPS
+    MEANDER = "meander"  # B as first defined here, at SPEED_MPS
 
 
 #: The paper's trajectories, the ones Table I sweeps.
 PAPER_TRAJECTORIES = (TrajectoryName.A, TrajectoryName.B)
+#: The paper's trajectory a built-in one stands in for in Table I's rows and marks: the
+#: slalom and the meander were our A and B before the reconstruction.
+PAPER_ROLE = {"A": "A", "B": "B", "slalom": "A", "meander": "B"}
 
 TRAJECTORIES: dict[str, Callable[[FloatArray], Trajectory]] = {
     "A": trajectory_a,

@@ -5,7 +5,8 @@ step it maps the observed poses r(0..t) of all trials to r(t..t+H), H <= 10, wit
 paper's network (2 × LSTM(50) + dense) fed the last 2 s of poses in the current heading
 frame (:mod:`.network`). It is trained on seeded synthetic walks with the project's
 disturbance model (:mod:`.synthetic`, :mod:`.training`) and the weights ship as
-``assets/lstm_predictor.pt`` (seed 0, 1200 walks, 6 epochs, 41k parameters, 170 kB).
+``assets/lstm_predictor.pt`` (seed 0, 1200 walks at 0.10-0.60 m/s, 6 epochs, 41k parameters,
+170 kB; 1,033 s of training here).
 
 Measured by ``cotransport lstm-eval --seed 0`` (:mod:`.evaluation`): position RMSE (m)
 over the horizon against the realized future, 20 disturbance draws per case.
@@ -13,24 +14,24 @@ over the horizon against the realized future, 20 disturbance draws per case.
 ==================  =======  =============  ==========================
 data, H             LSTM     const. vel.    floor (conditional mean)
 ==================  =======  =============  ==========================
-synthetic, H = 3    0.0292   0.0325         0.0286
-synthetic, H = 8    0.0452   0.0580         0.0427
-A, q = 0.4, H = 3   0.0299   0.0321         0.0296
-A, q = 0.4, H = 8   0.0457   0.0539         0.0446
-A, q = 0.7, H = 3   0.0389   0.0418         0.0386
-A, q = 0.7, H = 8   0.0591   0.0696         0.0579
-B, q = 0.4, H = 3   0.0296   0.0335         0.0291
-B, q = 0.4, H = 8   0.0452   0.0606         0.0434
-B, q = 0.7, H = 3   0.0394   0.0435         0.0390
-B, q = 0.7, H = 8   0.0599   0.0756         0.0584
+synthetic, H = 3    0.0308   0.0413         0.0289
+synthetic, H = 8    0.0555   0.0931         0.0434
+A, q = 0.4, H = 3   0.0309   0.0407         0.0296
+A, q = 0.4, H = 8   0.0528   0.0934         0.0446
+A, q = 0.7, H = 3   0.0399   0.0508         0.0386
+A, q = 0.7, H = 8   0.0657   0.1095         0.0579
+B, q = 0.4, H = 3   0.0301   0.0366         0.0291
+B, q = 0.4, H = 8   0.0475   0.0706         0.0434
+B, q = 0.7, H = 3   0.0401   0.0481         0.0390
+B, q = 0.7, H = 8   0.0628   0.0906         0.0584
 ==================  =======  =============  ==========================
 
 Most of every figure is the floor: the disturbance increments still to come, which no
 predictor can know. Above it (excess = sqrt(RMSE² − floor²)), A and B pooled, the LSTM
-leaves 5.2 mm at H = 3 and 12 mm at H = 8, the constant-velocity extrapolation (velocity
-over the last 15 steps, its best window) 16 mm and 40 mm. One call takes 0.15-0.3 ms for
-one trial and 0.4-0.85 ms for 100 trials batched, on one thread of a 2-core machine
-(medians; the spread is the machine's load).
+leaves 9.1 mm at H = 3 and 26 mm at H = 8, the constant-velocity extrapolation (velocity
+over the last 5 steps, its best window) 28 mm and 76 mm. One call took a median 0.80 ms for
+one trial and 2.5 ms for 100 trials batched, on one thread of a 2-core machine with other
+jobs running (load 3-4).
 """
 
 from typing import Any

@@ -5,8 +5,9 @@ path heading ψ(s) is a function of arc length s and the planar path its integra
 handle's yaw follows the heading, roll and pitch stay at their start values, and the
 height changes slowly. What varies from walk to walk:
 
-* speed: from rest, a raised-cosine ramp (1-3 s) to a speed in [0.10, 0.25] m/s, then a new
-  speed in the same range every 5-15 s, reached over another 1-3 s ramp;
+* speed: from rest, a raised-cosine ramp (1-3 s) to a speed in [0.10, 0.60] m/s (the
+  trajectories walk at 0.18-0.6 m/s), then a new speed in the same range every 5-15 s,
+  reached over another 1-3 s ramp;
 * heading: any mix of a smooth slalom (amplitude 0.2-0.9 rad, wavelength 2-6 m, random
   phase) and sharp turns of ±30..±120° each completed within 0.2-0.5 m of path, 0.6-2.0 m
   apart (10 % of the walks are straight, 25 % have turns only, 25 % a slalom only);
@@ -33,7 +34,7 @@ from cotransport.numerics.dare import sigma_from_q
 from cotransport.numerics.disturbance import realized_reference, sample_disturbance
 from cotransport.numerics.trajectories import DT_S
 
-SPEED_RANGE_MPS = (0.10, 0.25)
+SPEED_RANGE_MPS = (0.10, 0.60)
 Q_RANGE = (0.0, 0.8)
 TURN_ANGLE_RANGE_RAD = (np.deg2rad(30.0), np.deg2rad(120.0))
 TURN_LENGTH_RANGE_M = (0.2, 0.5)
