@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from cotransport.errors import ParameterError, UnknownNameError
-from cotransport.numerics.backends import KinematicBackend, MujocoBackend, make_backend
+from cotransport.numerics.backends import KinematicBackend, make_backend
 from cotransport.numerics.closed_loop import run_closed_loop
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.mujoco_backend import MujocoBackend
 from cotransport.numerics.planning import PlannerConfig
 from cotransport.numerics.trajectories import trajectory
 

@@ -31,6 +31,43 @@ def random_theta(kin: FetchKinematics, rng: np.random.Generator, n: int) -> np.n
     return rng.uniform(lo, hi, (n, 8))
 
 
+def pinocchio_chain(kin: FetchKinematics) -> tuple[np.ndarray, np.ndarray]:
+    """The θ joints' placements (8, 12) and the EE frame's (12,), by Pinocchio's model."""
+    model, data = kin.model, kin.data
+    pin.forwardKinematics(model, data, kin.configuration(np.zeros(2), np.zeros(8)))
+    pin.updateFramePlacements(model, data)
+    rows, previous = [], pin.SE3.Identity()
+    for name in THETA_JOINTS:
+        placement = previous.inverse() * data.oMi[model.getJointId(name)]
+        rows.append(np.concatenate([placement.rotation.reshape(9), placement.translation]))
+        previous = data.oMi[model.getJointId(name)]
+    tip = previous.inverse() * data.oMf[model.getFrameId(EE_FRAME)]
+    return np.array(rows), np.concatenate([tip.rotation.reshape(9), tip.translation])
+
+
+@pytest.mark.parametrize("torso_height_m", [0.0, 0.23, 0.38615])
+def test_the_files_chain_and_limits_are_pinocchios(torso_height_m: float) -> None:
+    kin = FetchKinematics(torso_height_m)
+    placements, tip = pinocchio_chain(kin)
+    np.testing.assert_allclose(kin.chain.placements, placements, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(kin.chain.tip, tip, rtol=0, atol=1e-15)
+    model = kin.model
+    for i, name in enumerate(THETA_JOINTS):
+        joint = model.joints[model.getJointId(name)]
+        assert (
+            joint.shortname().removeprefix("JointModel")[-1] == "XYZ"[np.argmax(kin.chain.axes[i])]
+        )
+        assert kin.limits.u_max[i + 1] == model.velocityLimit[joint.idx_v]
+        if joint.nq == 1:  # bounded; continuous joints (nq = 2) have none
+            assert kin.limits.theta_lower[i] == model.lowerPositionLimit[joint.idx_q]
+            assert kin.limits.theta_upper[i] == model.upperPositionLimit[joint.idx_q]
+        else:
+            assert np.isinf(kin.limits.theta_lower[i])
+            assert np.isinf(kin.limits.theta_upper[i])
+    base_x = model.joints[model.getJointId("base_x_joint")]
+    assert kin.limits.u_max[0] == model.velocityLimit[base_x.idx_v]
+
+
 def test_pinocchio_and_mujoco_agree(kin: FetchKinematics) -> None:
     model = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
     data = mujoco.MjData(model)

@@ -22,16 +22,11 @@ from datetime import UTC, datetime
 from typing import Annotated, Any
 
 import zenoh
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, status
-from fastapi.concurrency import run_in_threadpool
-from fastapi.exceptions import RequestValidationError
-from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
 
 from cotransport import __version__ as cotransport_version
 from cotransport.apps.experiments import Sweep
+from cotransport.extras import requires_extra
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.process import close_within
@@ -69,6 +64,20 @@ from .models import (
 )
 from .settings import ApiSettings
 from .store import RunRow, RunStore
+
+with requires_extra("api", "HTTP API"):
+    from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, status
+    from fastapi.concurrency import run_in_threadpool
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.responses import (
+        FileResponse,
+        HTMLResponse,
+        JSONResponse,
+        Response,
+        StreamingResponse,
+    )
+    from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 #: How often an event stream looks for progress (s): at most 10 events a second per client.
 EVENT_POLL_S = 0.1

@@ -16,19 +16,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only, no display
-
-import matplotlib.pyplot as plt
 import numpy as np
 
+from cotransport.extras import requires_extra
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.remote import Lane
 
 from .models import AlgorithmResult, ArtifactName, RunCreate, TrialPublic
+
+with requires_extra("plots", "figures"):
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display
+
+    import matplotlib.pyplot as plt
 
 POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 #: Trials per unit file of an experiment: the in-process sweep's default chunk, so the two

@@ -23,10 +23,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 
 from cotransport.apps.stack import free_port, local_stack
+from cotransport.extras import requires_extra
+
+with requires_extra("api", "HTTP API"):
+    import httpx
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

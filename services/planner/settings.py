@@ -12,9 +12,13 @@ from pathlib import Path
 from typing import Annotated
 
 from pydantic import Field, SecretStr, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from cotransport.extras import requires_extra
 
 from .guard import LOOPBACK_HOSTS
+
+with requires_extra("api", "HTTP API"):
+    from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 

@@ -66,3 +66,23 @@ class GimbalLockError(CotransportError):
             f"end-effector pitch {pitch_rad:.6f} rad is within {margin_rad} rad of ±π/2, "
             "where roll-pitch-yaw rates are undefined"
         )
+
+
+class MissingExtraError(CotransportError, ImportError):
+    """A role of cotransport was imported without the extra that installs its packages.
+
+    Attributes:
+        role: What needs it, in words (``"the simulator"``).
+        extra: The extra that installs it (``"sim"``).
+        module: The module that is missing (``"mujoco"``).
+    """
+
+    def __init__(self, role: str, extra: str, module: str) -> None:
+        self.role = role
+        self.extra = extra
+        self.module = module
+        super().__init__(
+            f"cotransport's {role} needs the [{extra}] extra ({module} is not installed): "
+            f"pip install 'cotransport[{extra}]'",
+            name=module,
+        )

@@ -31,9 +31,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
+from cotransport.extras import requires_extra
 from cotransport.numerics.actuators import FETCH
 from cotransport.numerics.closed_loop import ActuatorMirror, Observation
 from cotransport.numerics.dare import (
@@ -50,6 +49,10 @@ from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import LocalScorer, Planner, PlannerConfig
 from cotransport.numerics.pose import pose_error
 from cotransport.numerics.trajectories import trajectory
+
+with requires_extra("bench", "benchmark"):
+    import osqp
+    import scipy.sparse as sp
 
 DT = 0.1
 CASES = ((12, 3), (12, 8), (1024, 8))

@@ -7,13 +7,13 @@ import json
 import sys
 import time
 from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
-from cotransport.apps.plots import plot_paths
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.spec import TABLE1_RUN, Experiment, RunSpec
@@ -32,6 +32,7 @@ def describe(spec: RunSpec) -> str:
 def cmd_run(args: argparse.Namespace) -> int:
     """Trials of each algorithm, in process (all trials of an algorithm in one batch)."""
     from cotransport.apps.experiments import run_trials
+    from cotransport.apps.plots import plot_paths
 
     spec = spec_from_args(args)
     out = Path(args.out)
@@ -241,8 +242,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def installed_version() -> str:
+    """The installed distribution's version; the source's own when run from a bare tree."""
+    try:
+        return version("cotransport")
+    except PackageNotFoundError:
+        from cotransport import __version__
+
+        return f"{__version__} (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cotransport", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {installed_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="closed-loop trials in process")

@@ -5,13 +5,15 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only, no display
-
-import matplotlib.pyplot as plt
-
 from cotransport.checks import FloatArray
+from cotransport.extras import requires_extra
+
+with requires_extra("plots", "figures"):
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display
+
+    import matplotlib.pyplot as plt
 
 
 def plot_paths(

@@ -8,20 +8,23 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 
 from cotransport.apps import claims
 from cotransport.apps.experiments import ACCOUNTINGS, FIGURE_CELL, Sweep, unit_name
+from cotransport.extras import requires_extra
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
 from cotransport.spec import Cell, Reference
+
+with requires_extra("plots", "figures"):
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    import matplotlib.pyplot as plt
 
 COLUMNS = ("traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n")
 

@@ -5,30 +5,34 @@ s = [x, y, z, roll, pitch, yaw] in the world frame, with Z-Y-X Euler angles. The
 in the frame Ξ (the world frame translated to the base, not rotated) depends on θ only, which
 is why the base heading φ joins the arm joints.
 
-The model file ``assets/fetch.urdf`` is parsed once by Pinocchio. Two evaluators read it:
+The model file ``assets/fetch.urdf`` is the only description of the robot. Two evaluators
+read it:
 
-* :meth:`FetchKinematics.ee_pose_pinocchio` / :meth:`~FetchKinematics.input_matrix_pinocchio`
-  call Pinocchio directly (reference, one configuration at a time);
 * :meth:`FetchKinematics.evaluate` runs the compiled kernel on any batch of configurations,
-  with the joint placements and axes taken from Pinocchio's model of the same file (no
-  hand-written kinematics). Tests hold the two equal to 1e-12.
+  with the joint placements, axes and limits read from the file's joints (urdf.py; no
+  hand-written kinematics);
+* :meth:`FetchKinematics.ee_pose_pinocchio` / :meth:`~FetchKinematics.input_matrix_pinocchio`
+  call Pinocchio on the same file (the reference, one configuration at a time; Pinocchio
+  comes with the ``[dev]`` extra). Tests hold the two equal to 1e-12.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from importlib.resources import files
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from cotransport.checks import FloatArray, as_float_array, finite_float
 from cotransport.errors import GimbalLockError, ParameterError
+from cotransport.extras import requires_extra
 from cotransport.numerics import _kernels
+from cotransport.numerics.urdf import UrdfModel
 
 MODEL_PATH = Path(str(files("cotransport") / "assets" / "fetch.urdf"))
 
@@ -139,68 +143,68 @@ class FetchKinematics:
     def __init__(
         self, torso_height_m: float = DEFAULT_TORSO_HEIGHT_M, model_path: Path = MODEL_PATH
     ) -> None:
-        self.model = pin.buildModelFromUrdf(str(model_path))
-        self.data = self.model.createData()
+        self.urdf = UrdfModel(model_path)
         self.model_path = model_path
-        self._ee_frame = self.model.getFrameId(EE_FRAME)
-        torso = self.model.getJointId(TORSO_JOINT)
-        lo = float(self.model.lowerPositionLimit[self.model.idx_qs[torso]])
-        hi = float(self.model.upperPositionLimit[self.model.idx_qs[torso]])
+        torso = self.urdf.joints[TORSO_JOINT]
         height = finite_float(torso_height_m, "torso_height_m")
-        if not lo <= height <= hi:
-            raise ParameterError("torso_height_m", f"a height in [{lo}, {hi}] m", height)
+        if not torso.lower <= height <= torso.upper:
+            raise ParameterError(
+                "torso_height_m", f"a height in [{torso.lower}, {torso.upper}] m", height
+            )
         self.torso_height_m = height
         self.limits = self._read_limits()
         self.chain = self._read_chain()
 
     # ------------------------------------------------------------------ model facts
 
-    def _joint(self, name: str) -> int:
-        return int(self.model.getJointId(name))
-
     def _read_limits(self) -> Limits:
-        lower = np.full(N_THETA, -np.inf)
-        upper = np.full(N_THETA, np.inf)
-        speed = np.empty(N_INPUT)
+        joints = [self.urdf.joints[name] for name in THETA_JOINTS]
         # v: the base controller's forward speed limit, stored as base_x_joint's velocity.
-        speed[0] = self.model.velocityLimit[self.model.idx_vs[self._joint("base_x_joint")]]
-        for i, name in enumerate(THETA_JOINTS):
-            jid = self._joint(name)
-            joint = self.model.joints[jid]
-            speed[i + 1] = self.model.velocityLimit[joint.idx_v]
-            if joint.nq == 1:  # bounded revolute; continuous joints have nq = 2 (cos, sin)
-                lower[i] = self.model.lowerPositionLimit[joint.idx_q]
-                upper[i] = self.model.upperPositionLimit[joint.idx_q]
-        return Limits(theta_lower=lower, theta_upper=upper, u_max=speed)
+        speed = [self.urdf.joints["base_x_joint"].velocity] + [j.velocity for j in joints]
+        return Limits(
+            theta_lower=np.array([j.lower for j in joints]),  # -inf for continuous joints
+            theta_upper=np.array([j.upper for j in joints]),
+            u_max=np.array(speed),
+        )
 
     def _read_chain(self) -> Chain:
         """Placements and axes of the θ joints at θ = 0, base at the origin, torso fixed."""
-        q = self.configuration(np.zeros(2), np.zeros(N_THETA))
-        pin.forwardKinematics(self.model, self.data, q)
-        pin.updateFramePlacements(self.model, self.data)
+        frames = self.urdf.placements(EE_FRAME, {TORSO_JOINT: self.torso_height_m})
         placements = np.empty((N_THETA, 12))
         axes = np.empty((N_THETA, 3))
-        previous = pin.SE3.Identity()
+        previous: FloatArray = np.eye(4)
         for i, name in enumerate(THETA_JOINTS):
-            jid = self._joint(name)
-            shortname = self.model.joints[jid].shortname()
-            kind = shortname.removeprefix("JointModel")
-            if kind not in {f"R{a}" for a in "XYZ"} | {f"RUB{a}" for a in "XYZ"}:
-                raise ParameterError(f"joint {name}", "a revolute joint about x, y or z", shortname)
-            axes[i] = _AXES[kind[-1]]
-            placement = previous.inverse() * self.data.oMi[jid]
-            placements[i, :9] = placement.rotation.reshape(9)
-            placements[i, 9:] = placement.translation
-            previous = self.data.oMi[jid]
-        tip = previous.inverse() * self.data.oMf[self._ee_frame]
-        tip_flat = np.concatenate([tip.rotation.reshape(9), tip.translation])
-        return Chain(placements, axes, tip_flat)
+            axes[i] = _AXES[self.urdf.revolute_axis(name)]
+            placement = np.linalg.solve(previous, frames[name])
+            placements[i, :9] = placement[:3, :3].reshape(9)
+            placements[i, 9:] = placement[:3, 3]
+            previous = frames[name]
+        tip = np.linalg.solve(previous, frames[EE_FRAME])
+        return Chain(placements, axes, np.concatenate([tip[:3, :3].reshape(9), tip[:3, 3]]))
 
     # ------------------------------------------------------------------ Pinocchio (reference)
 
+    @cached_property
+    def _pin(self) -> Any:
+        with requires_extra("dev", "reference kinematics (Pinocchio)"):
+            import pinocchio
+        return pinocchio
+
+    @cached_property
+    def model(self) -> Any:
+        """Pinocchio's model of the file (the reference evaluator's)."""
+        return self._pin.buildModelFromUrdf(str(self.model_path))
+
+    @cached_property
+    def data(self) -> Any:
+        return self.model.createData()
+
+    def _joint(self, name: str) -> int:
+        return int(self.model.getJointId(name))
+
     def configuration(self, base_xy: FloatArray, theta: FloatArray) -> FloatArray:
         """Pinocchio configuration q for the base position [x, y] and θ (φ is θ[0])."""
-        q = pin.neutral(self.model)
+        q = self._pin.neutral(self.model)
         values = {
             "base_x_joint": base_xy[0],
             "base_y_joint": base_xy[1],
@@ -217,19 +221,20 @@ class FetchKinematics:
 
     def ee_pose_pinocchio(self, base_xy: FloatArray, theta: FloatArray) -> FloatArray:
         """World EE pose [x, y, z, roll, pitch, yaw] by Pinocchio."""
+        pin = self._pin
         q = self.configuration(base_xy, theta)
         pin.framesForwardKinematics(self.model, self.data, q)
-        placement = self.data.oMf[self._ee_frame]
+        placement = self.data.oMf[self.model.getFrameId(EE_FRAME)]
         return np.concatenate([placement.translation, pin.rpy.matrixToRpy(placement.rotation)])
 
     def input_matrix_pinocchio(self, theta: FloatArray, dt_s: float) -> FloatArray:
         """B(θ) (6, 9) from Pinocchio's frame Jacobian and the Euler-rate map."""
+        pin = self._pin
         q = self.configuration(np.zeros(2), theta)
-        J = pin.computeFrameJacobian(
-            self.model, self.data, q, self._ee_frame, pin.LOCAL_WORLD_ALIGNED
-        )
-        pin.updateFramePlacement(self.model, self.data, self._ee_frame)
-        rpy = pin.rpy.matrixToRpy(self.data.oMf[self._ee_frame].rotation)
+        ee_frame = self.model.getFrameId(EE_FRAME)
+        J = pin.computeFrameJacobian(self.model, self.data, q, ee_frame, pin.LOCAL_WORLD_ALIGNED)
+        pin.updateFramePlacement(self.model, self.data, ee_frame)
+        rpy = pin.rpy.matrixToRpy(self.data.oMf[ee_frame].rotation)
         if abs(np.cos(rpy[1])) < np.sin(GIMBAL_LOCK_MARGIN_RAD):
             raise GimbalLockError(float(rpy[1]), GIMBAL_LOCK_MARGIN_RAD)
         columns = [self.model.joints[self._joint(n)].idx_v for n in THETA_JOINTS]

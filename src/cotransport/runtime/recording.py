@@ -35,16 +35,19 @@ from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 import zenoh
-import zstandard
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
 
+from cotransport.extras import requires_extra
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import BadMessage, Contract, parse_json
+
+with requires_extra("recorder", "recorder"):
+    import zstandard
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.well_known import MessageEncoding, SchemaEncoding
+    from mcap.writer import CompressionType, Writer
 
 log = logging.getLogger("cotransport.runtime.recording")
 

@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import torch
 
 from cotransport.checks import FloatArray, positive_int
+from cotransport.extras import requires_extra
 from cotransport.numerics.dare import sigma_from_q
 from cotransport.numerics.disturbance import realized_reference, sample_disturbance
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
@@ -23,6 +23,9 @@ from cotransport.numerics.prediction.predictor import (
 )
 from cotransport.numerics.prediction.synthetic import HELD_OUT_STREAM, Walks, synthetic_walks
 from cotransport.numerics.trajectories import trajectory
+
+with requires_extra("predictor", "LSTM predictor"):
+    import torch
 
 HORIZONS = (3, 8)
 TRAJECTORY_QS = (0.4, 0.7)

@@ -31,11 +31,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch import nn
 
 from cotransport.checks import FloatArray, positive_int
 from cotransport.errors import ParameterError
+from cotransport.extras import requires_extra
+
+with requires_extra("predictor", "LSTM predictor"):
+    import torch
+    from torch import nn
 
 WEIGHTS_FORMAT = "cotransport.lstm_predictor/1"
 HIDDEN = 50

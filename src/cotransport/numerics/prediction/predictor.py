@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from cotransport.checks import FloatArray, positive_int
 from cotransport.errors import ParameterError
+from cotransport.extras import requires_extra
 from cotransport.numerics.prediction.defaults import DEFAULT_WEIGHTS
 from cotransport.numerics.prediction.network import (
     FusedLstm,
@@ -16,6 +16,9 @@ from cotransport.numerics.prediction.network import (
     horizon_poses,
     load_network,
 )
+
+with requires_extra("predictor", "LSTM predictor"):
+    import torch
 
 
 def padded_history(observed: FloatArray, window: int) -> FloatArray:

@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import torch
 
 from cotransport.checks import positive_int
+from cotransport.extras import requires_extra
 from cotransport.numerics.prediction.defaults import TRAIN_EPOCHS, TRAIN_WALKS
 from cotransport.numerics.prediction.network import (
     LstmNetwork,
@@ -29,6 +29,9 @@ from cotransport.numerics.prediction.network import (
 )
 from cotransport.numerics.prediction.predictor import sliding_histories
 from cotransport.numerics.prediction.synthetic import TRAIN_STREAM, Walks, synthetic_walks
+
+with requires_extra("predictor", "LSTM predictor"):
+    import torch
 
 DEFAULT_WALKS = TRAIN_WALKS
 DEFAULT_EPOCHS = TRAIN_EPOCHS
