@@ -3,10 +3,13 @@
 #   docker build --target pose_worker -t cotransport/pose_worker .
 #   docker compose build            # every service of docker-compose.yml
 #
-# Stages: base (user, venv) -> deps (the dependencies pinned in pyproject.toml, without
-# torch) -> deps-torch (+ torch, for the planner and predictor) ; build (a compiler: the
-# project's wheel with its C extension) -> app / app-torch (the wheel installed, no compiler)
-# -> the service targets, which differ only in COTRANSPORT_SERVICE.
+# Each image holds the base install and its role's extra only (pyproject.toml): the pose
+# worker, the router and the Fetch bridge the base; sim + [sim] (MuJoCo); recorder +
+# [recorder] (MCAP); predictor + [predictor] (torch); planner + [planner] (the API, figures,
+# recordings, torch for checking the LSTM's weights of an experiment).
+# Stages: base (user, venv) -> deps (the base install's pinned dependencies) -> deps-<role>
+# (+ the role's extra) ; build (a compiler: the project's wheel with its C extension) -> the
+# service targets: a deps stage with the wheel installed (no compiler).
 #
 # torch: pip takes it from ./wheels when the folder holds a wheel (deploy/podman/wheelhouse.sh
 # puts the CPU build there), else from the index; the folder may be empty.
@@ -24,13 +27,14 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     VIRTUAL_ENV=/opt/venv \
     PATH=/opt/venv/bin:$PATH \
     MPLBACKEND=Agg
-# One unprivileged user for every service; /data holds results and recordings (volumes).
+# One unprivileged user for every service; /data holds results and recordings (volumes). The
+# venv has no pip of its own (23 MB): the image's pip installs into it (pip --python).
 RUN groupadd --system --gid 10001 cotransport \
  && useradd --system --uid 10001 --gid cotransport --create-home --home-dir /home/cotransport \
         --shell /usr/sbin/nologin cotransport \
  && mkdir -p /data/results /data/recordings \
  && chown -R cotransport:cotransport /data \
- && python -m venv /opt/venv
+ && python -m venv --without-pip /opt/venv
 
 # The requirement files, from pyproject.toml alone: a change of code never rebuilds the
 # dependency layers below.
@@ -39,22 +43,31 @@ COPY pyproject.toml deploy/docker/requirements.py /tmp/
 RUN python /tmp/requirements.py /tmp/pyproject.toml /requirements
 
 FROM base AS deps
-COPY --from=requirements /requirements/core.txt /requirements/
-# pin's C++ headers (200 MB of Boost, Eigen, Pinocchio) only serve builds against it.
-RUN pip install -r /requirements/core.txt \
- && rm -rf /opt/venv/lib/python3.11/site-packages/cmeel.prefix/include
-# pin's libraries link the system's OpenMP runtime.
-RUN apt-get update \
- && apt-get install -y --no-install-recommends libgomp1 \
- && rm -rf /var/lib/apt/lists/*
+COPY --from=requirements /requirements/base.txt /requirements/
+RUN pip --python /opt/venv/bin/python install -r /requirements/base.txt
+
+FROM deps AS deps-sim
+COPY --from=requirements /requirements/sim.txt /requirements/
+RUN pip --python /opt/venv/bin/python install -r /requirements/sim.txt
+
+FROM deps AS deps-recorder
+COPY --from=requirements /requirements/recorder.txt /requirements/
+RUN pip --python /opt/venv/bin/python install -r /requirements/recorder.txt
 
 # The wheelhouse is mounted, not copied (no 190 MB wheel in a layer), so it is not part of
 # the layer's cache key: after filling it where torch came from the index before, build
 # with --no-cache once.
-FROM deps AS deps-torch
-COPY --from=requirements /requirements/torch.txt /requirements/
+FROM deps AS deps-predictor
+COPY --from=requirements /requirements/predictor.txt /requirements/
 RUN --mount=type=bind,source=wheels,target=/wheels \
-    pip install --find-links /wheels -r /requirements/torch.txt
+    pip --python /opt/venv/bin/python install --find-links /wheels \
+        -r /requirements/predictor.txt
+
+FROM deps-predictor AS deps-planner
+COPY --from=requirements /requirements/planner.txt /requirements/
+RUN --mount=type=bind,source=wheels,target=/wheels \
+    pip --python /opt/venv/bin/python install --find-links /wheels \
+        -r /requirements/planner.txt
 
 FROM base AS build
 RUN apt-get update \
@@ -68,19 +81,45 @@ COPY schemas /src/schemas
 COPY services /src/services
 RUN pip wheel --no-deps --no-build-isolation --wheel-dir /dist /src
 
-# The wheel without its dependencies: they are in the layers below, torch only in app-torch.
-# COPY, not a bind mount from the build stage: a builder may reuse a cached RUN whose
-# mounted wheel has changed (buildah does), a COPY is keyed by the files' content.
+# Each role: its deps stage with the wheel installed without dependencies. COPY, not a bind
+# mount from the build stage: a builder may reuse a cached RUN whose mounted wheel has
+# changed (buildah does), a COPY is keyed by the files' content.
 FROM deps AS app
 COPY --from=build /dist/ /tmp/dist/
-RUN pip install --no-deps /tmp/dist/*.whl && rm -rf /tmp/dist
+RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
+ && rm -rf /tmp/dist
 USER cotransport
 WORKDIR /data
 ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
 
-FROM deps-torch AS app-torch
+FROM deps-sim AS app-sim
 COPY --from=build /dist/ /tmp/dist/
-RUN pip install --no-deps /tmp/dist/*.whl && rm -rf /tmp/dist
+RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
+ && rm -rf /tmp/dist
+USER cotransport
+WORKDIR /data
+ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
+
+FROM deps-recorder AS app-recorder
+COPY --from=build /dist/ /tmp/dist/
+RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
+ && rm -rf /tmp/dist
+USER cotransport
+WORKDIR /data
+ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
+
+FROM deps-predictor AS app-predictor
+COPY --from=build /dist/ /tmp/dist/
+RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
+ && rm -rf /tmp/dist
+USER cotransport
+WORKDIR /data
+ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
+
+FROM deps-planner AS app-planner
+COPY --from=build /dist/ /tmp/dist/
+RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
+ && rm -rf /tmp/dist
 USER cotransport
 WORKDIR /data
 ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
@@ -93,17 +132,17 @@ EXPOSE 7447
 FROM app AS pose_worker
 ENV COTRANSPORT_SERVICE=pose_worker
 
-FROM app AS sim
+FROM app-sim AS sim
 ENV COTRANSPORT_SERVICE=sim
 
-FROM app AS recorder
+FROM app-recorder AS recorder
 ENV COTRANSPORT_SERVICE=recorder
 VOLUME ["/data/recordings"]
 
-FROM app-torch AS predictor
+FROM app-predictor AS predictor
 ENV COTRANSPORT_SERVICE=predictor
 
-FROM app-torch AS planner
+FROM app-planner AS planner
 ENV COTRANSPORT_SERVICE=planner COTRANSPORT_HOST=0.0.0.0 COTRANSPORT_PORT=8000 \
     COTRANSPORT_DATA_DIR=/data/results
 EXPOSE 8000

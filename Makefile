@@ -3,12 +3,13 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test lint bench clean system
+.PHONY: demo test test-versions lint bench clean system
 
+# Everything: every role's extra and the development tools.
 $(BIN)/.installed: pyproject.toml src/cotransport/numerics/_kernels.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q -e '.[all,dev]'
 	touch $@
 
 demo: $(BIN)/.installed
@@ -24,6 +25,14 @@ tests/node/node_modules/.installed: tests/node/package.json tests/node/package-l
 
 test: system $(BIN)/.installed tests/node/node_modules/.installed
 	$(BIN)/python -m pytest
+	$(MAKE) test-versions
+
+# The other supported Pythons, each in a venv of its own (.venv-3.12, .venv-3.13) with every
+# extra but torch's: the tests that need neither torch nor rospy, the wheel's, a short stack.
+# A missing interpreter fails the target; scripts/test-python says how to get one.
+OTHER_PYTHONS ?= 3.12 3.13
+test-versions:
+	for version in $(OTHER_PYTHONS); do scripts/test-python $$version || exit 1; done
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check . && $(BIN)/ruff format --check . && $(BIN)/mypy
@@ -32,4 +41,4 @@ bench: $(BIN)/.installed
 	$(BIN)/cotransport bench --json results/bench.json
 
 clean:
-	rm -rf $(VENV) build results src/*.egg-info src/cotransport/numerics/*.so
+	rm -rf $(VENV) $(VENV)-3.* build results src/*.egg-info src/cotransport/numerics/*.so
