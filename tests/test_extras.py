@@ -64,12 +64,12 @@ def extras_named_in_the_source() -> set[str]:
 
 def test_every_extra_the_code_names_exists() -> None:
     named = extras_named_in_the_source()
-    assert {"sim", "predictor", "api", "plots", "recorder", "bench", "planner", "dev"} <= named
+    assert {"sim", "predictor", "api", "plots", "recorder", "bench", "planner", "test"} <= named
     assert named <= set(EXTRAS), named - set(EXTRAS)
 
 
 def test_all_holds_every_role() -> None:
-    roles = set(EXTRAS) - {"all", "dev", "planner"}
+    roles = set(EXTRAS) - {"all", "dev", "test", "planner"}
     (line,) = EXTRAS["all"]
     assert line.startswith("cotransport[")
     assert set(line.removeprefix("cotransport[").removesuffix("]").split(",")) == roles

@@ -1,7 +1,7 @@
 """Split pyproject.toml's pinned dependencies into the image builds' requirement files.
 
 Writes ``build.txt`` (the build backend), ``base.txt`` (the base install: a pose worker's)
-and one file per extra but ``dev`` and ``all`` (``sim.txt``, ``predictor.txt``, ...), each
+and one file per extra but ``dev``, ``test`` and ``all`` (``sim.txt``, ``predictor.txt``, ...), each
 with the extras it names expanded, into the given folder. Each image installs the files of
 its role only, while the pins stay in one place: pyproject.toml.
 
@@ -16,7 +16,7 @@ import tomllib
 from pathlib import Path
 
 SELF = re.compile(r"^cotransport\[([\w,\s-]+)\]$")
-NOT_FOR_IMAGES = {"dev", "all"}
+NOT_FOR_IMAGES = {"dev", "test", "all"}
 
 
 def expanded(extras: dict[str, list[str]], name: str) -> list[str]:

@@ -13,7 +13,7 @@ read it:
   hand-written kinematics);
 * :meth:`FetchKinematics.ee_pose_pinocchio` / :meth:`~FetchKinematics.input_matrix_pinocchio`
   call Pinocchio on the same file (the reference, one configuration at a time; Pinocchio
-  comes with the ``[dev]`` extra). Tests hold the two equal to 1e-12.
+  comes with the ``[test]`` extra). Tests hold the two equal to 1e-12.
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ class FetchKinematics:
 
     @cached_property
     def _pin(self) -> Any:
-        with requires_extra("dev", "reference kinematics (Pinocchio)"):
+        with requires_extra("test", "reference kinematics (Pinocchio)"):
             import pinocchio
         return pinocchio
 
