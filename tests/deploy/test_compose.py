@@ -89,7 +89,20 @@ def api(compose: Compose) -> Api:
     return client
 
 
-def test_images_run_unprivileged_and_only_two_carry_torch(compose: Compose) -> None:
+#: The packages of each role's extra (pyproject.toml), by the module they install.
+ROLE_MODULES = ("torch", "mujoco", "fastapi", "matplotlib", "mcap", "pinocchio")
+#: What each image holds of them: its role's extra only (Pinocchio is the tests' alone).
+IMAGE_HOLDS = {
+    "router": set(),
+    "pose_worker": set(),
+    "sim": {"mujoco"},
+    "recorder": {"mcap"},
+    "predictor": {"torch"},
+    "planner": {"torch", "fastapi", "matplotlib", "mcap"},
+}
+
+
+def test_images_run_unprivileged_and_hold_their_role_only(compose: Compose) -> None:
     prefix = "localhost/cotransport"
     for service in SERVICES:
         image = f"{prefix}/{service}:latest"
@@ -98,14 +111,14 @@ def test_images_run_unprivileged_and_only_two_carry_torch(compose: Compose) -> N
         )
     probe = (
         "import importlib.util as u, shutil; "
-        "print(u.find_spec('torch') is not None, shutil.which('gcc') is None)"
+        f"print(*[m for m in {ROLE_MODULES!r} if u.find_spec(m)], shutil.which('gcc') is None)"
     )
     for service in SERVICES:
         out = compose.podman(
             "run", "--rm", "--entrypoint", "python", f"{prefix}/{service}:latest", "-c", probe
-        )
-        torch = service in ("planner", "predictor")
-        assert out == f"{torch} True", f"{service}: torch, no compiler: {out}"
+        ).split()
+        assert out[-1] == "True", f"{service}: a compiler"
+        assert set(out[:-1]) == IMAGE_HOLDS[service], f"{service}: {out[:-1]}"
 
 
 def test_bad_settings_are_refused_at_start(compose: Compose) -> None:
