@@ -27,12 +27,12 @@ test: system $(BIN)/.installed tests/node/node_modules/.installed
 	$(BIN)/python -m pytest
 	$(MAKE) test-versions
 
-# The other supported Pythons, each in a venv of its own (.venv-3.12, .venv-3.13) with every
-# extra but torch's: the tests that need neither torch nor rospy, the wheel's, a short stack.
-# A missing interpreter fails the target; scripts/test-python says how to get one.
+# The other supported Pythons, at once, each in a venv of its own (.venv-3.12, .venv-3.13)
+# without torch: the tests that need neither torch nor rospy, the wheel's, a short stack
+# (scripts/test-python). A missing interpreter fails the target.
 OTHER_PYTHONS ?= 3.12 3.13
 test-versions:
-	for version in $(OTHER_PYTHONS); do scripts/test-python $$version || exit 1; done
+	scripts/test-versions $(OTHER_PYTHONS)
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check . && $(BIN)/ruff format --check . && $(BIN)/mypy

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -42,10 +43,20 @@ class Installed(NamedTuple):
         )  # fmt: skip
 
 
+#: Not part of a build's input: environments, caches, outputs, node's packages.
+LOCAL = shutil.ignore_patterns(
+    ".git", ".venv*", "build", "dist", "results", "node_modules", "*.egg-info", "*.so",
+    "__pycache__", ".*_cache", "wheels",
+)  # fmt: skip
+
+
 def built(out: Path) -> tuple[Path, Path]:
-    """``python -m build``: the sdist, then the wheel built from it."""
+    """``python -m build`` on a copy of the tree (a build writes into its source; two Pythons
+    may build at once): the sdist, then the wheel built from it."""
+    tree = out.parent / "tree"
+    shutil.copytree(ROOT, tree, symlinks=True, ignore=LOCAL)
     proc = subprocess.run(
-        [sys.executable, "-m", "build", "--outdir", str(out), str(ROOT)],
+        [sys.executable, "-m", "build", "--outdir", str(out), str(tree)],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

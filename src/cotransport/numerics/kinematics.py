@@ -32,7 +32,7 @@ from cotransport.checks import FloatArray, as_float_array, finite_float
 from cotransport.errors import GimbalLockError, ParameterError
 from cotransport.extras import requires_extra
 from cotransport.numerics import _kernels
-from cotransport.numerics.urdf import UrdfModel
+from cotransport.numerics.urdf import UrdfModel, relative
 
 MODEL_PATH = Path(str(files("cotransport") / "assets" / "fetch.urdf"))
 
@@ -175,11 +175,11 @@ class FetchKinematics:
         previous: FloatArray = np.eye(4)
         for i, name in enumerate(THETA_JOINTS):
             axes[i] = _AXES[self.urdf.revolute_axis(name)]
-            placement = np.linalg.solve(previous, frames[name])
+            placement = relative(previous, frames[name])
             placements[i, :9] = placement[:3, :3].reshape(9)
             placements[i, 9:] = placement[:3, 3]
             previous = frames[name]
-        tip = np.linalg.solve(previous, frames[EE_FRAME])
+        tip = relative(previous, frames[EE_FRAME])
         return Chain(placements, axes, np.concatenate([tip[:3, :3].reshape(9), tip[:3, 3]]))
 
     # ------------------------------------------------------------------ Pinocchio (reference)

@@ -60,6 +60,14 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> FloatArray:
     )
 
 
+def relative(frame: FloatArray, other: FloatArray) -> FloatArray:
+    """``other`` (4, 4) in ``frame`` (4, 4): frame⁻¹ · other, with the rigid inverse."""
+    inverse = np.eye(4)
+    inverse[:3, :3] = frame[:3, :3].T
+    inverse[:3, 3] = -frame[:3, :3].T @ frame[:3, 3]
+    return inverse @ other
+
+
 def _floats(text: str | None, default: str) -> list[float]:
     return [float(v) for v in (text or default).split()]
 
