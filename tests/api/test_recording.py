@@ -441,7 +441,11 @@ def test_a_writer_behind_the_bus_leaves_samples_out_and_counts_them(
     assert recorder.dropped + recorder.received == n
     assert recorder.dropped >= n - bound // size - 1  # the queue never held more than the bound
     assert len(written) == recorder.received
-    assert [m.json()["i"] for m in written] == list(range(len(written)))  # the first ones
+    # the first ones, in order; the writer took one sample before it stalled, and if it took
+    # it after the queue had filled, the room it left went to one later sample
+    ids = [m.json()["i"] for m in written]
+    assert ids == sorted(ids)
+    assert ids[:-1] == list(range(len(ids) - 1))
 
 
 def test_recorder_service_killed_mid_run(
