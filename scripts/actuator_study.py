@@ -20,6 +20,7 @@ import argparse
 import numpy as np
 
 from cotransport.apps.experiments import run_trials
+from cotransport.apps.options import add_trajectory_pair
 from cotransport.numerics.actuators import FETCH
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
@@ -53,11 +54,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=30)
     parser.add_argument("--parts", action="store_true", help="each part of the model alone")
     parser.add_argument("--trajectory", default="A", help="the trajectory of --parts")
-    parser.add_argument(
-        "--trajectories",
-        default="A,B",
-        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
-    )
+    add_trajectory_pair(parser)
     args = parser.parse_args()
     kin, trials = FetchKinematics(), range(args.trials)
     if args.parts:
@@ -66,10 +63,7 @@ def main() -> None:
     print(f"{args.trials} paired trials per cell; C_total mean ± 95 % CI; EE RMS in cm\n")
     print("| trajectory | q | algorithm | actuators | C_total | ÷ ideal | EE RMS | fetch − blind |")
     print("|---|---|---|---|---|---|---|---|")
-    names = args.trajectories.split(",")
-    if len(names) != 2:
-        parser.error("--trajectories: two names, the smooth and the sharp one")
-    smooth, sharp = names
+    smooth, sharp = args.trajectories
     for trajectory, q in ((smooth, 0.4), (sharp, 0.4), (smooth, 0.0)):
         for variant in (Variant.PO_HU, Variant.NPO_HU):
             costs: dict[str, np.ndarray] = {}

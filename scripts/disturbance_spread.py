@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 
 from cotransport.apps.disturbance_term import disturbance_spread
+from cotransport.apps.options import add_trajectory_pair
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.spec import RunSpec
 
@@ -21,14 +22,10 @@ from cotransport.spec import RunSpec
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=5)
-    parser.add_argument(
-        "--trajectories",
-        default="A,B",
-        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
-    )
+    add_trajectory_pair(parser)
     args = parser.parse_args()
     kin = FetchKinematics()
-    for trajectory in args.trajectories.split(","):
+    for trajectory in args.trajectories:
         for sampling in ("random", "nullspace"):
             spec = RunSpec(trajectory=trajectory, sampling=sampling, trials=args.trials)
             spread = disturbance_spread(spec, args.trials, kinematics=kin)

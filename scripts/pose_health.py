@@ -31,18 +31,13 @@ def main() -> None:
     parser.add_argument("--trajectory", default="A")
     args = parser.parse_args()
     kin = FetchKinematics()
-    limits = kin.limits
-    bounded = np.isfinite(limits.theta_lower)
     spec = RunSpec(trajectory=args.trajectory, sampling="random", trials=args.trials)
     print(f"{args.trajectory}_N, Q = 1000·I, q = 0.4, {args.trials} paired trials, per fifth")
     ends = {}
     for variant in (Variant.NPO_HU, Variant.PO_HU):
         result = run_trials(spec, variant, range(args.trials), kinematics=kin)
         thetas = result.thetas[:, 1:]  # the pose after each step
-        at_limit = (
-            np.isclose(thetas[..., bounded], limits.theta_lower[bounded], atol=1e-6)
-            | np.isclose(thetas[..., bounded], limits.theta_upper[bounded], atol=1e-6)
-        ).any(axis=-1)
+        at_limit = kin.limits.at_position_limit(thetas)
         B = kin.evaluate(thetas, DT_S).B  # B = τ·J: EE motion over a period per unit input
         sigma_min = np.linalg.svd(B[..., :3, :], compute_uv=False)[..., -1] / DT_S
         fifths = np.array_split(np.arange(thetas.shape[1]), FIFTHS)

@@ -12,6 +12,7 @@ import argparse
 
 import numpy as np
 
+from cotransport.apps.options import add_trajectory_pair
 from cotransport.numerics.closed_loop import run_closed_loop
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.human import trial_randomness
@@ -26,11 +27,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--trajectories",
-        default="A,B",
-        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
-    )
+    add_trajectory_pair(parser)
     args = parser.parse_args()
     kin = FetchKinematics()
     theta0 = np.array(CARRY_POSTURE)
@@ -38,7 +35,7 @@ def main() -> None:
     weights = CostWeights.paper(1000, 0.4)
     n = args.trials
     print(f"PO-HU minus NPO-HU, C_total, mean ± 95 % CI over {n} paired trials (median)")
-    for name in args.trajectories.split(","):
+    for name in args.trajectories:
         r_tilde = trajectory(name, start).poses
         rnd = trial_randomness(args.seed, range(n), weights.Sigma, len(r_tilde), 12)
         base = run_closed_loop(

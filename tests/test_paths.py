@@ -152,7 +152,7 @@ def test_table1_sweeps_a_file_or_the_named_trajectories(tmp_path: Path) -> None:
 
 
 def test_table1_trajectory_names_are_checked() -> None:
-    from cotransport.apps.cli import trajectory_names
+    from cotransport.apps.options import trajectory_names
     from cotransport.errors import UnknownNameError
 
     assert trajectory_names(" slalom, meander,") == ["slalom", "meander"]

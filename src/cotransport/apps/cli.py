@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from cotransport.apps.options import add_spec_arguments, spec_from_args
-from cotransport.errors import CotransportError, ParameterError, UnknownNameError
+from cotransport.apps.options import add_spec_arguments, spec_from_args, trajectory_names
+from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
 from cotransport.spec import TABLE1_RUN, Experiment, Grid, RunSpec
@@ -137,18 +137,6 @@ def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list
 GRID_FIELDS = ("trajectory", "reference", "Q", "q")
 
 
-def trajectory_names(text: str) -> list[str]:
-    """``--trajectory A,B``: built-in names, each once (spaces and empty items ignored)."""
-    names = [name.strip() for name in text.split(",") if name.strip()]
-    known = [t.value for t in TrajectoryName]
-    for name in names:
-        if name not in known:
-            raise UnknownNameError("trajectory", name, known)
-    if not names or len(set(names)) != len(names):
-        raise ParameterError("trajectory", "built-in names, each once", repr(text))
-    return names
-
-
 def table1_sweep(args: argparse.Namespace) -> Any:
     from cotransport.apps.experiments import Sweep
 
@@ -235,7 +223,7 @@ def cmd_bench_experiments(args: argparse.Namespace) -> int:
 def cmd_trajectories(args: argparse.Namespace) -> int:
     """The built-in trajectories and any CSV path given, checked: figures and a picture."""
     from cotransport.apps.plots import plot_trajectories
-    from cotransport.numerics.trajectories import DT_S, TrajectoryName, read_path_csv
+    from cotransport.numerics.trajectories import DT_S, read_path_csv
 
     kin = FetchKinematics()
     specs = {name.value: RunSpec(trajectory=name) for name in TrajectoryName}

@@ -164,13 +164,7 @@ def unit_arrays(
     """What a unit file holds, from the rows of a result that are its trials (in process,
     the whole result; through the services, some lanes of a batch). The tracked paths and
     per-step costs are kept for the figures' cell only."""
-    limits = _kinematics().limits
-    bounded = np.isfinite(limits.theta_lower)
-    thetas = result.thetas[rows][..., bounded]
-    at_limit = (
-        np.isclose(thetas, limits.theta_lower[bounded], atol=1e-6)
-        | np.isclose(thetas, limits.theta_upper[bounded], atol=1e-6)
-    ).any(axis=-1)
+    at_limit = _kinematics().limits.at_position_limit(result.thetas[rows])
     out: dict[str, Any] = {
         "trials": np.arange(trials.start, trials.stop),
         "cost_total": result.cost_total[rows],

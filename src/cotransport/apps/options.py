@@ -18,7 +18,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from cotransport.errors import ParameterError, RefusedValueError
+from cotransport.errors import ParameterError, RefusedValueError, UnknownNameError
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
 from cotransport.spec import ActuatorName, RunSpec
 
@@ -139,3 +139,35 @@ def refusal(exc: ValidationError, name_of: Any = str) -> RefusedValueError:
     index = [str(p) for p in chosen["loc"][1:] if isinstance(p, int)]
     at = f" (at [{']['.join(index)}])" if index else ""
     return RefusedValueError(name_of(str(where)), message + at)
+
+
+def trajectory_names(text: str) -> list[str]:
+    """``--trajectory A,B``: built-in names, each once (spaces and empty items ignored)."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    known = [t.value for t in TrajectoryName]
+    for name in names:
+        if name not in known:
+            raise UnknownNameError("trajectory", name, known)
+    if not names or len(set(names)) != len(names):
+        raise ParameterError("trajectory", "built-in names, each once", repr(text))
+    return names
+
+
+def add_trajectory_pair(parser: argparse.ArgumentParser) -> None:
+    """``--trajectories SMOOTH,SHARP`` for the studies (scripts/): the paper's A,B by default."""
+
+    def pair(text: str) -> list[str]:
+        try:
+            names = trajectory_names(text)
+        except ParameterError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        if len(names) != 2:
+            raise argparse.ArgumentTypeError("two names, the smooth and the sharp trajectory")
+        return names
+
+    parser.add_argument(
+        "--trajectories",
+        type=pair,
+        default=["A", "B"],
+        help="the smooth and the sharp trajectory (slalom,meander: the first A and B)",
+    )

@@ -101,6 +101,17 @@ class Limits:
         """θ projected into its position limits."""
         return np.clip(theta, self.theta_lower, self.theta_upper)
 
+    def at_position_limit(self, theta: FloatArray, atol: float = 1e-6) -> NDArray[np.bool_]:
+        """(...,) whether any bounded joint of θ (..., 8) sits at one of its limits."""
+        bounded = np.isfinite(self.theta_lower)
+        theta = np.asarray(theta)[..., bounded]
+        return np.asarray(
+            (
+                np.isclose(theta, self.theta_lower[bounded], atol=atol)
+                | np.isclose(theta, self.theta_upper[bounded], atol=atol)
+            ).any(axis=-1)
+        )
+
     def rate_bounds(self, theta: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
         """The interval of rates (..., 8) of θ's joints that :meth:`clip_command` allows."""
         u_max = self.u_max[1:]
