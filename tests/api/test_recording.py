@@ -22,17 +22,15 @@ from mcap.exceptions import McapError
 from cotransport.apps.stack import Stack
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.recording import (
-    FOXGLOVE_SCHEMAS,
-    KIND_OF_KEY,
     MAX_CHANNELS,
     McapRecorder,
     RecordedMessage,
     SessionRecorder,
-    quaternion_from_rpy,
     read_messages,
     recover_messages,
     repair,
 )
+from cotransport.runtime.scene import FOXGLOVE_SCHEMAS, KIND_OF_KEY, quaternion_from_rpy
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import Contract, load_schemas
 from stack.helpers import Planner

@@ -79,13 +79,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_stack(args: argparse.Namespace) -> int:
     """Start the whole stack locally, run trials through it, shut it down."""
-    code, _ = run_through_stack(spec_from_args(args), args.workers, Path(args.out))
+    viz_port = args.viz_port if args.viz else None
+    code, _ = run_through_stack(spec_from_args(args), args.workers, Path(args.out), viz_port)
     return code
 
 
-def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list[dict[str, Any]]]:
+def run_through_stack(
+    spec: RunSpec, workers: int, out: Path, viz_port: int | None = None
+) -> tuple[int, list[dict[str, Any]]]:
     """Trials through a local stack; returns the exit status and one result per trial
-    (also written to ``out/trials.jsonl``, one JSON line each).
+    (also written to ``out/trials.jsonl``, one JSON line each). With ``viz_port``, the
+    live view serves Foxglove on ws://127.0.0.1:<viz_port> while it runs.
 
     The planner service gets the whole specification as JSON: no flag can be lost on the
     way.
@@ -99,10 +103,11 @@ def run_through_stack(spec: RunSpec, workers: int, out: Path) -> tuple[int, list
     (out / "trials.jsonl").unlink(missing_ok=True)
     started = time.perf_counter()
     results: list[dict[str, Any]] = []
-    with local_stack(log_dir, workers=workers) as stack:
+    with local_stack(log_dir, workers=workers, viz_port=viz_port) as stack:
+        viz = f", live view on ws://127.0.0.1:{viz_port}" if viz_port is not None else ""
         print(
             f"stack up: router {stack.endpoint}, sim, predictor, {workers} pose "
-            f"worker(s) (logs in {log_dir}); {describe(spec)}",
+            f"worker(s){viz} (logs in {log_dir}); {describe(spec)}",
             flush=True,
         )
         planner = [
@@ -279,6 +284,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_spec_arguments(stack)
     stack.add_argument("--workers", type=int, default=2, help="pose workers (default 2)")
     stack.add_argument("--out", default="results/stack", help="where the service logs go")
+    stack.add_argument(
+        "--viz",
+        action="store_true",
+        help="also start the live view (cotransport-viz): Foxglove on ws://127.0.0.1:8765",
+    )
+    stack.add_argument("--viz-port", type=int, default=8765, help="the live view's port")
     stack.set_defaults(func=cmd_stack)
 
     table1 = sub.add_parser("table1", help="reproduce the paper's Table I and figures")

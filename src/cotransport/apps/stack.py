@@ -121,10 +121,13 @@ def local_stack(
     port: int | None = None,
     services: Sequence[str] = ("sim", "predictor"),
     mode: str = "client",
+    viz_port: int | None = None,
 ) -> Iterator[Stack]:
     """Router on 127.0.0.1, the given services and ``workers`` pose workers.
 
     Args:
+        viz_port: Also start the live view (``cotransport-viz``, robot ``fetch0``) serving
+            Foxglove on ws://127.0.0.1:<viz_port>.
         mode: ``client``: every message goes through the router; ``peer``: the services
             are peers that find each other through the router and then talk directly
             (:data:`PEER_LISTEN`, the router for discovery only).
@@ -138,6 +141,8 @@ def local_stack(
             stack.start(name, f"cotransport.services.{name}")
         for i in range(workers):
             stack.start(f"worker{i}", "cotransport.services.pose_worker", "--id", f"w{i}")
+        if viz_port is not None:
+            stack.start("viz", "cotransport.services.viz", "--port", str(viz_port))
         stack.wait_ready()
         yield stack
     finally:

@@ -129,7 +129,7 @@ class UrdfModel:
         frames: dict[str, FloatArray] = {}
         for joint in self.chain_to(link):
             frame = frame @ joint.origin
-            frame = frame @ _motion(joint, positions.get(joint.name, 0.0))
+            frame = frame @ joint_motion(joint, positions.get(joint.name, 0.0))
             frames[joint.name] = frame
         frames[link] = frame
         return frames
@@ -149,7 +149,7 @@ class UrdfModel:
         return axis
 
 
-def _motion(joint: Joint, position: float) -> FloatArray:
+def joint_motion(joint: Joint, position: float) -> FloatArray:
     """The joint's own motion (4, 4) at ``position``."""
     motion = np.eye(4)
     if joint.kind == "prismatic":

@@ -3,15 +3,12 @@
 Every Zenoh key of a run (``cotransport/<robot>/state``, ``human``, ``horizon``, ``command``,
 ``events``, and ``estop`` when one is sent) becomes one MCAP channel of message encoding
 ``json`` whose schema (encoding ``jsonschema``) is the project's own schema of that message,
-references inlined. Poses are written a second time on channels with Foxglove's well-known
-schemas, so Foxglove's 3D panel draws them without a converter:
-
-* ``cotransport/<robot>/state/ee_pose``: ``foxglove.PoseInFrame``, the EE pose s in ``world``;
-* ``cotransport/<robot>/state/tf``: ``foxglove.FrameTransforms``, ``world`` to
-  ``<robot>/base_link`` (base position and heading φ);
-* ``cotransport/<robot>/human/pose``: ``foxglove.PoseInFrame``, the human's handle r(t);
-* ``cotransport/<robot>/horizon/poses``: ``foxglove.PosesInFrame``, the reference r(t..t+H)
-  the planner tracks.
+references inlined. What Foxglove draws of them is written a second time, on channels
+below the key in Foxglove's well-known schemas (:mod:`~cotransport.runtime.scene`: the EE
+pose, the human's handle, the horizon, the Fetch's link transforms, the step series, the
+candidates, the run's log), and the model file once, on ``/robot_description``, so that
+Foxglove's 3D panel draws the robot without a converter. The model file is also attached to
+the file (``fetch.urdf``).
 
 Log times are Unix-epoch nanoseconds of reception; publish times are the sender's
 ``stamp_us``. The file is written in chunks of ``chunk_size`` bytes, and the chunk in
@@ -24,7 +21,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import queue
 import struct
 import threading
@@ -37,6 +33,13 @@ from typing import IO, Any, NamedTuple
 import zenoh
 
 from cotransport.extras import requires_extra
+from cotransport.runtime.scene import (
+    FOXGLOVE_SCHEMAS,
+    ROBOT_DESCRIPTION_TOPIC,
+    foxglove_views,
+    kind_of_key,
+    robot_description,
+)
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import BadMessage, Contract, parse_json
 
@@ -51,16 +54,6 @@ with requires_extra("recorder", "recorder"):
 
 log = logging.getLogger("cotransport.runtime.recording")
 
-#: The last segment of a robot's key -> the message kind (schema) it carries.
-KIND_OF_KEY = {
-    "state": "robot_state",
-    "human": "human_observation",
-    "horizon": "reference_horizon",
-    "command": "command",
-    "events": "run_event",
-    "estop": "estop",
-}
-
 #: Chunks close at this size (bytes, uncompressed): small enough that a killed recorder
 #: loses little, large enough that compression and indexes stay worth it.
 DEFAULT_CHUNK_BYTES = 64 * 1024
@@ -71,155 +64,6 @@ MAX_QUEUED_BYTES = 256 * 1024 * 1024
 #: Channels of one recording at most: keys beyond them (a flood of made-up keys) are left
 #: out, counted, rather than making a file no viewer opens.
 MAX_CHANNELS = 256
-
-_TIME = {
-    "type": "object",
-    "title": "time",
-    "properties": {
-        "sec": {"type": "integer", "minimum": 0},
-        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
-    },
-}
-_VECTOR3 = {
-    "title": "foxglove.Vector3",
-    "type": "object",
-    "properties": {axis: {"type": "number"} for axis in "xyz"},
-    "required": ["x", "y", "z"],
-}
-_QUATERNION = {
-    "title": "foxglove.Quaternion",
-    "type": "object",
-    "properties": {axis: {"type": "number"} for axis in "xyzw"},
-    "required": ["x", "y", "z", "w"],
-}
-_POSE = {
-    "title": "foxglove.Pose",
-    "type": "object",
-    "properties": {"position": _VECTOR3, "orientation": _QUATERNION},
-    "required": ["position", "orientation"],
-}
-_FRAME_TRANSFORM = {
-    "title": "foxglove.FrameTransform",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "parent_frame_id": {"type": "string"},
-        "child_frame_id": {"type": "string"},
-        "translation": _VECTOR3,
-        "rotation": _QUATERNION,
-    },
-    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
-}
-
-#: Foxglove's well-known message schemas (JSON Schema form), by their exact names.
-FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
-    "foxglove.PoseInFrame": {
-        "title": "foxglove.PoseInFrame",
-        "description": "A timestamped pose for an object or reference frame in 3D space",
-        "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
-        "required": ["timestamp", "frame_id", "pose"],
-    },
-    "foxglove.PosesInFrame": {
-        "title": "foxglove.PosesInFrame",
-        "description": "An array of timestamped poses for an object or reference frame in 3D space",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "poses": {"type": "array", "items": _POSE},
-        },
-        "required": ["timestamp", "frame_id", "poses"],
-    },
-    "foxglove.FrameTransforms": {
-        "title": "foxglove.FrameTransforms",
-        "description": "An array of FrameTransform messages",
-        "type": "object",
-        "properties": {"transforms": {"type": "array", "items": _FRAME_TRANSFORM}},
-        "required": ["transforms"],
-    },
-}
-
-WORLD_FRAME = "world"
-
-
-def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> dict[str, float]:
-    """The unit quaternion (x, y, z, w) of Z-Y-X Euler angles: R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return {
-        "x": sr * cp * cy - cr * sp * sy,
-        "y": cr * sp * cy + sr * cp * sy,
-        "z": cr * cp * sy - sr * sp * cy,
-        "w": cr * cp * cy + sr * sp * sy,
-    }
-
-
-def foxglove_time(stamp_ns: int) -> dict[str, int]:
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
-
-
-def foxglove_pose(pose: Sequence[float]) -> dict[str, Any]:
-    """``[x, y, z, roll, pitch, yaw]`` (m, rad) as a ``foxglove.Pose``."""
-    x, y, z, roll, pitch, yaw = (float(v) for v in pose)
-    return {
-        "position": {"x": x, "y": y, "z": z},
-        "orientation": quaternion_from_rpy(roll, pitch, yaw),
-    }
-
-
-def foxglove_views(kind: str, message: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
-    """The Foxglove messages drawn from one project message: (topic suffix, schema, data).
-    Of a frame of several lanes (an experiment's robots), the first lane is drawn."""
-    stamp = foxglove_time(1000 * message["stamp_us"])
-    if kind in PER_LANE:
-        message = {k: v[0] if isinstance(v, list) else v for k, v in message.items()}
-    if kind == "robot_state":
-        x, y = message["base_xy"]
-        heading = float(message["theta"][0])
-        transform = {
-            "timestamp": stamp,
-            "parent_frame_id": WORLD_FRAME,
-            "child_frame_id": f"{message['robot']}/base_link",
-            "translation": {"x": float(x), "y": float(y), "z": 0.0},
-            "rotation": quaternion_from_rpy(0.0, 0.0, heading),
-        }
-        ee = {
-            "timestamp": stamp,
-            "frame_id": WORLD_FRAME,
-            "pose": foxglove_pose(message["ee_pose"]),
-        }
-        return [
-            ("ee_pose", "foxglove.PoseInFrame", ee),
-            ("tf", "foxglove.FrameTransforms", {"transforms": [transform]}),
-        ]
-    if kind == "human_observation":
-        handle = {
-            "timestamp": stamp,
-            "frame_id": WORLD_FRAME,
-            "pose": foxglove_pose(message["pose"]),
-        }
-        return [("pose", "foxglove.PoseInFrame", handle)]
-    if kind == "reference_horizon":
-        poses = [foxglove_pose(p) for p in message["poses"]]
-        return [
-            (
-                "poses",
-                "foxglove.PosesInFrame",
-                {"timestamp": stamp, "frame_id": WORLD_FRAME, "poses": poses},
-            )
-        ]
-    return []
-
-
-def kind_of_key(key: str) -> str | None:
-    """The message kind carried on a robot key (``cotransport/<robot>/<name>``), or None."""
-    parts = key.split("/")
-    if len(parts) == 3 and parts[0] == "cotransport":
-        return KIND_OF_KEY.get(parts[2])
-    return None
 
 
 class McapRecorder:
@@ -232,7 +76,7 @@ class McapRecorder:
         chunk_size: Chunks close at this many bytes (uncompressed).
         flush_interval_s: The chunk in progress is closed and flushed to the OS at least
             this often, by :meth:`write` or :meth:`flush_if_due`.
-        foxglove: Also write the Foxglove pose channels (module docstring).
+        foxglove: Also write the Foxglove channels and the model file (module docstring).
     """
 
     def __init__(
@@ -257,6 +101,11 @@ class McapRecorder:
         self._writer.start(profile="", library="cotransport")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
+        self._described = not foxglove  # the model file is on /robot_description
+        if foxglove:
+            now = time.time_ns()
+            urdf = robot_description().encode()
+            self._writer.add_attachment(now, now, "fetch.urdf", "application/xml", urdf)
         self._last_flush = time.monotonic()
         self._closed = False
 
@@ -325,6 +174,11 @@ class McapRecorder:
             if self._closed:
                 return False
             self._add(key, kind, payload, log_time_ns, publish_ns)
+            if views and not self._described:
+                self._described = True
+                description = json.dumps({"data": robot_description()}).encode()
+                topic, schema = ROBOT_DESCRIPTION_TOPIC, "std_msgs/String"
+                self._add(topic, schema, description, log_time_ns, publish_ns)
             for suffix, schema, data in views:
                 encoded = json.dumps(data, separators=(",", ":")).encode()
                 self._add(f"{key}/{suffix}", schema, encoded, log_time_ns, publish_ns)

@@ -42,6 +42,8 @@ log = logging.getLogger("cotransport.planner.runs")
 
 #: An executed command may exceed the one sent by this much (float rounding of a clip).
 EXECUTED_TOLERANCE = 1e-9
+#: Candidates of the first lane a step event carries at most, for observers to draw.
+CANDIDATES_IN_EVENT = 16
 
 
 class RunError(CotransportError):
@@ -254,6 +256,10 @@ class RemoteWorld:
         self._robot_key = b""  # from the robot side's setup reply
         self._predictor_key = b""  # from the predictor's
         self._human_tags: dict[int, bytes] = {}  # the robot side's human frames' tags
+        self._horizon_at = 0.0  # perf_counter() when the step's horizon came
+        self._observed_xy = np.zeros(2)
+        self.plan_s = 0.0  # the last step's planning time: horizon in to command out (s)
+        self.base_xy = np.zeros(2)  # the first lane's base at the last step planned (m)
 
     def setup(self) -> int:
         """Set the run up on the predictor, then on the robot side; returns T."""
@@ -294,6 +300,7 @@ class RemoteWorld:
         human = wait("human", step, self.message_timeout_s, self._resend).arrays
         self._human_tags[step] = self._mailbox.last_tag["human"]
         self._human_tags.pop(step - 2, None)
+        self._observed_xy = np.array(state["base_xy"][0])
         return Observation(
             np.array(state["base_xy"]),
             np.array(state["theta"]),
@@ -312,6 +319,8 @@ class RemoteWorld:
                 f"step {step}: the predictor's horizon comes from a human observation the "
                 f"robot side did not send: someone else publishes on {keys.human(self.robot)}"
             )
+        self._horizon_at = time.perf_counter()
+        self.base_xy = self._observed_xy
         return np.array(frame.arrays["poses"])
 
     def step(self, step: int, u: FloatArray) -> Observation:
@@ -325,6 +334,7 @@ class RemoteWorld:
         payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
         self._last = (payload, u)
         self._command(payload)
+        self.plan_s = time.perf_counter() - self._horizon_at
         observed = self._observe(step + 1)
         if not explained(u, observed.u_executed):
             raise RunError(
@@ -360,6 +370,20 @@ def lanes_of(spec: RunSpec, trials: Sequence[int] | None = None) -> list[Lane]:
     """Every algorithm × trial of a run (or of some of its trials), algorithm by algorithm."""
     chosen = range(spec.trials) if trials is None else trials
     return [Lane(variant, trial) for variant in spec.algorithms for trial in chosen]
+
+
+def first_lane(plan: Plan) -> dict[str, Any]:
+    """What a step event shows of the first lane's pose choice: θ̄* and its J*, and at most
+    :data:`CANDIDATES_IN_EVENT` of the candidates with their J* (θ₀ first; refused ones,
+    of infinite cost, left out: JSON has no infinity)."""
+    finite = np.flatnonzero(np.isfinite(plan.costs[0]))[:CANDIDATES_IN_EVENT]
+    shown: dict[str, Any] = {
+        "chosen": plan.theta_bar[0].tolist(),
+        "candidates": plan.candidates[0, finite].tolist(),
+        "costs": plan.costs[0, finite].tolist(),
+    }
+    cost = float(plan.costs[0, int(plan.best[0])])
+    return {**shown, "cost": cost} if np.isfinite(cost) else shown
 
 
 def run_batch(
@@ -415,7 +439,9 @@ def run_batch(
             sources.update(plan.sources)
             faults.update(plan.faults)
         event("step", step=step, lanes=len(lanes), tick_us=(now - last) * 1e6,
-              sources=dict(sources), **({"faults": faults} if faults else {}))  # fmt: skip
+              sources=dict(sources), plan_us=world.plan_s * 1e6, base_xy=world.base_xy.tolist(),
+              **first_lane(plans[0]),
+              **({"faults": faults} if faults else {}))  # fmt: skip
         last = now
         if on_step is not None:
             on_step(step, plans)

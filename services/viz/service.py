@@ -1,0 +1,262 @@
+"""Viz service: a robot's run live in Foxglove, over the Foxglove SDK's WebSocket server.
+
+``cotransport-viz --robot fetch0`` serves ``ws://127.0.0.1:8765`` (Foxglove: Open connection,
+Foxglove WebSocket). It subscribes to the robot's ``state``, ``human``, ``horizon`` and
+``events`` keys, validates every message as every receiver does (a bad one is rejected,
+counted and logged), and shows each on a channel of its key (the JSON form, the project's
+schema) and the views of :mod:`cotransport.runtime.scene`. The model file is the parameter
+``/robot_description`` and, every few seconds, a message on the topic of that name: the 3D
+panel draws the Fetch at the link transforms of every state.
+
+Passive: it declares subscribers and nothing else (no publisher, queryable or query), so it
+never speaks on a robot's command, e-stop or setup keys. The Zenoh callbacks only queue; a
+thread draws. Samples that find the queue full are dropped and counted, so a slow view never
+holds the router's queues to it (control keys are published with congestion control BLOCK).
+Each Foxglove client has its own bounded backlog in the SDK: a client that does not read
+loses its oldest messages, and one that floods the server is disconnected.
+
+The Foxglove WebSocket protocol has no authentication: anyone who reaches the port sees the
+run. It binds to 127.0.0.1 unless told otherwise (``--host``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+import zenoh
+
+from cotransport.extras import requires_extra
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.process import serve
+from cotransport.runtime.scene import (
+    FOXGLOVE_SCHEMAS,
+    ROBOT_DESCRIPTION_TOPIC,
+    VIEWS,
+    foxglove_views,
+    kind_of_key,
+    robot_description,
+)
+from cotransport.wire import keys
+from cotransport.wire.frames import PER_LANE, json_form_schema
+from cotransport.wire.messages import BadMessage, Contract
+
+with requires_extra("viz", "live view"):
+    import foxglove
+    from foxglove.websocket import Capability, Client, Parameter, ServerListener
+
+log = logging.getLogger("cotransport.viz")
+
+#: The keys of a robot drawn (``cotransport/<robot>/<name>``): never its command, e-stop or
+#: setup keys, which the view has no business on.
+SHOWN_KEYS = ("state", "human", "horizon", "events")
+DEFAULT_PORT = 8765
+#: Samples waiting to be drawn, at most; a view behind by more drops new ones (counted).
+QUEUE_LIMIT = 256
+#: Messages the SDK buffers per client before it drops the client's oldest.
+CLIENT_BACKLOG = 256
+#: How often the view's counts (``cotransport/<robot>/viz``) and the model file go out (s).
+STATUS_INTERVAL_S = 1.0
+STATUS_SCHEMA = {
+    "title": "cotransport.VizStatus",
+    "description": "What the live view received, showed, rejected and dropped so far",
+    "type": "object",
+    "properties": {
+        name: {"type": "integer", "minimum": 0}
+        for name in ("received", "shown", "rejected", "dropped")
+    },
+    "required": ["received", "shown", "rejected", "dropped"],
+}
+
+
+class RobotDescription(ServerListener):
+    """Answers Foxglove's parameter requests with ``/robot_description``, read-only."""
+
+    def on_get_parameters(
+        self, client: Client, param_names: list[str], request_id: str | None = None
+    ) -> list[Parameter]:
+        wanted = not param_names or ROBOT_DESCRIPTION_TOPIC in param_names
+        return [Parameter(ROBOT_DESCRIPTION_TOPIC, value=robot_description())] if wanted else []
+
+    def on_set_parameters(
+        self, client: Client, parameters: list[Parameter], request_id: str | None = None
+    ) -> list[Parameter]:
+        return self.on_get_parameters(client, [p.name for p in parameters], request_id)
+
+
+class LiveView:
+    """The service: subscribers on a robot's keys, a drawing thread, a WebSocket server.
+
+    Args:
+        session: An open Zenoh session.
+        robot: The robot namespace shown.
+        host: The address the WebSocket server binds to.
+        port: Its port (0: any free one, :attr:`port` says which).
+        contract: Validates what arrives.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robot: str,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        contract: Contract | None = None,
+    ) -> None:
+        self.robot = robot
+        self.contract = contract or Contract()
+        self.counts: Counter[str] = Counter()  # received, shown, dropped
+        self._counts_lock = threading.Lock()
+        self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_LIMIT)
+        self._context = foxglove.Context()
+        self._channels: dict[str, foxglove.Channel] = {}
+        self.server = foxglove.start_server(
+            name=f"cotransport {robot}",
+            host=host,
+            port=port,
+            capabilities=[Capability.Parameters],
+            server_listener=RobotDescription(),
+            context=self._context,
+            message_backlog_size=CLIENT_BACKLOG,
+        )
+        self.port = self.server.port
+        self._advertise()
+        self._thread = threading.Thread(target=self._draw, name="viz-draw", daemon=True)
+        self._thread.start()
+        self._subscribers = [
+            session.declare_subscriber(f"{keys.PREFIX}/{robot}/{name}", self._on_sample)
+            for name in SHOWN_KEYS
+        ]
+        log.info("showing %s/%s/* on ws://%s:%d", keys.PREFIX, robot, host, self.port)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self._queue.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
+            dropped = 0
+        except queue.Full:
+            dropped = 1
+        with self._counts_lock:  # Zenoh calls back from several threads
+            self.counts["received"] += 1
+            self.counts["dropped"] += dropped
+
+    def _draw(self) -> None:
+        next_status = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=STATUS_INTERVAL_S)
+            except queue.Empty:
+                item = ("", b"")
+            if item is None:
+                return
+            if item[0]:
+                self.show(*item)
+            if time.monotonic() >= next_status:
+                next_status = time.monotonic() + STATUS_INTERVAL_S
+                self._status()
+
+    def show(self, key: str, payload: bytes) -> bool:
+        """Validate one message of ``key`` and show it and its views; False if rejected."""
+        kind = kind_of_key(key)
+        if kind is None:
+            return False
+        try:
+            if kind in PER_LANE:
+                message = self.contract.decode_frame(kind, payload).json_form()
+            else:
+                message = self.contract.decode(kind, payload)
+            if message["robot"] != self.robot:  # rule 1: the robot of its key
+                self.contract.rejected[kind] += 1
+                raise BadMessage(kind, "robot", f"{message['robot']!r} on {key}")
+        except BadMessage as exc:
+            self.contract.report(log, exc)
+            return False
+        self._log(key, kind, message)
+        for suffix, schema, data in foxglove_views(kind, message):
+            self._log(f"{key}/{suffix}", schema, data)
+        self.counts["shown"] += 1
+        return True
+
+    def _advertise(self) -> None:
+        """Every channel at once: a client subscribes to what it is told of, so a channel
+        made by its first message would lose that message (a run's start) to every client."""
+        self._channel(ROBOT_DESCRIPTION_TOPIC, "std_msgs/String")
+        self._channel(f"{keys.PREFIX}/{self.robot}/viz", "cotransport.VizStatus")
+        for name in SHOWN_KEYS:
+            key = f"{keys.PREFIX}/{self.robot}/{name}"
+            kind = kind_of_key(key)
+            assert kind is not None
+            self._channel(key, kind)
+            for suffix, schema in VIEWS[kind]:
+                self._channel(f"{key}/{suffix}", schema)
+
+    def _channel(self, topic: str, schema_name: str) -> foxglove.Channel:
+        if topic not in self._channels:
+            if schema_name in FOXGLOVE_SCHEMAS:
+                document = FOXGLOVE_SCHEMAS[schema_name]
+            elif schema_name in PER_LANE:
+                document = json_form_schema(schema_name, self.contract.schemas[schema_name])
+            elif schema_name == STATUS_SCHEMA["title"]:
+                document = STATUS_SCHEMA
+            else:
+                document = self.contract.schemas[schema_name]
+            schema = foxglove.Schema(
+                name=schema_name, encoding="jsonschema", data=json.dumps(document).encode()
+            )
+            self._channels[topic] = foxglove.Channel(
+                topic, schema=schema, message_encoding="json", context=self._context
+            )
+        return self._channels[topic]
+
+    def _log(self, topic: str, schema_name: str, data: dict[str, Any]) -> None:
+        self._channel(topic, schema_name).log(data)
+
+    def _status(self) -> None:
+        status = {name: self.counts[name] for name in ("received", "shown", "dropped")}
+        status["rejected"] = sum(self.contract.rejected.values())
+        self._log(f"{keys.PREFIX}/{self.robot}/viz", "cotransport.VizStatus", status)
+        description = {"data": robot_description()}
+        self._log(ROBOT_DESCRIPTION_TOPIC, "std_msgs/String", description)
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._queue.put(None)
+        self._thread.join(5.0)
+        self.server.stop()
+        log.info(
+            "received %d samples, showed %d, dropped %d while behind; %s",
+            self.counts["received"],
+            self.counts["shown"],
+            self.counts["dropped"],
+            self.contract.summary(),
+        )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cotransport-viz", description=__doc__)
+    zenoh_config.add_arguments(parser)
+    parser.add_argument("--robot", default="fetch0", help="shows cotransport/<robot>/*")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (default loopback; the protocol has no authentication: "
+        "0.0.0.0 shows the run to anyone who reaches the port)",
+    )
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="WebSocket port")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> NoReturn:
+    args = build_parser().parse_args(argv)
+    serve(
+        zenoh_config.from_args(args),
+        "viz",
+        lambda session: LiveView(session, args.robot, args.host, args.port),
+    )
