@@ -20,6 +20,7 @@ import zenoh
 from mcap.exceptions import McapError
 
 from cotransport.apps.stack import Stack
+from cotransport.numerics.kinematics import MODEL_PATH
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.recording import (
     MAX_CHANNELS,
@@ -30,7 +31,12 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.runtime.scene import FOXGLOVE_SCHEMAS, KIND_OF_KEY, quaternion_from_rpy
+from cotransport.runtime.scene import (
+    FOXGLOVE_SCHEMAS,
+    KIND_OF_KEY,
+    ROBOT_DESCRIPTION_TOPIC,
+    quaternion_from_rpy,
+)
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import Contract, load_schemas
 from stack.helpers import Planner
@@ -38,11 +44,20 @@ from stack.helpers import Planner
 from .helpers import SHORT, ApiServer
 
 ROBOT = "rec0"
+#: Foxglove's views of a key, one per message of the key.
 FOXGLOVE_CHANNELS = {
     "state/ee_pose": "foxglove.PoseInFrame",
     "state/tf": "foxglove.FrameTransforms",
+    "state/links": "foxglove.FrameTransforms",
     "human/pose": "foxglove.PoseInFrame",
     "horizon/poses": "foxglove.PosesInFrame",
+}
+#: Foxglove's views of the run events: one per step event, or (the log) per start and end.
+EVENT_CHANNELS = {
+    "events/step": "cotransport.StepSeries",
+    "events/chosen": "foxglove.PoseInFrame",
+    "events/candidates": "foxglove.PosesInFrame",
+    "events/log": "foxglove.Log",
 }
 
 
@@ -119,7 +134,8 @@ def test_a_file_cut_anywhere_gives_back_a_prefix(tmp_path: Path) -> None:
         assert recorder.rejected[f"cotransport/{ROBOT}/state"] == 1
     full = recover_messages(path)
     assert full.complete
-    assert len(full.messages) == 3 * 120  # state, and its ee_pose and tf views
+    # state, its ee_pose, tf and links views, and the model file once
+    assert len(full.messages) == 4 * 120 + 1
     assert sorted(full.messages) == sorted(read_messages(path))
     data = path.read_bytes()
     counts = []
@@ -260,9 +276,12 @@ def check_typed(messages: list[RecordedMessage], robot: str) -> None:
     """Every channel has its schema, inlined, and every message validates against it."""
     documents = schema_documents()
     topics = by_topic(messages)
+    (description,) = topics.pop(ROBOT_DESCRIPTION_TOPIC)  # once, for the 3D panel's URDF layer
+    assert description.schema == "std_msgs/String"
+    assert description.json() == {"data": MODEL_PATH.read_text()}
     for topic, recorded in topics.items():
         suffix = topic.removeprefix(f"cotransport/{robot}/")
-        expected = KIND_OF_KEY.get(suffix) or FOXGLOVE_CHANNELS[suffix]
+        expected = KIND_OF_KEY.get(suffix) or {**FOXGLOVE_CHANNELS, **EVENT_CHANNELS}[suffix]
         assert {m.schema for m in recorded} == {expected}, topic
         assert {(m.schema_encoding, m.message_encoding) for m in recorded} == {
             ("jsonschema", "json")
@@ -285,6 +304,27 @@ def check_typed(messages: list[RecordedMessage], robot: str) -> None:
         assert stamp["sec"] * 10**9 + stamp["nsec"] == 1000 * state["stamp_us"]
     transforms = [m.json()["transforms"][0] for m in topics[f"cotransport/{robot}/state/tf"]]
     assert {t["child_frame_id"] for t in transforms} == {f"{robot}/base_link"}
+    # the links put the model's gripper where the robot side measured the EE
+    links = [m.json()["transforms"] for m in topics[f"cotransport/{robot}/state/links"]]
+    for state, frames in zip(states, links, strict=True):
+        gripper = chain_to_world("gripper_link", frames)
+        x, y, z, roll, pitch, yaw = state["ee_pose"][0]
+        assert np.allclose(gripper[:3, 3], [x, y, z], atol=1e-9)
+        assert np.allclose(gripper[:3, :3], rotation_rpy(roll, pitch, yaw), atol=1e-9)
+
+
+def chain_to_world(link: str, transforms: list[dict[str, Any]]) -> np.ndarray:
+    """``link``'s frame (4, 4) in ``world``, composing FrameTransforms child to parent."""
+    by_child = {t["child_frame_id"]: t for t in transforms}
+    frame = np.eye(4)
+    while link != "world":
+        t = by_child[link]
+        step = np.eye(4)
+        step[:3, :3] = rotation_quaternion(t["rotation"])
+        step[:3, 3] = [t["translation"][axis] for axis in "xyz"]
+        frame = step @ frame
+        link = t["parent_frame_id"]
+    return frame
 
 
 def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: Listener) -> None:
@@ -321,6 +361,10 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
         assert len(topics[f"cotransport/{ROBOT}/{suffix}"]) == len(
             topics[f"cotransport/{ROBOT}/{source}"]
         )
+    for suffix in ("events/step", "events/chosen", "events/candidates"):
+        assert len(topics[f"cotransport/{ROBOT}/{suffix}"]) == T - 1, suffix
+    log = [m.json()["message"] for m in topics[f"cotransport/{ROBOT}/events/log"]]
+    assert [line.split()[-1] for line in log] == ["started", "steps"]  # "... after T-1 steps"
     check_typed(messages, ROBOT)
     # the schema records hold the project's schemas, inlined, and Foxglove's by their names
     schemas = {s.name: s for s in recover_messages(path).schemas.values()}

@@ -102,10 +102,6 @@ class McapRecorder:
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._described = not foxglove  # the model file is on /robot_description
-        if foxglove:
-            now = time.time_ns()
-            urdf = robot_description().encode()
-            self._writer.add_attachment(now, now, "fetch.urdf", "application/xml", urdf)
         self._last_flush = time.monotonic()
         self._closed = False
 
@@ -175,15 +171,20 @@ class McapRecorder:
                 return False
             self._add(key, kind, payload, log_time_ns, publish_ns)
             if views and not self._described:
-                self._described = True
-                description = json.dumps({"data": robot_description()}).encode()
-                topic, schema = ROBOT_DESCRIPTION_TOPIC, "std_msgs/String"
-                self._add(topic, schema, description, log_time_ns, publish_ns)
+                self._describe(log_time_ns, publish_ns)
             for suffix, schema, data in views:
                 encoded = json.dumps(data, separators=(",", ":")).encode()
                 self._add(f"{key}/{suffix}", schema, encoded, log_time_ns, publish_ns)
             self._flush_if_due_locked()
         return True
+
+    def _describe(self, log_ns: int, publish_ns: int) -> None:
+        """The model file, once: a message for the 3D panel's URDF layer, and attached."""
+        self._described = True
+        urdf = robot_description()
+        description = json.dumps({"data": urdf}).encode()
+        self._add(ROBOT_DESCRIPTION_TOPIC, "std_msgs/String", description, log_ns, publish_ns)
+        self._writer.add_attachment(log_ns, log_ns, "fetch.urdf", "application/xml", urdf.encode())
 
     def _add(
         self, topic: str, schema: str | None, data: bytes, log_ns: int, publish_ns: int
