@@ -76,6 +76,29 @@ STATUS_SCHEMA = {
 }
 
 
+class SdkLogLimit(logging.Filter):
+    """Lets at most ``per_second`` of the SDK's records a second through (others pass): the
+    SDK logs every bad frame a client sends, and such a client would fill the log."""
+
+    def __init__(self, per_second: int = 10) -> None:
+        super().__init__()
+        self.per_second = per_second
+        self.left_out = 0
+        self._second, self._count = 0, 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.name.startswith("foxglove"):
+            return True
+        second = int(record.created)
+        if second != self._second:
+            self._second, self._count = second, 0
+        self._count += 1
+        if self._count <= self.per_second:
+            return True
+        self.left_out += 1
+        return False
+
+
 class RobotDescription(ServerListener):
     """Answers Foxglove's parameter requests with ``/robot_description``, read-only."""
 
@@ -115,6 +138,9 @@ class LiveView:
         self.counts: Counter[str] = Counter()  # received, shown, dropped
         self._counts_lock = threading.Lock()
         self._queue: queue.Queue[tuple[str, bytes] | None] = queue.Queue(QUEUE_LIMIT)
+        self.sdk_log = SdkLogLimit()
+        for handler in logging.getLogger().handlers:  # a child logger's records skip the
+            handler.addFilter(self.sdk_log)  # filters of its parents, never its handlers'
         self._context = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {}
         self.server = foxglove.start_server(
@@ -231,11 +257,13 @@ class LiveView:
         self._thread.join(5.0)
         self.server.stop()
         log.info(
-            "received %d samples, showed %d, dropped %d while behind; %s",
+            "received %d samples, showed %d, dropped %d while behind; %s; %d lines of the "
+            "Foxglove server left out of the log",
             self.counts["received"],
             self.counts["shown"],
             self.counts["dropped"],
             self.contract.summary(),
+            self.sdk_log.left_out,
         )
 
 

@@ -39,7 +39,7 @@ from cotransport.runtime.scene import (
 )
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import Contract, load_schemas
-from stack.helpers import Planner
+from stack.helpers import Planner, chain_to_world
 
 from .helpers import SHORT, ApiServer
 
@@ -311,20 +311,6 @@ def check_typed(messages: list[RecordedMessage], robot: str) -> None:
         x, y, z, roll, pitch, yaw = state["ee_pose"][0]
         assert np.allclose(gripper[:3, 3], [x, y, z], atol=1e-9)
         assert np.allclose(gripper[:3, :3], rotation_rpy(roll, pitch, yaw), atol=1e-9)
-
-
-def chain_to_world(link: str, transforms: list[dict[str, Any]]) -> np.ndarray:
-    """``link``'s frame (4, 4) in ``world``, composing FrameTransforms child to parent."""
-    by_child = {t["child_frame_id"]: t for t in transforms}
-    frame = np.eye(4)
-    while link != "world":
-        t = by_child[link]
-        step = np.eye(4)
-        step[:3, :3] = rotation_quaternion(t["rotation"])
-        step[:3, 3] = [t["translation"][axis] for axis in "xyz"]
-        frame = step @ frame
-        link = t["parent_frame_id"]
-    return frame
 
 
 def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: Listener) -> None:

@@ -23,7 +23,7 @@ class FoxgloveClient:
 
     def __init__(self, port: int, host: str = "127.0.0.1") -> None:
         self.ws: ClientConnection = connect(
-            f"ws://{host}:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10
+            f"ws://{host}:{port}", subprotocols=[SUBPROTOCOL], open_timeout=10, legacy=True
         )
         self.server_info: dict[str, Any] = {}
         self.channels: dict[int, dict[str, Any]] = {}  # channel id -> its advertisement

@@ -104,3 +104,30 @@ def wait_until(predicate: object, timeout_s: float = 10.0) -> bool:
             return True
         time.sleep(0.05)
     return False
+
+
+def rotation_quaternion(q: dict[str, float]) -> np.ndarray:
+    """The rotation matrix (3, 3) of a unit quaternion, written out."""
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def chain_to_world(link: str, transforms: list[dict[str, Any]]) -> np.ndarray:
+    """``link``'s frame (4, 4) in ``world``, composing foxglove.FrameTransforms (as Foxglove's
+    3D panel does) from the link up to the root."""
+    by_child = {t["child_frame_id"]: t for t in transforms}
+    frame = np.eye(4)
+    while link != "world":
+        t = by_child[link]
+        step = np.eye(4)
+        step[:3, :3] = rotation_quaternion(t["rotation"])
+        step[:3, 3] = [t["translation"][axis] for axis in "xyz"]
+        frame = step @ frame
+        link = t["parent_frame_id"]
+    return frame
