@@ -204,8 +204,12 @@ class LiveView:
             self.contract.report(log, exc)
             return False
         self._log(key, kind, message)
-        for suffix, schema, data in foxglove_views(kind, message):
-            self._log(f"{key}/{suffix}", schema, data)
+        # the views cost more than the rest: drawn only when some client subscribes to one
+        if any(
+            self._channel(f"{key}/{suffix}", schema).has_sinks() for suffix, schema in VIEWS[kind]
+        ):
+            for suffix, schema, data in foxglove_views(kind, message):
+                self._log(f"{key}/{suffix}", schema, data)
         self.counts["shown"] += 1
         return True
 
@@ -241,7 +245,9 @@ class LiveView:
         return self._channels[topic]
 
     def _log(self, topic: str, schema_name: str, data: dict[str, Any]) -> None:
-        self._channel(topic, schema_name).log(data)
+        channel = self._channel(topic, schema_name)
+        if channel.has_sinks():  # no client subscribes: nothing to encode
+            channel.log(data)
 
     def _status(self) -> None:
         status = {name: self.counts[name] for name in ("received", "shown", "dropped")}

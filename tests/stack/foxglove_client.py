@@ -88,3 +88,26 @@ class FoxgloveClient:
     def topics(self) -> dict[str, dict[str, Any]]:
         """Advertised channels by topic."""
         return {c["topic"]: c for c in self.channels.values()}
+
+
+def main(port: int) -> None:
+    """``python -m stack.foxglove_client PORT``: a client that reads everything, in a process
+    of its own, until SIGTERM; prints ``ready``, then the messages it read per topic."""
+    import signal
+    import sys
+
+    stop = [False]
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__(0, True))
+    client = FoxgloveClient(port)
+    client.pump(0.5)
+    print("ready", flush=True)
+    while not stop[0] and not client.closed:
+        client.pump(0.2)
+    json.dump({t: len(m) for t, m in client.messages.items()}, sys.stdout)
+    print(flush=True)
+
+
+if __name__ == "__main__":
+    import sys
+
+    main(int(sys.argv[1]))

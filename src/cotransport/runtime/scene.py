@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from functools import cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -39,7 +39,7 @@ from cotransport.numerics.kinematics import (
     TORSO_JOINT,
     FetchKinematics,
 )
-from cotransport.numerics.urdf import UrdfModel, joint_motion
+from cotransport.numerics.urdf import UrdfModel
 from cotransport.wire.frames import PER_LANE
 
 WORLD_FRAME = "world"
@@ -262,7 +262,9 @@ def robot_description() -> str:
 
 
 def joint_positions(
-    base_xy: Sequence[float], theta: Sequence[float], torso_height_m: float
+    base_xy: Sequence[float] | FloatArray,
+    theta: Sequence[float] | FloatArray,
+    torso_height_m: float,
 ) -> dict[str, float]:
     """Every moving joint of the model file at base position ``base_xy`` (m), θ (rad)."""
     x, y = (float(v) for v in base_xy)
@@ -272,26 +274,80 @@ def joint_positions(
     return positions
 
 
+class JointFrame(NamedTuple):
+    """A joint's placement, as a FrameTransform needs it: the origin's translation (m) and
+    rotation (unit quaternion x, y, z, w), and its unit axis in the joint frame."""
+
+    name: str
+    kind: str
+    parent: str
+    child: str
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    axis: tuple[float, float, float]
+    axis_in_parent: tuple[float, float, float]  # the origin's rotation applied to the axis
+
+
+@cache
+def joint_frames() -> tuple[JointFrame, ...]:
+    """Every joint of the model file, read once (a step then costs a few products)."""
+    frames = []
+    for joint in robot_model().joints.values():
+        q = quaternion_from_matrix(joint.origin[:3, :3])
+        axis = joint.axis / np.linalg.norm(joint.axis)
+        x, y, z = (float(v) for v in joint.origin[:3, 3])
+        ax, ay, az = (float(v) for v in axis)
+        px, py, pz = (float(v) for v in joint.origin[:3, :3] @ axis)
+        rotation = (q["x"], q["y"], q["z"], q["w"])
+        frame = JointFrame(joint.name, joint.kind, joint.parent, joint.child, (x, y, z),
+                           rotation, (ax, ay, az), (px, py, pz))  # fmt: skip
+        frames.append(frame)
+    return tuple(frames)
+
+
+def _product(
+    a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+) -> dict[str, float]:
+    """The quaternion a ⊗ b (x, y, z, w): rotation b, then a."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return {
+        "x": aw * bx + ax * bw + ay * bz - az * by,
+        "y": aw * by - ax * bz + ay * bw + az * bx,
+        "z": aw * bz + ax * by - ay * bx + az * bw,
+        "w": aw * bw - ax * bx - ay * by - az * bz,
+    }
+
+
 def link_transforms(
-    base_xy: Sequence[float],
-    theta: Sequence[float],
+    base_xy: Sequence[float] | FloatArray,
+    theta: Sequence[float] | FloatArray,
     stamp: dict[str, int],
     torso_height_m: float = DEFAULT_TORSO_HEIGHT_M,
 ) -> list[dict[str, Any]]:
     """``foxglove.FrameTransform`` of every joint of the model file, parent link to child
-    link: the joint's origin, then its motion at the configuration (base, θ in rad)."""
+    link: the joint's origin, then its motion at the configuration (base, θ in rad): a
+    turn about its axis (revolute, continuous) or a shift along it (prismatic)."""
     positions = joint_positions(base_xy, theta, torso_height_m)
     transforms = []
-    for joint in robot_model().joints.values():
-        frame = joint.origin @ joint_motion(joint, positions.get(joint.name, 0.0))
-        x, y, z = (float(v) for v in frame[:3, 3])
+    for joint in joint_frames():
+        position = positions.get(joint.name, 0.0)
+        x, y, z = joint.translation
+        rotation = dict(zip("xyzw", joint.rotation, strict=True))
+        if joint.kind == "prismatic":
+            px, py, pz = joint.axis_in_parent
+            x, y, z = x + position * px, y + position * py, z + position * pz
+        elif joint.kind in {"revolute", "continuous"}:
+            s, (ax, ay, az) = math.sin(0.5 * position), joint.axis
+            turn = (s * ax, s * ay, s * az, math.cos(0.5 * position))
+            rotation = _product(joint.rotation, turn)
         transforms.append(
             {
                 "timestamp": stamp,
                 "parent_frame_id": joint.parent,
                 "child_frame_id": joint.child,
                 "translation": {"x": x, "y": y, "z": z},
-                "rotation": quaternion_from_matrix(frame[:3, :3]),
+                "rotation": rotation,
             }
         )
     return transforms
