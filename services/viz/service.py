@@ -200,6 +200,9 @@ class LiveView:
             if message["robot"] != self.robot:  # rule 1: the robot of its key
                 self.contract.rejected[kind] += 1
                 raise BadMessage(kind, "robot", f"{message['robot']!r} on {key}")
+            if len(message.get("costs", ())) != len(message.get("candidates", ())):  # rule 12
+                self.contract.rejected[kind] += 1
+                raise BadMessage(kind, "costs", "not one per candidate")
         except BadMessage as exc:
             self.contract.report(log, exc)
             return False

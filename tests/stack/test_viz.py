@@ -216,6 +216,13 @@ def test_the_view_is_passive_and_rejects_bad_messages(viz_stack: Stack) -> None:
             session.put(f"cotransport/{robot}/{name}", bad[i % len(bad)])
             sent += 1
             time.sleep(0.01)
+        uneven = {  # valid by its schema, but two candidates and one cost (keys.md, rule 12)
+            "robot": robot, "run_id": "r", "kind": "step", "stamp_us": 1, "step": 0,
+            "lanes": 1, "tick_us": 1.0, "sources": {"local": 2},
+            "candidates": [[0.0] * 8] * 2, "costs": [1.0],
+        }  # fmt: skip
+        session.put(f"cotransport/{robot}/events", json.dumps(uneven).encode())
+        sent += 1
         status = f"cotransport/{robot}/viz"
         assert client.pump_until(
             lambda: client.messages[status] and client.messages[status][-1]["rejected"] >= sent,
