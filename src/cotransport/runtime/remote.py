@@ -44,6 +44,9 @@ log = logging.getLogger("cotransport.planner.runs")
 EXECUTED_TOLERANCE = 1e-9
 #: Candidates of the first lane a step event carries at most, for observers to draw.
 CANDIDATES_IN_EVENT = 16
+#: The largest |J*| and |θ| (rad) a step event carries (run_event.json): every JSON reader
+#: holds them exactly; a candidate beyond is left out of the event, never the run.
+COST_IN_EVENT_MAX, ANGLE_IN_EVENT_MAX = 1e15, 1e9
 
 
 class RunError(CotransportError):
@@ -374,16 +377,23 @@ def lanes_of(spec: RunSpec, trials: Sequence[int] | None = None) -> list[Lane]:
 
 def first_lane(plan: Plan) -> dict[str, Any]:
     """What a step event shows of the first lane's pose choice: θ̄* and its J*, and at most
-    :data:`CANDIDATES_IN_EVENT` of the candidates with their J* (θ₀ first; refused ones,
-    of infinite cost, left out: JSON has no infinity)."""
-    finite = np.flatnonzero(np.isfinite(plan.costs[0]))[:CANDIDATES_IN_EVENT]
-    shown: dict[str, Any] = {
-        "chosen": plan.theta_bar[0].tolist(),
-        "candidates": plan.candidates[0, finite].tolist(),
-        "costs": plan.costs[0, finite].tolist(),
+    :data:`CANDIDATES_IN_EVENT` of the candidates with their J* (θ₀ first). Refused ones
+    (infinite J*: JSON has none) and any beyond the event's bounds are left out, so that the
+    event is always valid: an observer's message never stops a run."""
+    costs, candidates = plan.costs[0], plan.candidates[0]  # (N,), (N, 8)
+    with np.errstate(invalid="ignore"):
+        fits = (np.abs(costs) <= COST_IN_EVENT_MAX) & np.all(
+            np.abs(candidates) <= ANGLE_IN_EVENT_MAX, axis=1
+        )  # False for inf and NaN
+    shown = np.flatnonzero(fits)[:CANDIDATES_IN_EVENT]
+    best = int(plan.best[0])
+    view: dict[str, Any] = {
+        "candidates": candidates[shown].tolist(),
+        "costs": costs[shown].tolist(),
     }
-    cost = float(plan.costs[0, int(plan.best[0])])
-    return {**shown, "cost": cost} if np.isfinite(cost) else shown
+    if fits[best]:
+        view |= {"chosen": plan.theta_bar[0].tolist(), "cost": float(costs[best])}
+    return view
 
 
 def run_batch(
