@@ -64,7 +64,8 @@ def extras_named_in_the_source() -> set[str]:
 
 def test_every_extra_the_code_names_exists() -> None:
     named = extras_named_in_the_source()
-    assert {"sim", "predictor", "api", "plots", "recorder", "bench", "planner", "test"} <= named
+    roles = {"sim", "predictor", "api", "plots", "recorder", "bench", "planner", "test", "viz"}
+    assert roles <= named
     assert named <= set(EXTRAS), named - set(EXTRAS)
 
 

@@ -5,15 +5,15 @@ Foxglove WebSocket). It subscribes to the robot's ``state``, ``human``, ``horizo
 ``events`` keys, validates every message as every receiver does (a bad one is rejected,
 counted and logged), and shows each on a channel of its key (the JSON form, the project's
 schema) and the views of :mod:`cotransport.runtime.scene`. The model file is the parameter
-``/robot_description`` and, every few seconds, a message on the topic of that name: the 3D
-panel draws the Fetch at the link transforms of every state.
+``/robot_description`` and, every second, a message on the topic of that name: the 3D panel
+draws the Fetch at the link transforms of every state.
 
 Passive: it declares subscribers and nothing else (no publisher, queryable or query), so it
 never speaks on a robot's command, e-stop or setup keys. The Zenoh callbacks only queue; a
 thread draws. Samples that find the queue full are dropped and counted, so a slow view never
 holds the router's queues to it (control keys are published with congestion control BLOCK).
 Each Foxglove client has its own bounded backlog in the SDK: a client that does not read
-loses its oldest messages, and one that floods the server is disconnected.
+loses its oldest messages, and is disconnected once its queue of control messages fills too.
 
 The Foxglove WebSocket protocol has no authentication: anyone who reaches the port sees the
 run. It binds to 127.0.0.1 unless told otherwise (``--host``).
