@@ -18,7 +18,8 @@ encoding), drawn from one project message; a topic is the message's key and a su
 * ``…/events/log``: ``foxglove.Log``, a run's start, end, failure or cancellation.
 
 Link frames are the model file's link names (its root is ``world``), as Foxglove's URDF layer
-names them. Of a frame of several lanes (an experiment's robots), the first lane is drawn.
+names them; so one robot is drawn per view or recording (two robots' links would share the
+names). Of a frame of several lanes (an experiment's robots), the first lane is drawn.
 """
 
 from __future__ import annotations
