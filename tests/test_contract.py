@@ -88,6 +88,13 @@ EXAMPLES: dict[str, dict[str, Any]] = {
         "sources": {"w0": 20, "local": 2},
     },
     "estop": {"robot": "fetch0", "engaged": True, "stamp_us": 1, "reason": "operator"},
+    "handle_pose": {
+        "robot": "fetch0",
+        "stamp_us": 1,
+        "frame": "world",
+        "position": [1.0, 0.0, 0.9],
+        "orientation": [0.0, 0.0, 0.0, 1.0],
+    },
     "error_reply": {"ok": False, "service": "w0", "error": "bad candidate_request message: $"},
 }
 

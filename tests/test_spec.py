@@ -24,6 +24,9 @@ OFF_DEFAULT: dict[str, Any] = {
     "trajectory": "B",
     # a path of one's own (it replaces B): 40 poses, 1.5 cm a step along x, a slow turn
     "path": [[0.015 * i, 0.0005 * i * i / 40, 0.0, 0.0, 0.0, 0.005 * i] for i in range(40)],
+    # a recorded human (replayed by the sim): the path with the handle 2 mm a step higher
+    "human": "recorded",
+    "human_recording": [[0.015 * i, 0.0, 0.002 * i, 0.0, 0.0, 0.004 * i] for i in range(40)],
     "reference": "predicted",
     "algorithms": ["pPO-HU", "PO-NHU"],
     "trials": 2,
@@ -58,10 +61,15 @@ def flags(values: dict[str, Any]) -> list[str]:
     return out
 
 
+#: Fields OFF_DEFAULT leaves at their default: path_shown needs a tracked human, who walks
+#: one trial of one algorithm (OFF_DEFAULT runs two of two).
+TRACKED_ONLY = {"path_shown"}
+
+
 def test_off_default_covers_every_field_away_from_its_default() -> None:
-    assert set(OFF_DEFAULT) == set(RunSpec.model_fields)
+    assert set(OFF_DEFAULT) == set(RunSpec.model_fields) - TRACKED_ONLY
     spec, default = RunSpec(**OFF_DEFAULT), RunSpec()
-    for name in RunSpec.model_fields:
+    for name in set(RunSpec.model_fields) - TRACKED_ONLY:
         assert getattr(spec, name) != getattr(default, name), name
 
 

@@ -11,10 +11,13 @@ Frames: the run's world frame is the base's odometry pose when the run was set u
 run starts at base (0, 0) with φ = 0 exactly as in the sim; φ is the base yaw since then,
 unwrapped (it is not limited to (−π, π]).
 
-The human: a real handle tracker would publish ``cotransport/<robot>/human`` itself. Until
-one exists the bridge simulates the human exactly as the sim does, from the run setup's
-trajectory, seed and trial (:meth:`cotransport.spec.RunSpec.human_path`), so the planner,
-the predictor and the costs work unchanged against the real robot.
+The human: with a handle tracker (``tracker``, fed by a ROS ``PoseStamped`` topic), runs
+whose human is ``tracked`` publish the tracked handle, calibrated into the run's frame, as
+each step's human observation, and only those runs are taken: a person holds the object.
+A tracker quiet for its staleness limit stops the robot at once (checked with the watchdog,
+every 5 ms), engages the e-stop latch, which the operator releases, and halts the run with
+the reason. Without a tracker the bridge simulates the human exactly as the sim does, from
+the run setup's trajectory, seed and trial (:meth:`cotransport.spec.RunSpec.human_path`).
 """
 
 from __future__ import annotations
@@ -36,8 +39,10 @@ from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
 from cotransport.numerics.kinematics import ARM_JOINTS, CARRY_POSTURE, N_INPUT, FetchKinematics
 from cotransport.numerics.trajectories import DT_S
-from cotransport.runtime.robot_side import Publish, RobotRun, RobotSide
+from cotransport.runtime.robot_side import Publish, RobotRun, RobotSide, SetupRefusedError
 from cotransport.runtime.setup import RunSetup
+from cotransport.runtime.tracking import HandleTracker
+from cotransport.spec import HumanSource
 from cotransport.wire import operators
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -60,10 +65,6 @@ ROBOT_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 class RobotDataError(CotransportError):
     """The robot's measurements are stale or not finite; nothing is published from them."""
-
-
-class SetupRefusedError(CotransportError):
-    """A run cannot start from the robot's present configuration."""
 
 
 class RobotReading(NamedTuple):
@@ -166,6 +167,8 @@ class Bridge(RobotSide):
         contract: the message validators (one is made if not given).
         kinematics: the Fetch model (EE pose, limits).
         clock: monotonic seconds (tests may pass their own).
+        tracker: the handle tracker of the person at the other end (None: the human is
+            simulated, as in the sim).
 
     Lock order: a run's ``lock`` before ``_motion_lock``; everything that moves or stops
     the robot holds ``_motion_lock``, which is where the e-stop and the watchdog are
@@ -180,9 +183,15 @@ class Bridge(RobotSide):
         contract: Contract | None = None,
         kinematics: FetchKinematics | None = None,
         clock: Callable[[], float] = time.monotonic,
+        tracker: HandleTracker | None = None,
     ) -> None:
         super().__init__(
-            contract or Contract(), publish, kinematics or FetchKinematics(), SERVICE, config.robot
+            contract or Contract(),
+            publish,
+            kinematics or FetchKinematics(),
+            SERVICE,
+            config.robot,
+            tracker,
         )
         self.robot = robot
         self.config = config
@@ -260,12 +269,46 @@ class Bridge(RobotSide):
 
     def _watchdog_loop(self) -> None:
         while not self._closing.wait(WATCHDOG_POLL_S):
+            self._check_tracker()
             with self._motion_lock:
                 now = self._clock_s()
                 if self.watchdog.expired(now):
                     self.counts["watchdog"] += 1
                     silence = self.watchdog.silence_s(now)
                     self._stop_locked(f"watchdog: no valid command for {silence:.3f} s", False)
+
+    def _check_tracker(self) -> None:
+        """A tracked run whose tracker went quiet halts now, not at its next step: the base
+        keeps its speed between steps."""
+        run, tracker = self.run, self.tracker
+        if run is None or tracker is None or not run.tracked:
+            return
+        silence_s = tracker.silence_s()
+        if silence_s > tracker.limits.stale_s:
+            with run.lock:
+                if not run.finished:
+                    why = f"tracker: no handle pose for {silence_s:.3f} s"
+                    self.halt(run, f"{why} (limit {tracker.limits.stale_s} s)")
+
+    def _halted(self, run: RobotRun, why: str) -> None:
+        """Stop, and latch: the robot moves again only after the operator's release."""
+        with self._motion_lock:
+            self.estop.engage(0, why, time.time_ns())
+            self.counts["tracker_stops"] += 1
+            self._stop_locked(why, True)
+        log.error(
+            "robot %s: E-STOP engaged by the bridge (%s); release it when the tracker is back",
+            self.config.robot,
+            why,
+        )
+
+    def _tracker_to_run(self, run: RobotRun) -> FloatArray:
+        frame: RunFrame = run.body
+        c, s = math.cos(frame.origin_yaw_rad), math.sin(frame.origin_yaw_rad)
+        odom_in_run = np.eye(4)
+        odom_in_run[:2, :2] = [[c, s], [-s, c]]
+        odom_in_run[:2, 3] = -odom_in_run[:2, :2] @ frame.origin_xy
+        return odom_in_run
 
     def _reading(self, measured_after_s: float | None = None) -> RobotReading:
         """The latest measurements, refused if stale or not finite.
@@ -315,6 +358,12 @@ class Bridge(RobotSide):
         if len(setup.trials) != 1:
             raise SetupRefusedError(
                 f"the Fetch bridge drives one robot: a run of one lane, not {len(setup.trials)}"
+            )
+        if self.tracker is not None and setup.spec.human is not HumanSource.TRACKED:
+            raise SetupRefusedError(
+                f"robot {self.config.robot} follows a tracked person (--tracker-topic): "
+                f"a run whose human is {setup.spec.human.value!r} would lead them along a "
+                "path nobody walks; set human to 'tracked'"
             )
         reading = self._reading()
         self._check_posture(reading)

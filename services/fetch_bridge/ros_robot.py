@@ -27,13 +27,14 @@ from control_msgs.msg import (  # type: ignore[import-not-found]
     FollowJointTrajectoryAction,
     FollowJointTrajectoryGoal,
 )
-from geometry_msgs.msg import Twist  # type: ignore[import-not-found]
+from geometry_msgs.msg import PoseStamped, Twist  # type: ignore[import-not-found]
 from nav_msgs.msg import Odometry  # type: ignore[import-not-found]
 from sensor_msgs.msg import JointState  # type: ignore[import-not-found]
 from trajectory_msgs.msg import JointTrajectoryPoint  # type: ignore[import-not-found]
 
 from cotransport.checks import FloatArray
 from cotransport.numerics.kinematics import ARM_JOINTS, TORSO_JOINT
+from cotransport.runtime.tracking import HandleTracker
 
 from .bridge import RobotDataError, RobotReading
 from .ros_env import RosUnavailableError
@@ -132,6 +133,25 @@ class RosFetch:
             torso_m=joints[-1][0],
             age_s=now - received,
         )
+
+    def track_handle(self, topic: str, tracker: HandleTracker, robot: str) -> None:
+        """Feed ``tracker`` the handle poses on ``topic`` (geometry_msgs/PoseStamped) for
+        ``robot``'s tracked runs."""
+        # A deep queue would hand over poses that are already stale; the latest one counts.
+        self._subscribers.append(
+            rospy.Subscriber(
+                topic,
+                PoseStamped,
+                lambda msg: self._on_handle(msg, tracker, robot),
+                queue_size=1,
+                tcp_nodelay=True,
+            )
+        )
+
+    def _on_handle(self, msg: PoseStamped, tracker: HandleTracker, robot: str) -> None:
+        p, q = msg.pose.position, msg.pose.orientation
+        refused = tracker.offer(msg.header.frame_id, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+        tracker.report(log, robot, refused)
 
     def missing(self) -> list[str]:
         """What the robot does not offer yet (empty when ready)."""

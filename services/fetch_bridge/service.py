@@ -20,6 +20,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,10 +28,21 @@ from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
 from cotransport.runtime import robot_side, zenoh_config
 from cotransport.runtime.process import exit_now, stop_on_signals
+from cotransport.runtime.tracking import (
+    STALE_S,
+    Calibration,
+    HandleLostError,
+    HandleTracker,
+    TrackerLimits,
+    matrix_of_pose,
+)
 from cotransport.wire import auth, keys, operators
 
 from . import ros_env
 from .bridge import Bridge, BridgeConfig, RobotDataError
+
+if TYPE_CHECKING:
+    from .ros_robot import RosFetch
 from .safety import CommandRefusedError
 
 log = logging.getLogger("cotransport.fetch_bridge")
@@ -94,6 +106,44 @@ def build_parser() -> argparse.ArgumentParser:
         f"operator who engaged it, in a signed message (default ${operators.ENV_KEYS}; "
         "without, anyone on the bus can release one)",
     )
+    tracking = parser.add_argument_group("the tracked human (services/fetch_bridge/README.md)")
+    tracking.add_argument(
+        "--tracker-topic",
+        help="geometry_msgs/PoseStamped topic of the human's handle (a motion-capture "
+        "client's, e.g. /vrpn_client_node/handle/pose); with it the bridge takes only runs "
+        "whose human is 'tracked'",
+    )
+    tracking.add_argument(
+        "--tracker-calibration",
+        type=Path,
+        help="the tracker's calibration (JSON: frame, tracker_to_odom, handle_to_ee); "
+        "default: poses in frame 'world', which is the robot's odometry frame",
+    )
+    tracking.add_argument(
+        "--tracker-stale-s",
+        type=_positive,
+        default=STALE_S,
+        help=f"stop the robot after this long without a handle pose (default {STALE_S})",
+    )
+    tracking.add_argument(
+        "--calibrate-tracker",
+        type=Path,
+        metavar="FILE",
+        help="with the gripper touching the tracked body, write the calibration that places "
+        "the tracker's frame into FILE, then exit",
+    )
+    tracking.add_argument(
+        "--calibrate-handle",
+        type=Path,
+        metavar="FILE",
+        help="with the object held by the gripper and the person, add the handle's offset "
+        "to the calibration in FILE, then exit",
+    )
+    tracking.add_argument(
+        "--tracker-frame",
+        default="world",
+        help="the frame id of the tracker's poses, for --calibrate-tracker (default world)",
+    )
     ros = parser.add_argument_group("ROS 1")
     ros.add_argument(
         "--ros-dist-packages",
@@ -140,6 +190,34 @@ def _fail(status: int, message: str) -> int:
     return status
 
 
+def _calibrate(
+    robot: RosFetch, kinematics: FetchKinematics, calibration: Calibration, args: Any
+) -> int:
+    """Measure one correspondence (the gripper's pose, the tracker's), write the file."""
+    raw = HandleTracker(Calibration(frame=calibration.frame))  # h as the tracker gives it
+    robot.track_handle(args.tracker_topic, raw, args.robot)
+    time.sleep(1.0)  # hold still: the latest pose after a second counts
+    try:
+        handle = raw.handle()
+        reading = robot.read()
+    except HandleLostError as exc:
+        return _fail(EXIT_NO_ROBOT, f"{exc} on {args.tracker_topic}")
+    if not reading.age_s <= 0.5:
+        return _fail(EXIT_NO_ROBOT, f"robot data {reading.age_s:.3f} s old")
+    theta = np.concatenate([[reading.odom_yaw_rad], reading.arm_rad])
+    gripper = matrix_of_pose(kinematics.ee_pose(np.asarray(reading.odom_xy), theta))
+    if args.calibrate_tracker:
+        path = args.calibrate_tracker
+        result = Calibration(calibration.frame, Calibration.placing_tracker(gripper, handle))
+    else:
+        path = args.calibrate_handle
+        offset = calibration.placing_handle(gripper, handle)
+        result = Calibration(calibration.frame, calibration.tracker_to_odom, offset)
+    path.write_text(result.to_json() + "\n")
+    print(f"wrote {path}:\n{result.to_json()}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
@@ -153,6 +231,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             estop_keys=operators.keys_from(args.estop_keys),
         )
         kinematics = FetchKinematics(torso_height_m=args.torso_m)
+        calibrating = args.calibrate_tracker or args.calibrate_handle
+        if args.calibrate_handle:
+            calibration = Calibration.load(args.calibrate_handle)
+        elif args.tracker_calibration:
+            calibration = Calibration.load(args.tracker_calibration)
+        else:
+            calibration = Calibration(frame=args.tracker_frame)
+        if (args.tracker_calibration or calibrating) and not args.tracker_topic:
+            raise ParameterError("--tracker-topic", "the tracker's topic", None)
+        limits = TrackerLimits(stale_s=args.tracker_stale_s)
     except ParameterError as exc:
         return _fail(EXIT_USAGE, str(exc))
     try:
@@ -181,10 +269,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         robot.wait_ready(args.ros_timeout_s)
     except (ros_env.RosUnavailableError, RobotDataError) as exc:
         return _fail(EXIT_NO_ROBOT, str(exc))
+    if calibrating:
+        status = _calibrate(robot, kinematics, calibration, args)
+        robot.shutdown("cotransport fetch bridge calibrated")
+        exit_now(status)
+    tracker = None
+    if args.tracker_topic:
+        tracker = HandleTracker(calibration, limits)
+        robot.track_handle(args.tracker_topic, tracker, args.robot)
     status = 0
     with zenoh.open(zenoh_config.from_args(args)) as session:
         publishers = zenoh_config.Publishers(session)
-        bridge = Bridge(robot, config, publishers, kinematics=kinematics)
+        bridge = Bridge(robot, config, publishers, kinematics=kinematics, tracker=tracker)
         bridge.start()
         # The e-stop first: it must work before anything can move the robot.
         entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
@@ -212,6 +308,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             if config.estop_keys
             else "released by anyone on the bus (no --estop-keys)",
         )
+        if tracker is not None:
+            log.info(
+                "robot %s: the human is tracked on %s (frame %r, stale after %.3f s)",
+                args.robot,
+                args.tracker_topic,
+                calibration.frame,
+                limits.stale_s,
+            )
         while not stop.wait(0.1):
             if not robot.ok():
                 log.error("robot %s: ROS shut this node down; stopping", args.robot)
@@ -220,6 +324,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for entity in entities:
             entity.undeclare()
         bridge.close()
+        if tracker is not None:
+            log.info("robot %s: handle poses: %s", args.robot, tracker.summary())
         publishers.close()
         time.sleep(0.1)  # let the last zero Twist and hold goal leave before ROS goes down
     robot.shutdown("cotransport fetch bridge exits")

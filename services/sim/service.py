@@ -5,19 +5,26 @@ the keys of the Fetch bridge, for any number of robot namespaces and, in each ru
 number of lanes: an experiment's trials run as one batch of robots, stepped together by
 one command frame per step. The backend is the run's (``spec.backend``); the human is
 simulated as the paper models it, r = r̃ + D·cumsum(ϖ) of the run's trajectory, drawn from
-the run's seed and each lane's trial.
+the run's seed and each lane's trial; or replayed from the run's recording; or, for a run
+whose human is ``tracked``, taken live from ``cotransport/<robot>/handle`` (a tracker, or a
+person at the keyboard with ``scripts/drive_handle.py``) through the same calibration and
+checks as the Fetch bridge's tracker, so a lab can rehearse with a person before the robot
+moves.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import threading
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from cotransport.checks import FloatArray
+from cotransport.errors import ParameterError
 from cotransport.numerics.backends import Backend, make_backend
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.trajectories import DT_S
@@ -25,8 +32,13 @@ from cotransport.runtime import robot_side, zenoh_config
 from cotransport.runtime.process import serve
 from cotransport.runtime.robot_side import RobotRun, RobotSide
 from cotransport.runtime.setup import RunSetup
+from cotransport.runtime.tracking import Calibration, HandleTracker, TrackerLimits
 from cotransport.runtime.zenoh_config import Publishers
-from cotransport.wire.messages import Contract
+from cotransport.wire import keys
+from cotransport.wire.messages import BadMessage, Contract
+
+#: Robot namespaces with a live handle at most (a flood of made-up names is refused).
+MAX_TRACKED_ROBOTS = 64
 
 log = logging.getLogger("cotransport.sim")
 
@@ -34,8 +46,41 @@ log = logging.getLogger("cotransport.sim")
 class Simulator(RobotSide):
     """Simulated robots for every robot namespace: one backend batch per run."""
 
-    def __init__(self, contract: Contract, publish: robot_side.Publish) -> None:
+    def __init__(
+        self,
+        contract: Contract,
+        publish: robot_side.Publish,
+        calibration: Calibration | None = None,
+        limits: TrackerLimits | None = None,
+    ) -> None:
         super().__init__(contract, publish, FetchKinematics(), "sim")
+        self.calibration = calibration or Calibration()
+        self.limits = limits or TrackerLimits()
+        self.trackers: dict[str, HandleTracker] = {}
+        self._trackers_lock = threading.Lock()
+
+    def handle_pose(self, payload: bytes, key: str) -> None:
+        """Take a ``handle_pose`` for its robot's tracker; never raises."""
+        try:
+            message = self.contract.decode("handle_pose", payload)
+            robot = message["robot"]
+            if key != keys.handle(robot):
+                raise BadMessage("handle_pose", "robot", "does not match the key")
+            with self._trackers_lock:
+                tracker = self.trackers.get(robot)
+                if tracker is None:
+                    if len(self.trackers) >= MAX_TRACKED_ROBOTS:
+                        raise BadMessage("handle_pose", "robot", "too many tracked robots")
+                    tracker = self.trackers[robot] = HandleTracker(self.calibration, self.limits)
+        except BadMessage as exc:
+            self.contract.report(log, exc)
+            return
+        refused = tracker.offer(message["frame"], message["position"], message["orientation"])
+        tracker.report(log, robot, refused)
+
+    def _tracker_of(self, robot: str) -> HandleTracker | None:
+        with self._trackers_lock:
+            return self.trackers.get(robot)
 
     def _prepare(self, setup: RunSetup) -> tuple[FloatArray, FloatArray, Backend]:
         lanes = len(setup.trials)
@@ -58,10 +103,16 @@ class Simulator(RobotSide):
 class SimulatorService:
     """A :class:`Simulator` on a session."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, calibration: Calibration | None = None) -> None:
         self.publishers = Publishers(session)
-        self.sim = Simulator(Contract(), self.publishers)
-        self._entities = robot_side.serve(session, self.sim)
+        self.sim = Simulator(Contract(), self.publishers, calibration)
+        self._entities = [
+            session.declare_subscriber(
+                keys.handle("*"),
+                lambda s: self.sim.handle_pose(s.payload.to_bytes(), str(s.key_expr)),
+            ),
+            *robot_side.serve(session, self.sim),
+        ]
 
     def close(self) -> None:
         for entity in self._entities:
@@ -72,6 +123,20 @@ class SimulatorService:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cotransport-sim", description=__doc__)
+    parser.add_argument(
+        "--handle-calibration",
+        type=Path,
+        help="calibration of the tracker on cotransport/<robot>/handle (JSON, as the Fetch "
+        "bridge's --tracker-calibration); default: poses in frame 'world', the sim's world",
+    )
     zenoh_config.add_arguments(parser)
     args = parser.parse_args(argv)
-    return serve(zenoh_config.from_args(args), "simulator", SimulatorService)
+    try:
+        calibration = Calibration.load(args.handle_calibration) if args.handle_calibration else None
+    except ParameterError as exc:
+        parser.error(str(exc))
+    return serve(
+        zenoh_config.from_args(args),
+        "simulator",
+        lambda session: SimulatorService(session, calibration),
+    )

@@ -72,6 +72,14 @@ class Reference(StrEnum):
     PREDICTED = "predicted"  # the LSTM's forecast from the observed poses (paper: A_P, B_P)
 
 
+class HumanSource(StrEnum):
+    """Where the human's handle r comes from."""
+
+    SIMULATED = "simulated"  # the paper's: r = r̃ + D·cumsum(ϖ), drawn from (seed, trial)
+    TRACKED = "tracked"  # a person, measured by the robot side's handle tracker, live
+    RECORDED = "recorded"  # a recorded handle path (`human_recording`), replayed
+
+
 class Clock(StrEnum):
     """How the robot side advances."""
 
@@ -155,6 +163,27 @@ class RunSpec(BaseModel):
         "its first row and started at the robot's carry pose; every step within "
         f"{MAX_STEP_M} m and {MAX_STEP_RAD} rad of the one before (`cotransport run "
         "--trajectory FILE.csv` reads one). null: the built-in trajectory.",
+    )
+    human: HumanSource = Field(
+        HumanSource.SIMULATED,
+        description="Where the human's handle comes from: 'simulated' (the paper's: r = r̃ "
+        "+ D·cumsum(ϖ), drawn from q, the seed and the trial), 'tracked' (a person, measured "
+        "live by the robot side's tracker: the Fetch bridge's --tracker-topic, the sim's "
+        "--handle-key; one trial of one algorithm) or 'recorded' (`human_recording` replayed).",
+    )
+    human_recording: list[Row6] | None = Field(
+        None,
+        max_length=MAX_PATH_POINTS,
+        description="The handle's recorded poses for human = 'recorded', rows [x, y, z, roll, "
+        "pitch, yaw] one every τ = 0.1 s, read as `path` is (offsets from the first row, "
+        "started at the carry pose); at least as many as the run's points (`cotransport run "
+        "--human FILE` reads a CSV or the human channel of an MCAP recording).",
+    )
+    path_shown: bool = Field(
+        False,
+        description="With a tracked human: the person was shown the trajectory and walks it, "
+        "so the nominal reference is allowed (the run's record says so); otherwise a tracked "
+        "run must use the predicted reference: a person's future is not known.",
     )
     reference: Reference = Field(
         Reference.NOMINAL,
@@ -307,7 +336,7 @@ class RunSpec(BaseModel):
     def _sigma_matrix(cls, value: list[list[float]] | None) -> list[list[float]] | None:
         return None if value is None else _checked_matrix(value, "Sigma", 3, definite=False)
 
-    @field_validator("path")
+    @field_validator("path", "human_recording")
     @classmethod
     def _followable_path(cls, value: list[list[float]] | None) -> list[list[float]] | None:
         if value is None:
@@ -339,6 +368,32 @@ class RunSpec(BaseModel):
                 f"predictor's reach), got {value}"
             )
         return value
+
+    @model_validator(mode="after")
+    def _human_source(self) -> Self:
+        recorded = self.human is HumanSource.RECORDED
+        if recorded != (self.human_recording is not None):
+            raise ValueError("human_recording is given exactly when human = 'recorded'")
+        if recorded and len(self.human_recording or []) < self.points():
+            raise ValueError(
+                f"human_recording has {len(self.human_recording or [])} poses, the run "
+                f"{self.points()}: give n_points or a longer recording"
+            )
+        tracked = self.human is HumanSource.TRACKED
+        if self.path_shown and not tracked:
+            raise ValueError("path_shown applies to a tracked human (human = 'tracked')")
+        if tracked and (self.trials != 1 or len(self.algorithms) != 1):
+            raise ValueError(
+                "a tracked human walks one trial of one algorithm: trials = 1 and one "
+                f"algorithm, not {self.trials} × {len(self.algorithms)}"
+            )
+        if tracked and self.reference is Reference.NOMINAL and not self.path_shown:
+            raise ValueError(
+                "a tracked person's future is not known: use reference = 'predicted' (the "
+                "LSTM's forecast), or set path_shown if the person was shown the trajectory "
+                "and walks it"
+            )
+        return self
 
     # ------------------------------------------------------------------ derived quantities
 
@@ -380,7 +435,17 @@ class RunSpec(BaseModel):
         return trajectory(self.trajectory, start).poses[: self.points()]
 
     def human_path(self, trial: int, kinematics: FetchKinematics) -> FloatArray:
-        """r (T, 6): the handle the simulated human of trial ``trial`` leads along."""
+        """r (T, 6): the handle the human of trial ``trial`` leads along, simulated or
+        recorded (a tracked human's is measured as the run goes).
+
+        Raises:
+            ParameterError: the human is tracked.
+        """
+        if self.human is HumanSource.TRACKED:
+            raise ParameterError("human", "a simulated or recorded human here", "tracked")
+        if self.human_recording is not None:
+            start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+            return custom(start, check_path(self.human_recording)).poses[: self.points()]
         return human_path(self.nominal(kinematics), self.human_sigma(), self.seed, trial)
 
     def human_sigma(self) -> FloatArray:

@@ -36,7 +36,7 @@ from cotransport.numerics.closed_loop import ClosedLoopResult, HorizonSource, ru
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Variant
-from cotransport.spec import Cell, Experiment, Reference, RunSpec
+from cotransport.spec import Cell, Experiment, HumanSource, Reference, RunSpec
 
 #: The cell whose tracked paths are kept for Fig. 3 and per-step costs for Fig. 4.
 FIGURE_CELL = {"Q": 1000.0, "q": 0.4}
@@ -137,9 +137,16 @@ def run_trials(
 ) -> ClosedLoopResult:
     """The given trials of one of ``spec``'s algorithms, in this process, in one batch."""
     kin = kinematics or _kinematics()
+    if spec.human is HumanSource.TRACKED:
+        raise ParameterError(
+            "human", "a simulated or recorded human in process (a tracked one needs the "
+            "services: the sim's or the Fetch bridge's tracker)", "tracked",
+        )  # fmt: skip
     planner = spec.planner_config(variant)
     r_tilde = spec.nominal(kin)
     rnd = trial_randomness(spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates)
+    recorded = spec.human is HumanSource.RECORDED
+    human = np.stack([spec.human_path(i, kin) for i in trials]) if recorded else None
     actuators = spec.actuator_model()
     return run_closed_loop(
         kin,
@@ -151,6 +158,7 @@ def run_trials(
         backend=make_backend(spec.backend, kin, planner.dt_s, actuators),
         actuators=actuators,
         compensate=spec.compensation,
+        human=human,
     )
 
 

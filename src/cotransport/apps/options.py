@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from cotransport.errors import ParameterError, RefusedValueError, UnknownNameError
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
-from cotransport.spec import ActuatorName, RunSpec
+from cotransport.spec import ActuatorName, HumanSource, RunSpec
 
 #: The namespace attribute of field ``name`` (kept apart from the command's own options).
 PREFIX = "spec."
@@ -103,7 +103,23 @@ def given_fields(args: argparse.Namespace) -> dict[str, Any]:
     actuators = fields.get("actuators")
     if isinstance(actuators, str) and actuators not in set(ActuatorName):
         fields["actuators"] = read_settings("actuators", actuators)
+    human = fields.get("human")
+    if isinstance(human, str) and human not in set(HumanSource):
+        fields["human"] = HumanSource.RECORDED.value
+        fields["human_recording"] = read_recording(human)
     return fields
+
+
+def read_recording(path: str) -> list[list[float]]:
+    """A recorded human: the human channel of an MCAP recording, or a CSV path file."""
+    if path.endswith(".mcap"):
+        from cotransport.runtime.recording import recorded_human  # needs the [recorder] extra
+
+        return recorded_human(Path(path))
+    try:
+        return read_path_csv(path)
+    except ParameterError as exc:
+        raise ParameterError("human", exc.expected + " (or an MCAP recording)", exc.got) from None
 
 
 def spec_from_args(

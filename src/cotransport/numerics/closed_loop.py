@@ -389,6 +389,7 @@ def run_closed_loop(
     backend: Backend | None = None,
     actuators: Actuators = IDEAL,
     compensate: bool = True,
+    human: FloatArray | None = None,
 ) -> ClosedLoopResult:
     """Run a batch of trials of one algorithm along the nominal trajectory ``r_tilde``.
 
@@ -403,11 +404,13 @@ def run_closed_loop(
         backend: What executes the commands, behind ``actuators`` already where they are
             not ideal (``make_backend``); by default the exact kinematics behind them.
         actuators, compensate: As :func:`run_lanes`.
+        human: (trials, T, 6) the handle each trial's human leads along; by default the
+            simulated one, r̃ + D·cumsum(ϖ) of ``randomness``'s disturbance.
     """
     world = SimulatedWorld(
         kinematics,
         backend or make_backend("kinematic", kinematics, config.dt_s, actuators),
-        realized_reference(r_tilde, randomness.disturbance),
+        realized_reference(r_tilde, randomness.disturbance) if human is None else human,
         theta_start,
         horizon_source or NominalHorizon(r_tilde, config.horizon),
     )

@@ -36,6 +36,7 @@ from typing import IO, Any, NamedTuple
 
 import zenoh
 
+from cotransport.errors import ParameterError
 from cotransport.extras import requires_extra
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import BadMessage, Contract, parse_json
@@ -59,6 +60,7 @@ KIND_OF_KEY = {
     "command": "command",
     "events": "run_event",
     "estop": "estop",
+    "handle": "handle_pose",
 }
 
 #: Chunks close at this size (bytes, uncompressed): small enough that a killed recorder
@@ -603,3 +605,31 @@ def repair(source: Path, target: Path) -> int:
 
 def topic_counts(messages: Sequence[RecordedMessage]) -> Counter[str]:
     return Counter(m.topic for m in messages)
+
+
+def recorded_human(path: Path) -> list[list[float]]:
+    """The human's handle in a recording, one pose a step (lane 0) from its first run's
+    ``cotransport/<robot>/human`` channel: what ``--human FILE.mcap`` replays.
+
+    Raises:
+        ParameterError: unreadable, no human channel, or steps missing.
+    """
+    try:
+        messages = read_messages(path)
+    except (OSError, McapError) as exc:
+        raise ParameterError("human", "a readable MCAP recording", f"{path}: {exc}") from None
+    poses: dict[int, list[float]] = {}
+    run_id = None
+    for message in messages:
+        if kind_of_key(message.topic) != "human_observation" or message.message_encoding != "json":
+            continue
+        observed = message.json()
+        run_id = run_id or observed["run_id"]
+        if observed["run_id"] == run_id:
+            poses.setdefault(observed["step"], observed["pose"][0])  # a repeat is the same
+    if not poses:
+        raise ParameterError("human", "a recording with a cotransport/<robot>/human channel", path)
+    missing = sorted(set(range(max(poses) + 1)) - set(poses))
+    if missing:
+        raise ParameterError("human", "every step's observation", f"{path}: steps {missing[:5]}")
+    return [poses[step] for step in range(len(poses))]

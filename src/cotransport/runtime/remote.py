@@ -55,7 +55,8 @@ class Mailbox:
     side's for ``state`` and ``human``, the predictor's for ``horizon``. Frames that come
     before the keys do (the robot side publishes step 0 as it answers the setup) wait, a few
     per step, until :meth:`trust` gives them; only the next :data:`STEPS_AHEAD` steps are
-    kept, so nothing published far ahead fills memory.
+    kept, so nothing published far ahead fills memory. A signed state that says the robot
+    side halted the run (``halt``) ends every wait with its reason.
     """
 
     KINDS: ClassVar[dict[str, str]] = {
@@ -74,6 +75,7 @@ class Mailbox:
         self.run_id = run_id
         self.lanes = lanes
         self.last_tag: dict[str, bytes] = {}  # the tag of the frame :meth:`wait` returned last
+        self.halted = ""  # why the robot side halted the run ("" while it goes on)
         self._frames: dict[tuple[str, int], tuple[Frame, bytes]] = {}  # with their tags
         self._unverified: dict[tuple[str, int], list[tuple[Frame, bytes, bytes | None]]] = {}
         self._keys: dict[str, bytes] = {}
@@ -103,6 +105,8 @@ class Mailbox:
             self.contract.rejected[self.KINDS[name]] += 1
             why = "not signed by the run's " + ("predictor" if name == "horizon" else "robot")
             self.contract.report(log, BadMessage(self.KINDS[name], "$", why))
+        elif name == "state" and "halt" in frame.header:
+            self.halted = self.halted or frame.header["halt"]
         elif (name, step) not in self._frames:
             self._frames[(name, step)] = (frame, tag or b"")  # the first signed one counts
 
@@ -151,6 +155,8 @@ class Mailbox:
         next_nudge = time.monotonic() + nudge_after_s
         with self._ready:
             while (name, step) not in self._frames:
+                if self.halted:
+                    raise RunError(f"the robot side halted the run: {self.halted}")
                 now = time.monotonic()
                 if now >= end:
                     raise RunError(f"no {name} message for step {step} within {timeout_s} s")

@@ -11,6 +11,12 @@ and human observation 0. Then, for every step t:
   command did not come runs with the robot stopped (the robot-side watchdog) and counts
   as missed.
 
+The human observation is the run's human path (simulated or recorded, computed at setup),
+or, for a tracked human, the latest pose of the robot side's :class:`HandleTracker` when the
+step is published. A robot side that cannot go on (the tracker went quiet) halts the run:
+it stops the robot and publishes a state whose ``halt`` says why, on which the planner's
+run ends with that reason.
+
 A command for step t − 1 asks for state t again (the planner missed it); a command for any
 other step is dropped. Every message is checked against the contract first; a bad one is
 counted and dropped, never executed. This module holds no Zenoh: payloads come in through
@@ -34,9 +40,17 @@ import zenoh
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import N_INPUT, FetchKinematics
+from cotransport.numerics.pose import wrap_angle
 from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.setup import ABANDONED_AFTER_S, RunSetup, parse_setup
-from cotransport.spec import Clock
+from cotransport.runtime.tracking import (
+    HandleLostError,
+    HandleTracker,
+    matrix_of_pose,
+    pose_of_matrix,
+    rotation_angle,
+)
+from cotransport.spec import Clock, HumanSource
 from cotransport.wire import auth, keys
 from cotransport.wire.messages import BadMessage, Contract, now_us
 
@@ -44,6 +58,16 @@ log = logging.getLogger("cotransport.robot")
 
 #: ``publish(key, payload, attachment)``: how a robot side puts a signed frame on the wire.
 Publish = Callable[[str, bytes, bytes], None]
+#: A tracked run starts only with the handle this close to the gripper (m, rad): farther
+#: means a wrong calibration or a person not in place, and the first step would lurch.
+START_TOLERANCE_M = 0.10
+START_TOLERANCE_RAD = 0.35
+#: Longest halt reason sent (characters).
+MAX_HALT_CHARS = 500
+
+
+class SetupRefusedError(CotransportError):
+    """A run cannot start here (the setup is refused with why)."""
 
 
 @dataclass
@@ -78,6 +102,10 @@ class RobotRun:
     def realtime(self) -> bool:
         return self.setup.spec.clock is Clock.REALTIME
 
+    @property
+    def tracked(self) -> bool:
+        return self.setup.spec.human is HumanSource.TRACKED
+
 
 class RobotSide:
     """The robot side of every run on the robot namespaces it serves.
@@ -92,6 +120,8 @@ class RobotSide:
         kinematics: The Fetch model (EE poses, the simulated human's start).
         service: The name setup replies give.
         namespace: The one robot namespace served, or None for any.
+        tracker: The handle tracker of a tracked human (None: this robot side has none,
+            and refuses tracked runs).
     """
 
     def __init__(
@@ -101,8 +131,10 @@ class RobotSide:
         kinematics: FetchKinematics,
         service: str,
         namespace: str | None = None,
+        tracker: HandleTracker | None = None,
     ) -> None:
         self.contract = contract
+        self.tracker = tracker
         self.kinematics = kinematics
         self.service = service
         self.namespace = namespace
@@ -141,6 +173,18 @@ class RobotSide:
 
     def _finished(self, run: RobotRun) -> None:
         """The run reached its last step (the robot may stop)."""
+
+    def _halted(self, run: RobotRun, why: str) -> None:
+        """The run was halted (the caller holds ``run.lock``): stop the robot."""
+
+    def _tracker_of(self, robot: str) -> HandleTracker | None:
+        """The handle tracker of ``robot``'s tracked human (None: there is none here)."""
+        return self.tracker
+
+    def _tracker_to_run(self, run: RobotRun) -> FloatArray:
+        """(4, 4) the robot's fixed frame (the tracker's calibration target) in the run's
+        world frame: the identity where they are one (the sim)."""
+        return np.eye(4)
 
     # ------------------------------------------------------------------ setup
 
@@ -192,12 +236,24 @@ class RobotSide:
             return f"robot {robot} is in run {run_id} (its planner heard {silent_s:.1f} s ago)"
 
     def _start(self, setup: RunSetup) -> RobotRun:
-        base_xy, theta, body = self._prepare(setup)
         spec, kin = setup.spec, self.kinematics
-        human = np.stack([spec.human_path(trial, kin) for trial in setup.trials])
+        tracked = spec.human is HumanSource.TRACKED
+        if tracked and self._tracker_of(setup.robot) is None:
+            raise SetupRefusedError(
+                f"{self.service}: no handle tracker for robot {setup.robot}, which a tracked "
+                "human needs (the Fetch bridge's --tracker-topic; the sim takes the poses "
+                f"on {keys.handle(setup.robot)})"
+            )
+        base_xy, theta, body = self._prepare(setup)
         lanes = len(setup.trials)
+        if tracked:  # measured step by step; the spec allows one lane
+            human = np.full((lanes, spec.points(), 6), np.nan)
+        else:
+            human = np.stack([spec.human_path(trial, kin) for trial in setup.trials])
         zeros = np.zeros((lanes, N_INPUT))
         run = RobotRun(setup, human, base_xy, theta, u_executed=zeros, body=body)
+        if tracked:
+            self._check_start(run)
         with self._runs_lock:
             old, self._runs[setup.robot] = self._runs.get(setup.robot), run
         if old is not None:
@@ -213,6 +269,59 @@ class RobotSide:
         if run.realtime:
             threading.Thread(target=self._clock, args=(run,), daemon=True).start()
         return run
+
+    def _check_start(self, run: RobotRun) -> None:
+        """A tracked run starts with the handle at the gripper, or not at all."""
+        try:
+            handle = self._tracked_pose(run)
+        except HandleLostError as exc:
+            raise SetupRefusedError(f"{exc}: the run cannot start") from None
+        ee = self.kinematics.ee_pose(run.base_xy[0], run.theta[0])
+        off_m = float(np.linalg.norm(handle[:3] - ee[:3]))
+        off_rad = rotation_angle(matrix_of_pose(handle), matrix_of_pose(ee))
+        if off_m > START_TOLERANCE_M or off_rad > START_TOLERANCE_RAD:
+            raise SetupRefusedError(
+                f"the tracked handle is {off_m:.3f} m and {off_rad:.2f} rad from the gripper "
+                f"(at most {START_TOLERANCE_M} m, {START_TOLERANCE_RAD} rad): check the "
+                "calibration, and that the person holds the object"
+            )
+        run.human[:, 0] = handle
+
+    def _tracked_pose(self, run: RobotRun) -> FloatArray:
+        """The tracked handle (6,) in the run's frame now, its angles continuous with the
+        step before.
+
+        Raises:
+            HandleLostError: the tracker gave no fresh pose.
+        """
+        tracker = self._tracker_of(run.setup.robot)
+        if tracker is None:
+            raise HandleLostError(f"no handle tracker for robot {run.setup.robot}")
+        pose = pose_of_matrix(self._tracker_to_run(run) @ tracker.handle())
+        if run.step > 0:
+            before = run.human[0, run.step - 1, 3:]
+            pose[3:] = before + wrap_angle(pose[3:] - before)
+        return pose
+
+    def halt(self, run: RobotRun, why: str) -> None:
+        """End ``run`` here (the caller holds ``run.lock``): stop the robot, and tell the
+        planner why with a state whose ``halt`` says it."""
+        if run.ended:
+            return
+        run.ended = True
+        self.counts["halted"] += 1
+        log.error("robot %s: run %s halted: %s", run.setup.robot, run.setup.run_id, why)
+        self._halted(run, why)
+        head = {
+            "robot": run.setup.robot, "run_id": run.setup.run_id, "step": run.step + 1,
+            "stamp_us": now_us(), "lanes": run.lanes, "halt": why[:MAX_HALT_CHARS],
+        }  # fmt: skip
+        ee = self.kinematics.ee_pose(run.base_xy, run.theta)
+        arrays = [("base_xy", run.base_xy), ("theta", run.theta), ("ee_pose", ee)]
+        state = self.contract.encode_frame(
+            "robot_state", head, [*arrays, ("u_executed", run.u_executed)], check=False
+        )
+        self._publish_raw(keys.state(run.setup.robot), state, auth.sign(run.key, state))
 
     def run_of(self, robot: str) -> RobotRun | None:
         with self._runs_lock:
@@ -297,6 +406,12 @@ class RobotSide:
     def _publish(self, run: RobotRun) -> None:
         """State and human observation of ``run.step`` (the caller holds ``run.lock``)."""
         setup = run.setup
+        if run.tracked and run.step > 0:  # step 0's was taken by the setup's check
+            try:
+                run.human[:, run.step] = self._tracked_pose(run)
+            except HandleLostError as exc:
+                self.halt(run, str(exc))
+                return
         ee = self.kinematics.ee_pose(run.base_xy, run.theta)
         head = {
             "robot": setup.robot,

@@ -40,6 +40,11 @@ def predictor_setup(robot: str) -> str:
     return f"{PREFIX}/{robot}/predictor/setup"
 
 
+def handle(robot: str) -> str:
+    """The human's handle in the tracker's frame, a tracker -> sim."""
+    return f"{PREFIX}/{robot}/handle"
+
+
 def estop(robot: str) -> str:
     """E-stop (latching) of a robot."""
     return f"{PREFIX}/{robot}/estop"

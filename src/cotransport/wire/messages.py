@@ -46,6 +46,7 @@ KINDS = (
     "setup_reply",
     "run_event",
     "estop",
+    "handle_pose",
     "error_reply",
 )
 

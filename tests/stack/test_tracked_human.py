@@ -1,0 +1,231 @@
+"""A tracked human through the sim: live handle poses on Zenoh, with what a tracker gets
+wrong, a halt when they stop, and a recording of the run replayed as its path.
+
+The walker is the test's own Zenoh session publishing ``handle_pose`` messages as a
+tracker (or ``scripts/drive_handle.py``) does: the path's poses at 50 Hz, a pose every 0.1 s
+of the walk, with tracker noise, poses in another frame, outliers and a NaN among them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from cotransport.apps.stack import Stack, local_stack
+from cotransport.numerics.dare import sigma_from_q
+from cotransport.runtime import zenoh_config
+from cotransport.runtime.recording import SessionRecorder, read_messages, recorded_human
+from cotransport.runtime.remote import RunError
+from cotransport.spec import RunSpec
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract, now_us
+
+from .helpers import KIN, Planner, wait_until
+
+ROBOT = "tracked0"
+N_POINTS = 40
+PUBLISH_HZ = 50.0
+
+
+def quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    """(x, y, z, w) of R = Rz(yaw)·Ry(pitch)·Rx(roll), written out independently of the
+    project's own conversions."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    ]
+
+
+class Walker(threading.Thread):
+    """Publishes a walk along ``poses`` (one every 0.1 s) as a tracker would, until stopped
+    or ``quiet_after_s``; keeps every pose a good tracker would have sent. The person holds
+    the first pose until the run's first state (the robot is ready), then walks."""
+
+    def __init__(self, endpoint: str, poses: np.ndarray, quiet_after_s: float = math.inf):
+        super().__init__(daemon=True)
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self.contract = Contract()
+        self.poses = poses
+        self.quiet_after_s = quiet_after_s
+        self.good: list[list[float]] = []  # the 6-D poses of the messages a tracker accepts
+        self.bad = {"wrong_frame": 0, "jump": 0, "non_finite": 0}
+        self.last_good_s = 0.0
+        self.stop = threading.Event()
+        self.going = threading.Event()
+        self._state = self.session.declare_subscriber(
+            keys.state(ROBOT), lambda _: self.going.set()
+        )
+        self._rng = np.random.default_rng(3)
+
+    def message(self, pose: np.ndarray, frame: str = "world") -> bytes:
+        return self.contract.encode(
+            "handle_pose",
+            {
+                "robot": ROBOT,
+                "stamp_us": now_us(),
+                "frame": frame,
+                "position": [float(v) for v in pose[:3]],
+                "orientation": quaternion(*(float(v) for v in pose[3:])),
+            },
+        )
+
+    def run(self) -> None:
+        publisher = zenoh_config.control_publisher(self.session, keys.handle(ROBOT))
+        started, walked_from = time.monotonic(), math.inf
+        for n in range(10**6):
+            now = time.monotonic()
+            if self.stop.is_set() or now - started > self.quiet_after_s:
+                break
+            if self.going.is_set():
+                walked_from = min(walked_from, now)
+            index = min(int(max(now - walked_from, 0.0) / 0.1), len(self.poses) - 1)
+            pose = self.poses[index] + np.r_[self._rng.normal(0, 0.002, 3), 0, 0, 0]
+            if n % 10 == 5:
+                publisher.put(self.message(pose, frame="camera"))
+                self.bad["wrong_frame"] += 1
+            elif n % 17 == 8:  # a reflection half a metre off
+                publisher.put(self.message(pose + np.r_[0.5, 0, 0, 0, 0, 0]))
+                self.bad["jump"] += 1
+            elif n == 30:  # JSON has no NaN: the contract refuses it before the tracker
+                text = self.message(pose).decode().replace('"position":[', '"position":[NaN,', 1)
+                publisher.put(text.encode())
+                self.bad["non_finite"] += 1
+            else:
+                publisher.put(self.message(pose))
+                self.good.append(pose.tolist())
+                self.last_good_s = time.monotonic()
+            time.sleep(1.0 / PUBLISH_HZ)
+        publisher.undeclare()
+
+    def close(self) -> None:
+        self.stop.set()
+        self.join(5.0)
+        self._state.undeclare()
+        self.session.close()
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    with local_stack(tmp_path_factory.mktemp("tracked"), workers=1) as stack:
+        yield stack
+
+
+@pytest.fixture
+def planner(stack: Stack) -> Iterator[Planner]:
+    planner = Planner(stack.endpoint)
+    assert planner.pool.wait_for(1, 30.0)
+    yield planner
+    planner.close()
+
+
+def walk() -> np.ndarray:
+    """The slalom's first poses from the carry pose: where the person leads the handle."""
+    return RunSpec(trajectory="slalom", n_points=N_POINTS + 40).nominal(KIN)
+
+
+TRACKED: dict[str, Any] = {"human": "tracked", "reference": "predicted", "trajectory": "slalom"}
+
+
+def test_the_sim_follows_a_tracked_person(stack: Stack, planner: Planner, tmp_path: Path) -> None:
+    walker = Walker(stack.endpoint, walk())
+    recorder = SessionRecorder(planner.session, f"cotransport/{ROBOT}/**", tmp_path / "run.mcap")
+    walker.start()
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        # in real time: the person walks at the slalom's 0.18 m/s whatever the planner does
+        result = planner.run(robot=ROBOT, n_points=N_POINTS, clock="realtime", **TRACKED)
+    finally:
+        walker.close()
+        recorder.close()
+    assert result.steps == N_POINTS - 1
+    # Every human observation is one of the poses a tracker accepts, unchanged.
+    observed = np.array(recorded_human(tmp_path / "run.mcap"))
+    assert observed.shape == (N_POINTS, 6)
+    good = np.array(walker.good)
+    distance = np.linalg.norm(good[None, :, :3] - observed[:, None, :3], axis=2)
+    nearest = np.argmin(distance, axis=1)
+    assert np.max(distance[np.arange(N_POINTS), nearest]) < 1e-12
+    # through a quaternion and back: equal to rounding
+    np.testing.assert_allclose(observed[:, 3:], good[nearest, 3:], atol=1e-9)
+    # the person walked 4 s of the slalom (0.5 m as the crow flies), and the gripper followed
+    assert np.linalg.norm(observed[-1, :2] - observed[0, :2]) > 0.3
+    ee = np.array(
+        [
+            m.json()["ee_pose"][0][:3]
+            for m in read_messages(tmp_path / "run.mcap")
+            if m.topic == keys.state(ROBOT) and m.message_encoding == "json"
+        ][:N_POINTS]
+    )
+    error = np.linalg.norm(ee - observed[:, :3], axis=1)
+    rms = float(np.sqrt(np.mean(error[1:] ** 2)))
+    print(f"tracked person in the sim: EE RMS {rms:.4f} m, max {error.max():.4f} m")
+    assert rms < 0.1
+    assert all(walker.bad.values())
+    log = (stack.log_dir / "sim.log").read_text()
+    assert "handle pose refused: wrong frame" in log
+    assert "handle pose refused: jump: moved 0.5" in log or "jump 1" in log
+    assert "handle_pose" in log  # the NaN, refused by the contract
+
+
+def test_a_tracker_that_goes_quiet_halts_the_run(stack: Stack, planner: Planner) -> None:
+    walker = Walker(stack.endpoint, walk(), quiet_after_s=2.0)
+    walker.start()
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        with pytest.raises(RunError, match=r"halted the run: tracker: no handle pose for 0\.3"):
+            planner.run(robot=ROBOT, n_points=2000 // 10, **TRACKED)  # longer than the walk
+    finally:
+        walker.close()
+
+
+def test_no_tracker_no_tracked_run(stack: Stack, planner: Planner) -> None:
+    with pytest.raises(RunError, match="no handle tracker for robot nobody"):
+        planner.run(robot="nobody", n_points=N_POINTS, **TRACKED)
+
+
+def test_a_handle_far_from_the_gripper_is_refused(stack: Stack, planner: Planner) -> None:
+    far = walk() + np.r_[0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
+    walker = Walker(stack.endpoint, far)
+    walker.start()
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        with pytest.raises(RunError, match=r"the tracked handle is 0\.3\d* m .* from the gripper"):
+            planner.run(robot=ROBOT, n_points=N_POINTS, **TRACKED)
+    finally:
+        walker.close()
+
+
+def test_a_recording_replays_as_its_path(stack: Stack, planner: Planner, tmp_path: Path) -> None:
+    """The recording of a tracked run, replayed as the human (human = 'recorded'), gives
+    the C_total of the same poses given as the trajectory with a human that follows it
+    exactly (q = 0, the planner's Σ that of q = 0.4 given as Sigma)."""
+    walker = Walker(stack.endpoint, walk())
+    recorder = SessionRecorder(planner.session, f"cotransport/{ROBOT}/**", tmp_path / "run.mcap")
+    walker.start()
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        planner.run(robot=ROBOT, n_points=N_POINTS, **TRACKED)
+    finally:
+        walker.close()
+        recorder.close()
+    rows = recorded_human(tmp_path / "run.mcap")
+    sigma = sigma_from_q(0.4, "std").tolist()
+    common: dict[str, Any] = {"path": rows, "reference": "predicted", "n_points": N_POINTS}
+    replayed = planner.run(robot="replay0", human="recorded", human_recording=rows, q=0.4, **common)
+    as_path = planner.run(robot="replay0", q=0.0, Sigma=sigma, **common)
+    print(f"C_total replayed {replayed.cost_total!r}, as the path {as_path.cost_total!r}")
+    assert replayed.cost_total == as_path.cost_total
+    assert replayed.steps == as_path.steps == N_POINTS - 1
