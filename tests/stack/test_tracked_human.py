@@ -65,9 +65,7 @@ class Walker(threading.Thread):
         self.last_good_s = 0.0
         self.stop = threading.Event()
         self.going = threading.Event()
-        self._state = self.session.declare_subscriber(
-            keys.state(ROBOT), lambda _: self.going.set()
-        )
+        self._state = self.session.declare_subscriber(keys.state(ROBOT), lambda _: self.going.set())
         self._rng = np.random.default_rng(3)
 
     def message(self, pose: np.ndarray, frame: str = "world") -> bytes:

@@ -235,9 +235,7 @@ class HandleTracker:
         self._latest: tuple[FloatArray, float] | None = None  # r in odom (4, 4), received_s
         self._reported_s = -math.inf
 
-    def offer(
-        self, frame: str, position: Sequence[float], quaternion_xyzw: Sequence[float]
-    ) -> str:
+    def offer(self, frame: str, position: Sequence[float], quaternion_xyzw: Sequence[float]) -> str:
         """Take one tracker pose; returns why it was refused ("" when accepted)."""
         now = self._clock()
         refusal = ("", "")
