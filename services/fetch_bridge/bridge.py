@@ -301,6 +301,10 @@ class Bridge(RobotSide):
             self.config.robot,
             why,
         )
+        if self.tracker is not None:
+            log.info(
+                "robot %s: handle poses at the halt: %s", self.config.robot, self.tracker.summary()
+            )
 
     def _tracker_to_run(self, run: RobotRun) -> FloatArray:
         frame: RunFrame = run.body

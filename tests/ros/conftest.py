@@ -40,6 +40,7 @@ GENERATE_MSGS = BRIDGE_DIR / "generate_msgs.py"
 APT_PACKAGES = BRIDGE_DIR / "apt-packages.txt"
 FAKE_FETCH = HERE / "fake_fetch.py"
 FETCH_PROBE = HERE / "fetch_probe.py"
+FAKE_TRACKER = HERE / "fake_tracker.py"
 
 DEBIAN_PYTHON = Path(os.environ.get("COTRANSPORT_ROS_PYTHON", "/usr/bin/python3"))
 ROSMASTER = Path("/usr/bin/rosmaster")
@@ -175,17 +176,18 @@ class RosGraph:
         code, _, (publishers, _, _) = state
         return {topic for topic, nodes in publishers if nodes} if code == 1 else set()
 
-    def start_probe(self, *args: str) -> BackgroundProbe:
-        """Start ``fetch_probe.py args`` and return at once (``listen`` runs beside a test)."""
+    def start_probe(self, *args: str, script: Path = FETCH_PROBE) -> BackgroundProbe:
+        """Start ``fetch_probe.py args`` (or another ``script`` that prints a ready line and
+        a report, ``fake_tracker.py``) and return at once: it runs beside the test."""
         proc = subprocess.Popen(
-            [str(DEBIAN_PYTHON), str(FETCH_PROBE), *args],
+            [str(DEBIAN_PYTHON), str(script), *args],
             env=self.env,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             preexec_fn=_die_with_parent,
         )
-        probe = BackgroundProbe(proc, " ".join(args))
+        probe = BackgroundProbe(proc, " ".join([script.name, *args]))
         self.background.append(probe)
         return probe
 
@@ -230,7 +232,7 @@ class BackgroundProbe:
         if not line.strip() or not json.loads(line).get("ready"):
             self.proc.kill()
             _, err = self.proc.communicate(timeout=10)
-            pytest.fail(f"fetch_probe {self.what} never got ready:\n{err.decode()}", pytrace=False)
+            pytest.fail(f"{self.what} never got ready:\n{err.decode()}", pytrace=False)
 
     def report(self, timeout_s: float = 60.0) -> dict[str, Any]:
         """Wait for the probe to end; its JSON report."""
@@ -238,7 +240,7 @@ class BackgroundProbe:
         lines = out.decode().strip().splitlines()
         if self.proc.returncode != 0 or not lines:
             pytest.fail(
-                f"fetch_probe {self.what} exited {self.proc.returncode}:\n{err.decode()}",
+                f"{self.what} exited {self.proc.returncode}:\n{err.decode()}",
                 pytrace=False,
             )
         report: dict[str, Any] = json.loads(lines[-1])
