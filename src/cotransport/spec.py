@@ -373,23 +373,23 @@ class RunSpec(BaseModel):
     def _human_source(self) -> Self:
         recorded = self.human is HumanSource.RECORDED
         if recorded != (self.human_recording is not None):
-            raise ValueError("human_recording is given exactly when human = 'recorded'")
+            raise ValueError("human_recording: given exactly when human = 'recorded'")
         if recorded and len(self.human_recording or []) < self.points():
             raise ValueError(
-                f"human_recording has {len(self.human_recording or [])} poses, the run "
+                f"human_recording: {len(self.human_recording or [])} poses, the run has "
                 f"{self.points()}: give n_points or a longer recording"
             )
         tracked = self.human is HumanSource.TRACKED
         if self.path_shown and not tracked:
-            raise ValueError("path_shown applies to a tracked human (human = 'tracked')")
+            raise ValueError("path_shown: applies to a tracked human (human = 'tracked')")
         if tracked and (self.trials != 1 or len(self.algorithms) != 1):
             raise ValueError(
-                "a tracked human walks one trial of one algorithm: trials = 1 and one "
+                "human: a tracked human walks one trial of one algorithm: trials = 1 and one "
                 f"algorithm, not {self.trials} × {len(self.algorithms)}"
             )
         if tracked and self.reference is Reference.NOMINAL and not self.path_shown:
             raise ValueError(
-                "a tracked person's future is not known: use reference = 'predicted' (the "
+                "human: a tracked person's future is not known: use reference = 'predicted' (the "
                 "LSTM's forecast), or set path_shown if the person was shown the trajectory "
                 "and walks it"
             )

@@ -138,3 +138,33 @@ def test_bad_query_parameters(api: ApiServer) -> None:
         response = api.client.get("/runs", params=params)
         assert response.status_code == 422
         assert response.json()["detail"][0]["loc"] == ["query", field]
+
+
+@pytest.mark.parametrize(
+    ("config", "words"),
+    [
+        # a person's future is unknown: a tracked human needs the predicted reference
+        ({"human": "tracked", "algorithms": ["PO-HU"]}, "human: a tracked person's future"),
+        ({"human": "tracked", "reference": "predicted"}, "one trial of one algorithm"),
+        ({"human": "recorded"}, "human_recording: given exactly when"),
+        ({"path_shown": True}, "path_shown: applies to a tracked human"),
+    ],
+)
+def test_a_tracked_human_is_refused_what_a_person_cannot_do(
+    api: ApiServer, config: dict[str, Any], words: str
+) -> None:
+    response = api.client.post("/runs", json={"n_points": SHORT, **config})
+    assert response.status_code == 422, response.text
+    assert any(words in e["msg"] for e in response.json()["detail"]), response.text
+
+
+def test_a_person_shown_the_path_is_in_the_record(api: ApiServer) -> None:
+    """Nominal with a tracked human, when the person walks the path they were shown: taken,
+    and the record says so (here the sim has no tracker for the run's robot: it fails)."""
+    config = {"n_points": SHORT, "human": "tracked", "path_shown": True, "algorithms": ["PO-HU"]}
+    response = api.client.post("/runs", json=config)
+    assert response.status_code == 202, response.text
+    run = api.wait(response.json()["id"])
+    assert run["config"]["human"] == "tracked" and run["config"]["path_shown"] is True
+    assert run["state"] == "failed"
+    assert "no handle tracker for robot" in run["error"]

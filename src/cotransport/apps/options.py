@@ -145,7 +145,15 @@ def refusal(exc: ValidationError, name_of: Any = str) -> RefusedValueError:
     """The first field a validation error is about, with its reason. For a field of two
     forms (a scale or a matrix) the reason is the one of the form that was given."""
     errors = exc.errors()
-    where = errors[0]["loc"][0] if errors[0]["loc"] else "value"
+    if not errors[0]["loc"]:  # a check across fields names the one it is about: "human: ..."
+        text = str(errors[0]["msg"]).removeprefix("Value error, ")
+        where, _, reason = text.partition(": ")
+        return (
+            RefusedValueError(name_of(where), reason)
+            if where.isidentifier()
+            else (RefusedValueError("value", text))
+        )
+    where = errors[0]["loc"][0]
     same = [e for e in errors if e["loc"] and e["loc"][0] == where]
     given_list = isinstance(same[0].get("input"), list)
     chosen = next(

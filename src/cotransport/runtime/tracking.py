@@ -3,8 +3,8 @@
 A motion-capture or marker tracker publishes the handle's pose in its own frame (ROS 1
 ``geometry_msgs/PoseStamped`` on the robot, the ``handle_pose`` message on Zenoh in the
 sim). :class:`HandleTracker` takes each pose as it arrives, refuses and counts what a person
-cannot have done (a pose from another frame, a non-finite one, a jump faster than a person
-moves the handle), and gives the robot side the latest accepted pose when a step is
+cannot have done (a pose from another frame, a non-finite one or one whose quaternion is not
+a unit one, a jump faster than a person moves the handle), and gives the robot side the latest accepted pose when a step is
 published, or :class:`HandleLostError` when none came for ``stale_s``.
 
 Frames: the tracker's poses ``h`` are mapped into the robot's fixed frame (its odometry
@@ -245,7 +245,7 @@ class HandleTracker:
             try:
                 r = self.calibration.handle_in_odom(pose_matrix(position, quaternion_xyzw))
             except ParameterError as exc:
-                refusal = ("non_finite", str(exc))
+                refusal = ("not_unit" if exc.name == "quaternion" else "non_finite", str(exc))
         with self._lock:
             if not refusal[0] and self._latest is not None:
                 refusal = self._implausible(r, now)

@@ -1,0 +1,152 @@
+"""The handle tracker: rigid transforms against an independent construction, the calibration
+recovered from its own equations, and every refusal a tracker's mistake must meet."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from cotransport.errors import ParameterError
+from cotransport.runtime.tracking import (
+    Calibration,
+    HandleLostError,
+    HandleTracker,
+    TrackerLimits,
+    matrix_of_pose,
+    pose_matrix,
+    pose_of_matrix,
+)
+from cotransport.spec import RunSpec
+
+RNG = np.random.default_rng(11)
+
+
+def random_rigid() -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = Rotation.random(random_state=RNG.integers(1 << 30)).as_matrix()
+    out[:3, 3] = RNG.uniform(-2, 2, 3)
+    return out
+
+
+def test_poses_and_quaternions_agree_with_scipy() -> None:
+    for _ in range(50):
+        pose = np.r_[
+            RNG.uniform(-2, 2, 3), RNG.uniform(-3, 3), RNG.uniform(-1.4, 1.4), RNG.uniform(-3, 3)
+        ]
+        expected = Rotation.from_euler("ZYX", pose[[5, 4, 3]]).as_matrix()  # Rz·Ry·Rx
+        np.testing.assert_allclose(matrix_of_pose(pose)[:3, :3], expected, atol=1e-12)
+        np.testing.assert_allclose(pose_of_matrix(matrix_of_pose(pose)), pose, atol=1e-9)
+        q = Rotation.from_matrix(expected).as_quat()  # x, y, z, w
+        np.testing.assert_allclose(pose_matrix(pose[:3], q), matrix_of_pose(pose), atol=1e-12)
+
+
+def test_calibration_is_recovered_from_one_correspondence() -> None:
+    """Touching: the gripper s is the tracked body h, so T = s·h⁻¹; holding: s = T·h·O."""
+    T, O = random_rigid(), random_rigid()  # noqa: E741
+    s = random_rigid()
+    np.testing.assert_allclose(Calibration.placing_tracker(s, np.linalg.inv(T) @ s), T, atol=1e-12)
+    h = np.linalg.inv(T) @ s @ np.linalg.inv(O)
+    calibration = Calibration("mocap", T)
+    np.testing.assert_allclose(calibration.placing_handle(s, h), O, atol=1e-12)
+    np.testing.assert_allclose(Calibration("mocap", T, O).handle_in_odom(h), s, atol=1e-12)
+
+
+def test_calibration_files(tmp_path: Path) -> None:
+    calibration = Calibration("mocap", random_rigid(), random_rigid())
+    path = tmp_path / "calibration.json"
+    path.write_text(calibration.to_json())
+    back = Calibration.load(path)
+    assert back.frame == "mocap"
+    np.testing.assert_allclose(back.tracker_to_odom, calibration.tracker_to_odom, atol=1e-12)
+    np.testing.assert_allclose(back.handle_to_ee, calibration.handle_to_ee, atol=1e-12)
+    for text in (
+        "not json",
+        json.dumps({"frame": "world", "extra": 1}),
+        json.dumps({"tracker_to_odom": {"xyz": [0, 0, 0]}}),
+        json.dumps({"tracker_to_odom": {"xyz": [0, 0, 0], "quat_xyzw": [0, 0, 0, 2]}}),
+        json.dumps({"handle_to_ee": {"xyz": [0, 0, 1e400], "quat_xyzw": [0, 0, 0, 1]}}),
+        json.dumps({"frame": ""}),
+    ):
+        path.write_text(text)
+        with pytest.raises(ParameterError):
+            Calibration.load(path)
+    with pytest.raises(ParameterError):
+        Calibration.load(tmp_path / "missing.json")
+    with pytest.raises(ParameterError, match="rigid"):
+        Calibration("world", np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+IDENTITY = [0.0, 0.0, 0.0, 1.0]
+
+
+def test_the_tracker_refuses_what_a_person_cannot_do() -> None:
+    clock = Clock()
+    tracker = HandleTracker(Calibration("mocap"), TrackerLimits(stale_s=0.3), clock)
+    with pytest.raises(HandleLostError, match="no handle pose in frame 'mocap' has come"):
+        tracker.handle()
+    assert tracker.offer("mocap", [1.0, 0.0, 0.9], IDENTITY) == ""
+    clock.now += 0.01
+    assert tracker.offer("camera", [1.0, 0.0, 0.9], IDENTITY).startswith("wrong frame")
+    assert tracker.offer("mocap", [1.0, math.nan, 0.9], IDENTITY).startswith("non finite")
+    assert tracker.offer("mocap", [1.0, 0.0, 0.9], [0.0, 0.0, 0.0, 0.0]).startswith("not unit")
+    # 0.1 m in 10 ms is 10 m/s: an outlier; 2 cm is a person (3 m/s) plus the noise allowed
+    assert tracker.offer("mocap", [1.1, 0.0, 0.9], IDENTITY).startswith("jump: moved 0.100 m")
+    assert tracker.offer("mocap", [1.02, 0.0, 0.9], IDENTITY) == ""
+    clock.now += 0.01
+    quarter_turn = Rotation.from_euler("z", 90, degrees=True).as_quat()
+    assert tracker.offer("mocap", [1.02, 0.0, 0.9], quarter_turn).startswith("jump: turned 1.571")
+    # a jump is judged from the last accepted pose, over the time since: after 1 s, 1 m is fine
+    clock.now += 0.2
+    np.testing.assert_allclose(tracker.handle()[:3, 3], [1.02, 0.0, 0.9])
+    clock.now += 0.11
+    with pytest.raises(HandleLostError, match=r"no handle pose for 0\.3\d+ s \(limit 0\.3 s\)"):
+        tracker.handle()
+    clock.now += 0.7
+    assert tracker.offer("mocap", [2.0, 0.0, 0.9], IDENTITY) == ""
+    counts = {"accepted": 3, "wrong_frame": 1, "non_finite": 1, "not_unit": 1, "jump": 2}
+    assert dict(tracker.counts) == counts
+    assert tracker.summary() == "accepted 3, jump 2, non_finite 1, not_unit 1, wrong_frame 1"
+
+
+def test_the_calibration_maps_the_handle_into_the_robots_frame() -> None:
+    T, O = random_rigid(), random_rigid()  # noqa: E741
+    r = random_rigid()
+    h = np.linalg.inv(T) @ r @ np.linalg.inv(O)
+    tracker = HandleTracker(Calibration("mocap", T, O))
+    quat = Rotation.from_matrix(h[:3, :3]).as_quat()
+    assert tracker.offer("mocap", h[:3, 3], quat) == ""
+    np.testing.assert_allclose(tracker.handle(), r, atol=1e-12)
+
+
+def test_a_recorded_human_is_replayed_in_process() -> None:
+    """In process as through the sim: human = 'recorded' leads along its poses, read as a
+    path is, and equals a human that follows the same path exactly (q = 0)."""
+    from cotransport.apps.experiments import run_trials
+    from cotransport.numerics.dare import sigma_from_q
+    from cotransport.numerics.planning import Variant
+
+    rows = [[0.01 * i, 0.003 * i, 0.0, 0.0, 0.0, 0.002 * i] for i in range(20)]
+    sigma = sigma_from_q(0.4, "std").tolist()
+    replayed = RunSpec(path=rows, human="recorded", human_recording=rows, algorithms=["PO-HU"])
+    as_path = RunSpec(path=rows, q=0.0, Sigma=sigma, algorithms=["PO-HU"])
+    costs = [run_trials(s, Variant.PO_HU, [0]).cost_total[0] for s in (replayed, as_path)]
+    assert costs[0] == costs[1]
+    with pytest.raises(ParameterError, match="tracked"):
+        run_trials(
+            RunSpec(human="tracked", reference="predicted", algorithms=["PO-HU"]),
+            Variant.PO_HU,
+            [0],
+        )
