@@ -165,6 +165,7 @@ def test_a_person_shown_the_path_is_in_the_record(api: ApiServer) -> None:
     response = api.client.post("/runs", json=config)
     assert response.status_code == 202, response.text
     run = api.wait(response.json()["id"])
-    assert run["config"]["human"] == "tracked" and run["config"]["path_shown"] is True
+    assert run["config"]["human"] == "tracked"
+    assert run["config"]["path_shown"] is True
     assert run["state"] == "failed"
     assert "no handle tracker for robot" in run["error"]
