@@ -9,6 +9,10 @@ of the walk, with tracker noise, poses in another frame, outliers and a NaN amon
 from __future__ import annotations
 
 import math
+import os
+import pty
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -227,3 +231,59 @@ def test_a_recording_replays_as_its_path(stack: Stack, planner: Planner, tmp_pat
     print(f"C_total replayed {replayed.cost_total!r}, as the path {as_path.cost_total!r}")
     assert replayed.cost_total == as_path.cost_total
     assert replayed.steps == as_path.steps == N_POINTS - 1
+
+
+DRIVE_HANDLE = Path(__file__).resolve().parents[2] / "scripts" / "drive_handle.py"
+
+
+def test_the_shipped_script_walks_a_person_for_the_sim(stack: Stack, planner: Planner) -> None:
+    """``scripts/drive_handle.py --walk``: a real process the sim's tracked run follows."""
+    script = subprocess.Popen(
+        [sys.executable, str(DRIVE_HANDLE), "--walk", "slalom", "--robot", "walker0",
+         "--connect", stack.endpoint],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        time.sleep(3.0)  # its session is up and publishing the start
+        result = planner.run(robot="walker0", n_points=20, clock="realtime", **TRACKED)
+    finally:
+        script.terminate()
+        script.wait(10)
+    assert result.steps == 19
+
+
+def test_the_shipped_script_moves_the_handle_with_the_keys(stack: Stack, planner: Planner) -> None:
+    """``scripts/drive_handle.py`` in a terminal (a pty): holding 'd' moves the handle to the
+    right (−y) at its speed; 'x' quits."""
+    seen: list[dict[str, Any]] = []
+    contract = Contract()
+    subscriber = planner.session.declare_subscriber(
+        keys.handle("keys0"),
+        lambda s: seen.append(contract.decode("handle_pose", s.payload.to_bytes())),
+    )
+    leader, follower = pty.openpty()
+    script = subprocess.Popen(
+        [sys.executable, str(DRIVE_HANDLE), "--robot", "keys0", "--speed", "0.2",
+         "--connect", stack.endpoint],
+        stdin=follower, stdout=follower, stderr=follower,
+    )  # fmt: skip
+    os.close(follower)
+    try:
+        assert wait_until(lambda: len(seen) > 10, 20.0)
+        before = np.array(seen[-1]["position"])
+        for _ in range(20):  # a held key, repeated every 50 ms for 1 s
+            os.write(leader, b"d")
+            time.sleep(0.05)
+        time.sleep(0.7)  # the key's hold ends: the handle stops
+        after = np.array(seen[-1]["position"])
+        os.write(leader, b"x")
+        assert script.wait(10) == 0
+    finally:
+        script.kill()
+        subscriber.undeclare()
+        os.close(leader)
+    moved = after - before
+    print(f"'d' held for 1 s: the handle moved {np.round(moved, 3).tolist()} m")
+    assert 0.15 < -moved[1] < 0.4  # 0.2 m/s for 1 s, and up to 0.6 s of the key's hold
+    assert abs(moved[0]) < 1e-9
+    assert abs(moved[2]) < 1e-9

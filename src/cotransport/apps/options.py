@@ -147,12 +147,10 @@ def refusal(exc: ValidationError, name_of: Any = str) -> RefusedValueError:
     errors = exc.errors()
     if not errors[0]["loc"]:  # a check across fields names the one it is about: "human: ..."
         text = str(errors[0]["msg"]).removeprefix("Value error, ")
-        where, _, reason = text.partition(": ")
-        return (
-            RefusedValueError(name_of(where), reason)
-            if where.isidentifier()
-            else (RefusedValueError("value", text))
-        )
+        field, _, reason = text.partition(": ")
+        if field.isidentifier():
+            return RefusedValueError(name_of(field), reason)
+        return RefusedValueError("value", text)
     where = errors[0]["loc"][0]
     same = [e for e in errors if e["loc"] and e["loc"][0] == where]
     given_list = isinstance(same[0].get("input"), list)
