@@ -23,8 +23,10 @@ import numpy as np
 import pytest
 import zenoh
 
+from cotransport.apps.options import read_recording
 from cotransport.apps.stack import Stack, local_stack
 from cotransport.numerics.dare import sigma_from_q
+from cotransport.numerics.trajectories import PATH_COLUMNS, read_path_csv
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.recording import SessionRecorder, read_messages, recorded_human
 from cotransport.runtime.remote import RunError
@@ -211,9 +213,10 @@ def test_a_handle_far_from_the_gripper_is_refused(stack: Stack, planner: Planner
 
 
 def test_a_recording_replays_as_its_path(stack: Stack, planner: Planner, tmp_path: Path) -> None:
-    """The recording of a tracked run, replayed as the human (human = 'recorded'), gives
-    the C_total of the same poses given as the trajectory with a human that follows it
-    exactly (q = 0, the planner's Σ that of q = 0.4 given as Sigma)."""
+    """The MCAP recording of a tracked run, replayed as the human (``--human run.mcap``),
+    gives the C_total of the same poses given as a trajectory file (``--trajectory
+    walk.csv``) with a human that follows it exactly (q = 0, and the planner's Σ that of
+    q = 0.4, given as Sigma)."""
     walker = Walker(stack.endpoint, walk())
     recorder = SessionRecorder(planner.session, f"cotransport/{ROBOT}/**", tmp_path / "run.mcap")
     walker.start()
@@ -223,14 +226,49 @@ def test_a_recording_replays_as_its_path(stack: Stack, planner: Planner, tmp_pat
     finally:
         walker.close()
         recorder.close()
-    rows = recorded_human(tmp_path / "run.mcap")
+    recording = read_recording(str(tmp_path / "run.mcap"))  # what --human FILE.mcap reads
+    csv = tmp_path / "walk.csv"
+    lines = [",".join(PATH_COLUMNS)]
+    lines += [",".join(repr(v) for v in [0.1 * t, *pose]) for t, pose in enumerate(recording)]
+    csv.write_text("\n".join(lines) + "\n")
+    path = read_path_csv(csv)  # what --trajectory FILE.csv reads
     sigma = sigma_from_q(0.4, "std").tolist()
-    common: dict[str, Any] = {"path": rows, "reference": "predicted", "n_points": N_POINTS}
-    replayed = planner.run(robot="replay0", human="recorded", human_recording=rows, q=0.4, **common)
+    common: dict[str, Any] = {"path": path, "reference": "predicted", "n_points": N_POINTS}
+    replayed = planner.run(
+        robot="replay0", human="recorded", human_recording=recording, q=0.4, **common
+    )
     as_path = planner.run(robot="replay0", q=0.0, Sigma=sigma, **common)
     print(f"C_total replayed {replayed.cost_total!r}, as the path {as_path.cost_total!r}")
     assert replayed.cost_total == as_path.cost_total
     assert replayed.steps == as_path.steps == N_POINTS - 1
+
+
+def test_a_forged_halt_stops_nothing(stack: Stack, planner: Planner) -> None:
+    """A state that says ``halt`` counts only signed by the run's robot side: an impostor's,
+    for the run's next step, is dropped and the run goes on."""
+    contract, forged = Contract(), list[int]()
+    publisher = zenoh_config.control_publisher(planner.session, keys.state("forged0"))
+
+    def forge(sample: zenoh.Sample) -> None:
+        head = contract.decode_frame("robot_state", sample.payload.to_bytes()).header
+        if "halt" in head or len(forged) > 50:
+            return
+        fake = {k: head[k] for k in ("robot", "run_id", "lanes")}
+        fake |= {"step": head["step"] + 1, "stamp_us": now_us(), "halt": "impostor"}
+        arrays = [("base_xy", np.zeros((1, 2))), ("theta", np.zeros((1, 8))),
+                  ("ee_pose", np.zeros((1, 6))), ("u_executed", np.zeros((1, 9)))]  # fmt: skip
+        payload = contract.encode_frame("robot_state", fake, arrays)
+        publisher.put(payload, attachment=bytes(16))
+        forged.append(fake["step"])
+
+    subscriber = planner.session.declare_subscriber(keys.state("forged0"), forge)
+    try:
+        result = planner.run(robot="forged0", n_points=N_POINTS, trajectory="slalom")
+    finally:
+        subscriber.undeclare()
+        publisher.undeclare()
+    assert len(forged) > 10
+    assert result.steps == N_POINTS - 1
 
 
 DRIVE_HANDLE = Path(__file__).resolve().parents[2] / "scripts" / "drive_handle.py"
