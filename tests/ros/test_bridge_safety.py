@@ -23,6 +23,7 @@ from cotransport.checks import FloatArray
 from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.runtime.setup import RunSetup
+from cotransport.runtime.tracking import HandleTracker, TrackerLimits
 from cotransport.services.fetch_bridge.bridge import (
     Bridge,
     BridgeConfig,
@@ -142,11 +143,15 @@ class Outbox:
 class Harness:
     """A started bridge, its robot and what it published; messages in, as bytes."""
 
-    def __init__(self, robot: MemoryRobot, **config: Any) -> None:
+    def __init__(
+        self, robot: MemoryRobot, tracker: HandleTracker | None = None, **config: Any
+    ) -> None:
         self.robot = robot
         self.out = Outbox()
         self.contract = Contract()
-        self.bridge = Bridge(robot, BridgeConfig(ROBOT, **config), self.out, kinematics=KIN)
+        self.bridge = Bridge(
+            robot, BridgeConfig(ROBOT, **config), self.out, kinematics=KIN, tracker=tracker
+        )
         self.bridge.start()
         self.run_id = ""
         self.key = b""
@@ -193,8 +198,10 @@ class Harness:
 def make() -> Iterator[Any]:
     harnesses: list[Harness] = []
 
-    def factory(robot: MemoryRobot | None = None, **config: Any) -> Harness:
-        harness = Harness(robot or MemoryRobot(), **config)
+    def factory(
+        robot: MemoryRobot | None = None, tracker: HandleTracker | None = None, **config: Any
+    ) -> Harness:
+        harness = Harness(robot or MemoryRobot(), tracker, **config)
         harnesses.append(harness)
         return harness
 
@@ -689,3 +696,57 @@ def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
     sim.close()
     assert bridge_path is not None
     np.testing.assert_array_equal(bridge_path, sim_run.human)
+
+
+# ---------------------------------------------------------------------- a tracked human
+
+TRACKED = {"human": "tracked", "reference": "predicted", "algorithms": ["PO-HU"]}
+
+
+def quaternion_z(yaw: float) -> list[float]:
+    return [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
+
+
+def test_a_tracker_decides_which_runs_the_bridge_takes(make: Any) -> None:
+    tracked = make(tracker=HandleTracker())
+    assert "follows a tracked person" in tracked.setup()["error"]
+    untracked = make()
+    assert "no handle tracker for robot fetch0" in untracked.setup(**TRACKED)["error"]
+    assert "no handle pose in frame 'world' has come" in tracked.setup(**TRACKED)["error"]
+
+
+def test_the_tracked_handle_is_published_in_the_run_frame(make: Any) -> None:
+    """The robot stands at odometry (1, 2), yaw 0.5: the handle at its gripper, given in
+    the odometry frame, is the gripper's pose in the run's frame (base at the origin)."""
+    robot = MemoryRobot(odom_xy=(1.0, 2.0), yaw_rad=0.5)
+    tracker = HandleTracker()
+    h = make(robot, tracker=tracker)
+    gripper_odom = KIN.ee_pose(np.array([1.0, 2.0]), np.r_[0.5, CARRY_ARM])
+    assert tracker.offer("world", gripper_odom[:3].tolist(), quaternion_z(gripper_odom[5])) == ""
+    assert h.setup(**TRACKED)["ok"]
+    gripper_run = KIN.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    (human,) = h.out.humans
+    assert human["pose"] == pytest.approx(gripper_run.tolist(), abs=1e-9)
+
+
+def test_a_quiet_tracker_stops_the_robot_latches_and_halts_the_run(make: Any) -> None:
+    tracker = HandleTracker(limits=TrackerLimits(stale_s=0.2))
+    h = make(tracker=tracker)
+    gripper = KIN.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    assert tracker.offer("world", gripper[:3].tolist(), quaternion_z(gripper[5])) == ""
+    last_pose = time.monotonic()
+    assert h.setup(**TRACKED)["ok"]
+    h.command(0, u_of(v=0.2))  # moving, and the watchdog fed by the next command
+    assert h.out.state(1) is not None
+    h.command(1, u_of(v=0.2))
+    halt = h.out.state(2, timeout_s=2.0)
+    assert halt is not None
+    assert halt["halt"].startswith("tracker: no handle pose for 0.2")
+    stops = [t for t, (v, eta) in h.robot.of("drive") if v == 0.0 and eta == 0.0]
+    assert stops
+    assert 0.2 <= stops[0] - last_pose <= 0.2 + SLACK_S
+    assert h.bridge.estop.engaged  # latched: the tracker's return releases nothing
+    assert tracker.offer("world", gripper[:3].tolist(), quaternion_z(gripper[5])) == ""
+    assert h.bridge.estop.engaged
+    h.estop(False)
+    assert not h.bridge.estop.engaged
