@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from cotransport.errors import ParameterError, RefusedValueError, UnknownNameError
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
-from cotransport.spec import ActuatorName, RunSpec
+from cotransport.spec import ActuatorName, HumanSource, RunSpec
 
 #: The namespace attribute of field ``name`` (kept apart from the command's own options).
 PREFIX = "spec."
@@ -103,7 +103,23 @@ def given_fields(args: argparse.Namespace) -> dict[str, Any]:
     actuators = fields.get("actuators")
     if isinstance(actuators, str) and actuators not in set(ActuatorName):
         fields["actuators"] = read_settings("actuators", actuators)
+    human = fields.get("human")
+    if isinstance(human, str) and human not in set(HumanSource):
+        fields["human"] = HumanSource.RECORDED.value
+        fields["human_recording"] = read_recording(human)
     return fields
+
+
+def read_recording(path: str) -> list[list[float]]:
+    """A recorded human: the human channel of an MCAP recording, or a CSV path file."""
+    if path.endswith(".mcap"):
+        from cotransport.runtime.recording import recorded_human  # needs the [recorder] extra
+
+        return recorded_human(Path(path))
+    try:
+        return read_path_csv(path)
+    except ParameterError as exc:
+        raise ParameterError("human", exc.expected + " (or an MCAP recording)", exc.got) from None
 
 
 def spec_from_args(
@@ -129,7 +145,13 @@ def refusal(exc: ValidationError, name_of: Any = str) -> RefusedValueError:
     """The first field a validation error is about, with its reason. For a field of two
     forms (a scale or a matrix) the reason is the one of the form that was given."""
     errors = exc.errors()
-    where = errors[0]["loc"][0] if errors[0]["loc"] else "value"
+    if not errors[0]["loc"]:  # a check across fields names the one it is about: "human: ..."
+        text = str(errors[0]["msg"]).removeprefix("Value error, ")
+        field, _, reason = text.partition(": ")
+        if field.isidentifier():
+            return RefusedValueError(name_of(field), reason)
+        return RefusedValueError("value", text)
+    where = errors[0]["loc"][0]
     same = [e for e in errors if e["loc"] and e["loc"][0] == where]
     given_list = isinstance(same[0].get("input"), list)
     chosen = next(

@@ -56,6 +56,7 @@ KIND_OF_KEY = {
     "command": "command",
     "events": "run_event",
     "estop": "estop",
+    "handle": "handle_pose",
 }
 
 
