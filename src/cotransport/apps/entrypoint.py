@@ -7,7 +7,7 @@ service is PID 1 and receives SIGTERM from ``docker stop`` itself.
 
 =============================  ==========================================================
 ``COTRANSPORT_SERVICE``        router, planner, pose_worker, predictor, sim, recorder,
-                               fetch_bridge (set by the image)
+                               viz, fetch_bridge (set by the image)
 ``COTRANSPORT_ZENOH_CONNECT``  endpoints to connect to, comma-separated
                                (``tcp/router:7447``; ``tls/host:7448`` needs a config file)
 ``COTRANSPORT_ZENOH_LISTEN``   endpoints to listen on (the router; optional for the others)
@@ -68,6 +68,7 @@ SERVICES = {
     "predictor": Service("cotransport.services.predictor"),
     "sim": Service("cotransport.services.sim"),
     "recorder": Service("cotransport.services.recorder", frozenset({"record"})),
+    "viz": Service("cotransport.services.viz"),
     "fetch_bridge": Service("cotransport.services.fetch_bridge"),
 }
 MODES = ("client", "peer", "router")
