@@ -1,14 +1,19 @@
 # cotransport on one machine: a Zenoh router, the planner with its HTTP API, the simulator,
 # the predictor, pose workers (scalable), a recorder; the Fetch bridge with --profile robot.
 #
-#   echo "COTRANSPORT_API_TOKEN=$(openssl rand -hex 24)" > .env
-#   docker compose up -d --build                     # API on http://127.0.0.1:8000
-#   docker compose up -d --scale pose_worker=4       # more workers
-#   docker compose --profile robot up -d             # and the bridge to the real Fetch
+#   mkdir -p -m 700 deploy/secrets && openssl rand -hex 24 > deploy/secrets/api_token
+#   docker compose --parallel 1 build              # the shared stages once (podman-compose too)
+#   docker compose up -d                           # API on http://127.0.0.1:8000
+#   docker compose --profile robot up -d           # and the bridge to the real Fetch
+#   docker compose down --remove-orphans
 #
+# No eclipse/zenoh image (no registry): add -f deploy/compose.python-router.yml, last.
 # Every service is a Zenoh client of tcp/router:7447 (COTRANSPORT_ZENOH_CONNECT); docs/deploy.md
 # has workers on other machines, TLS and upgrades. Settings come from the environment (.env);
 # each service checks its own at start and refuses to run with a bad one.
+#
+# A service of the project is one block: `<<: *service`, its build target and image (and
+# its own ports, volumes or limits); it inherits the rest below.
 
 name: cotransport
 
@@ -23,9 +28,28 @@ x-zenoh-client: &zenoh-client
   COTRANSPORT_ZENOH_CONFIG: ${COTRANSPORT_ZENOH_CONFIG:-}
   MPLCONFIGDIR: /tmp/matplotlib
 
+# Every container, the router's included: no privileges, a read-only root, bounded logs.
+x-hardened: &hardened
+  read_only: true
+  tmpfs:
+    - /tmp
+  cap_drop: [ALL]
+  security_opt: [no-new-privileges:true]
+  logging:
+    driver: json-file
+    options: { max-size: 10m, max-file: "3" }
+
+# Limits, by what a service holds: a worker's RSS peaks near 100 MiB; torch, MuJoCo and an
+# experiment's batches of 400 robots need more. CPUs may not exceed the host's cores.
+x-limits-small: &limits-small
+  resources: { limits: { cpus: "1", memory: 512m } }
+x-limits-large: &limits-large
+  resources: { limits: { cpus: "2", memory: 3g } }
+
 # What every project service shares: restarted when it dies, stopped by SIGTERM (the
-# services close their Zenoh session and exit), no privileges, a read-only root.
+# services close their Zenoh session and exit), healthchecked.
 x-service: &service
+  <<: *hardened
   restart: unless-stopped
   stop_grace_period: 10s
   depends_on:
@@ -38,17 +62,17 @@ x-service: &service
     timeout: 5s
     retries: 3
     start_period: 20s
-  read_only: true
-  tmpfs:
-    - /tmp
-  cap_drop: [ALL]
-  security_opt: [no-new-privileges:true]
+  deploy: *limits-small
 
 services:
   router:
+    <<: *hardened
     # The router release matching the eclipse-zenoh 1.10.2 Python package of the services.
-    image: eclipse/zenoh:1.10.2
+    # Pin it by digest where it matters: eclipse/zenoh:1.10.2@sha256:... (docs/deploy.md).
+    image: ${COTRANSPORT_ZENOH_IMAGE:-eclipse/zenoh:1.10.2}
     command: ["-c", "/etc/zenoh/router.json5"]
+    # The images' user: the one uid every key of the deployment is made readable by.
+    user: "10001:10001"
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
     ports:
@@ -56,6 +80,8 @@ services:
       - "${COTRANSPORT_ZENOH_PUBLISH:-127.0.0.1:7447}:7447"
     environment:
       RUST_LOG: ${COTRANSPORT_ZENOH_LOG:-info}
+      # Read by the Python router (deploy/compose.python-router.yml) only; zenohd takes -c.
+      COTRANSPORT_ZENOH_CONFIG: /etc/zenoh/router.json5
     healthcheck:
       # The REST plugin (router.json5) answers on the container's loopback only.
       test: ["CMD-SHELL", "wget -q -O /dev/null 'http://127.0.0.1:8000/@/*/router' || exit 1"]
@@ -64,17 +90,19 @@ services:
       retries: 3
       start_period: 5s
     restart: unless-stopped
+    deploy: *limits-small
 
   planner:
     <<: *service
     build: { <<: *build, target: planner }
     image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/planner:${COTRANSPORT_TAG:-latest}
     command: ["serve"]
+    # The API's token as a file (not an environment variable, which `config` and
+    # `inspect` print): bound off loopback, the planner refuses to start without it.
+    secrets: [api_token]
     environment:
       <<: *zenoh-client
-      # Required: the API is bound to 0.0.0.0 in its container, and refuses to start there
-      # without a token (at least 16 characters).
-      COTRANSPORT_API_TOKEN: ${COTRANSPORT_API_TOKEN:?set COTRANSPORT_API_TOKEN (16+ characters), e.g. in .env}
+      COTRANSPORT_API_TOKEN_FILE: /run/secrets/api_token
       COTRANSPORT_HOST: 0.0.0.0
       COTRANSPORT_PORT: "8000"
       COTRANSPORT_DATA_DIR: /data/results
@@ -95,14 +123,17 @@ services:
         condition: service_healthy
       predictor:
         condition: service_healthy
+    deploy: *limits-large
 
   pose_worker:
     <<: *service
     build: { <<: *build, target: pose_worker }
     image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/pose_worker:${COTRANSPORT_TAG:-latest}
     # Each replica is its own worker (id: its container's host name); the planner splits
-    # every step's candidates over the live ones.
+    # every step's candidates over the live ones. Scale with the variable (in .env), which
+    # `down` reads too.
     deploy:
+      <<: *limits-small
       mode: replicated
       replicas: ${COTRANSPORT_POSE_WORKERS:-2}
 
@@ -110,11 +141,13 @@ services:
     <<: *service
     build: { <<: *build, target: predictor }
     image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/predictor:${COTRANSPORT_TAG:-latest}
+    deploy: *limits-large
 
   sim:
     <<: *service
     build: { <<: *build, target: sim }
     image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/sim:${COTRANSPORT_TAG:-latest}
+    deploy: *limits-large
 
   recorder:
     <<: *service
@@ -148,6 +181,12 @@ services:
       ROS_MASTER_URI: ${ROS_MASTER_URI:-http://fetch:11311}
       ROS_IP: ${ROS_IP:-}
       ROS_HOME: /tmp/ros
+
+secrets:
+  api_token:
+    # A file of one line (16+ characters), readable by uid 10001 inside the container: keep
+    # it mode 0644 in a folder of mode 0700 (docs/deploy.md). git and the build ignore it.
+    file: ${COTRANSPORT_SECRETS_DIR:-./deploy/secrets}/api_token
 
 volumes:
   results:

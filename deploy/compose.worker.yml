@@ -6,11 +6,18 @@
 #   deploy/tls/make-certs.sh pose-worker@worker-b           # on the machine with the CA
 #   # copy ca.pem, worker-b.pem, worker-b.key to this host's deploy/tls/certs/, then
 #   sudo chown 10001 deploy/tls/certs/worker-b.key           # the image's user reads it
-#   COTRANSPORT_ROUTER=tls/planner-host.lan:7448 COTRANSPORT_TLS_NODE=worker-b \
-#     docker compose -f deploy/compose.worker.yml up -d --build
+#   export COTRANSPORT_ROUTER=tls/planner-host.lan:7448 COTRANSPORT_TLS_NODE=worker-b
+#   docker compose -f deploy/compose.worker.yml --parallel 1 build
+#   COTRANSPORT_POSE_WORKERS=4 docker compose -f deploy/compose.worker.yml up -d
 #
-# The router's name (planner-host.lan) must be among its certificate's names.
+# The router's name (planner-host.lan) must be among its certificate's names. A missing
+# certificate or key (a wrong COTRANSPORT_TLS_NODE) stops `up` with its path.
 name: cotransport-workers
+
+x-tls-file: &tls-file
+  type: bind
+  read_only: true
+  bind: { create_host_path: false }
 
 services:
   pose_worker:
@@ -25,13 +32,14 @@ services:
       COTRANSPORT_ZENOH_CONNECT: ${COTRANSPORT_ROUTER:?set COTRANSPORT_ROUTER, e.g. tls/planner-host.lan:7448}
       COTRANSPORT_ZENOH_CONFIG: /etc/cotransport/client-tls.json5
     volumes:
-      - ./zenoh/client-tls.json5:/etc/cotransport/client-tls.json5:ro
-      - ${COTRANSPORT_TLS_DIR:-./tls/certs}/ca.pem:/etc/cotransport/tls/ca.pem:ro
-      - ${COTRANSPORT_TLS_DIR:-./tls/certs}/${COTRANSPORT_TLS_NODE:-worker}.pem:/etc/cotransport/tls/node.pem:ro
-      - ${COTRANSPORT_TLS_DIR:-./tls/certs}/${COTRANSPORT_TLS_NODE:-worker}.key:/etc/cotransport/tls/node.key:ro
+      - { <<: *tls-file, source: ./zenoh/client-tls.json5, target: /etc/cotransport/client-tls.json5 }
+      - { <<: *tls-file, source: "${COTRANSPORT_TLS_DIR:-./tls/certs}/ca.pem", target: /etc/cotransport/tls/ca.pem }
+      - { <<: *tls-file, source: "${COTRANSPORT_TLS_DIR:-./tls/certs}/${COTRANSPORT_TLS_NODE:?set COTRANSPORT_TLS_NODE, the name of this host's files (worker-b for worker-b.pem, worker-b.key)}.pem", target: /etc/cotransport/tls/node.pem }
+      - { <<: *tls-file, source: "${COTRANSPORT_TLS_DIR:-./tls/certs}/${COTRANSPORT_TLS_NODE:?set COTRANSPORT_TLS_NODE}.key", target: /etc/cotransport/tls/node.key }
     deploy:
       mode: replicated
       replicas: ${COTRANSPORT_POSE_WORKERS:-2}
+      resources: { limits: { cpus: "1", memory: 512m } }
     restart: unless-stopped
     stop_grace_period: 10s
     healthcheck:
@@ -45,3 +53,6 @@ services:
       - /tmp
     cap_drop: [ALL]
     security_opt: [no-new-privileges:true]
+    logging:
+      driver: json-file
+      options: { max-size: 10m, max-file: "3" }

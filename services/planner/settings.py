@@ -2,7 +2,8 @@
 
 Binding anything but a loopback address exposes the API (and through it, the robot) to the
 network, so :class:`ApiSettings` refuses such a host unless ``COTRANSPORT_API_TOKEN`` is
-set; with a token set every endpoint but ``/healthz`` asks for it, whatever the host.
+(or ``COTRANSPORT_API_TOKEN_FILE``, a file holding it) is set; with a token set every
+endpoint but ``/healthz`` asks for it, whatever the host.
 """
 
 from __future__ import annotations
@@ -44,6 +45,11 @@ class ApiSettings(BaseSettings):
         None,
         min_length=16,
         description="Bearer token (COTRANSPORT_API_TOKEN); required off loopback.",
+    )
+    api_token_file: Path | None = Field(
+        None,
+        description="A file holding the bearer token (COTRANSPORT_API_TOKEN_FILE; a compose "
+        "secret), instead of COTRANSPORT_API_TOKEN.",
     )
     allowed_hosts: Annotated[list[str], NoDecode] = Field(
         list(LOOPBACK_HOSTS),
@@ -96,6 +102,24 @@ class ApiSettings(BaseSettings):
         "another's candidates.",
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _token_from_file(cls, data: object) -> object:
+        # A file keeps the token out of the environment, which `docker inspect` and
+        # `compose config` print; one trailing newline (echo, openssl) is not part of it.
+        if not isinstance(data, dict) or data.get("api_token_file") in (None, ""):
+            return data
+        if data.get("api_token") not in (None, ""):
+            raise ValueError("set COTRANSPORT_API_TOKEN or COTRANSPORT_API_TOKEN_FILE, not both")
+        path = Path(str(data["api_token_file"]))
+        try:
+            token = path.read_text(encoding="utf-8").removesuffix("\n")
+        except OSError as exc:
+            raise ValueError(
+                f"COTRANSPORT_API_TOKEN_FILE: {path} cannot be read ({exc.strerror})"
+            ) from None
+        return {**data, "api_token": token}
+
     @field_validator("allowed_hosts", mode="before")
     @classmethod
     def _comma_separated(cls, value: object) -> object:
@@ -117,7 +141,7 @@ class ApiSettings(BaseSettings):
         if not is_loopback(self.host) and self.api_token is None:
             raise ValueError(
                 f"host {self.host!r} is not a loopback address: set COTRANSPORT_API_TOKEN "
-                "(at least 16 characters) to serve the API there"
+                "or COTRANSPORT_API_TOKEN_FILE (at least 16 characters) to serve the API there"
             )
         return self
 

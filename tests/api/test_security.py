@@ -70,6 +70,29 @@ def test_token_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     assert TOKEN not in repr(settings)  # a secret, not logged
 
 
+def test_token_from_a_file(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """A compose secret: the token in a file named by COTRANSPORT_API_TOKEN_FILE, so it is
+    in no process environment; the newline `openssl rand -hex 24 > FILE` ends it with is
+    not part of it."""
+    secret = tmp_path / "api_token"
+    secret.write_text(TOKEN + "\n")
+    monkeypatch.setenv("COTRANSPORT_API_TOKEN_FILE", str(secret))
+    monkeypatch.setenv("COTRANSPORT_HOST", "0.0.0.0")
+    settings = ApiSettings()
+    assert settings.token() == TOKEN
+    assert TOKEN not in repr(settings)
+    monkeypatch.setenv("COTRANSPORT_API_TOKEN", TOKEN)  # both: which one was meant?
+    with pytest.raises(ValidationError, match="not both"):
+        ApiSettings()
+    monkeypatch.delenv("COTRANSPORT_API_TOKEN")
+    secret.write_text("short\n")
+    with pytest.raises(ValidationError, match="api_token"):
+        ApiSettings()
+    secret.unlink()
+    with pytest.raises(ValidationError, match=f"COTRANSPORT_API_TOKEN_FILE: {secret}"):
+        ApiSettings()
+
+
 def test_short_token_is_refused() -> None:
     with pytest.raises(ValidationError, match="api_token"):
         ApiSettings(api_token="short")

@@ -6,25 +6,18 @@ import time
 
 import pytest
 
-from .helpers import Images, podman_env, run
-
-#: Any non-empty token lets podman-compose read docker-compose.yml (it requires one).
-BUILD_TOKEN = "build-only-token-0123456789"
+from .helpers import PYTHON_ROUTER, Images, podman_env, run
 
 
 @pytest.fixture(scope="session")
 def images() -> Images:
-    """Every service image of docker-compose.yml, built from this checkout.
-
-    The stages every image shares are built first (the planner's), then all services:
-    podman-compose builds services in parallel, which would run the shared stages several
-    times at once on a cold cache.
-    """
+    """Every service image of docker-compose.yml and the Python router, built from this
+    checkout with the command docs/deploy.md gives: `--parallel 1` builds one image at a
+    time, so the stages they share are built once, by the first, and reused by the others
+    (podman-compose otherwise builds every service at once, each its own copy of them)."""
     env = podman_env()
-    env["COTRANSPORT_API_TOKEN"] = BUILD_TOKEN
-    files = ["-f", "docker-compose.yml", "-f", "tests/deploy/compose.test.yml"]
+    files = [a for name in PYTHON_ROUTER for a in ("-f", name)]
     run(["deploy/podman/wheelhouse.sh", "wheels"], env, timeout_s=300)
     started = time.monotonic()
-    run(["podman-compose", *files, "build", "planner"], env, timeout_s=1500)
-    run(["podman-compose", *files, "build"], env, timeout_s=1500)
+    run(["podman-compose", *files, "--parallel", "1", "build"], env, timeout_s=1500)
     return Images(env, round(time.monotonic() - started, 2))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import secrets
 import shutil
 import subprocess
 import time
@@ -25,6 +26,11 @@ import pytest
 from cotransport.runtime.recording import read_messages
 
 REPO = Path(__file__).resolve().parents[2]
+#: The images' tag: COTRANSPORT_TAG, as for compose, so that checkouts built side by side on
+#: one machine do not replace each other's images.
+IMAGE_TAG = os.environ.get("COTRANSPORT_TAG", "latest")
+#: Without a registry: the Python router instead of eclipse/zenoh, as a user would run it.
+PYTHON_ROUTER = ("docker-compose.yml", "deploy/compose.python-router.yml")
 PODMAN_ROOT = Path(os.environ.get("COTRANSPORT_PODMAN_ROOT", "/var/tmp/cotransport-podman"))
 SETUP = "sudo deploy/podman/setup.sh  (or scripts/setup-system, which `make test` runs)"
 
@@ -126,6 +132,21 @@ class Api:
         return result
 
 
+def image(service: str) -> str:
+    return f"localhost/cotransport/{service}:{IMAGE_TAG}"
+
+
+def api_token_secret(folder: Path) -> str:
+    """A new token in ``folder``/api_token, laid out as docs/deploy.md says: the folder
+    0700 (no other user of the host gets in), the file 0644 (the image's user reads it)."""
+    token = secrets.token_hex(16)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    (folder / "api_token").write_text(token + "\n")
+    (folder / "api_token").chmod(0o644)
+    return token
+
+
 @dataclass(frozen=True)
 class Images:
     """The built images: podman's environment and how long the build took (s)."""
@@ -140,8 +161,9 @@ class Compose:
 
     project: str
     env: dict[str, str]
-    files: tuple[str, ...] = ("docker-compose.yml", "tests/deploy/compose.test.yml")
+    files: tuple[str, ...] = PYTHON_ROUTER
     timings: dict[str, float] = field(default_factory=dict)
+    token: str = ""  # the API's, from the project's secret file
 
     def __call__(self, *args: str, timeout_s: float = 600, check: bool = True) -> str:
         argv = ["podman-compose", "-p", self.project]
@@ -168,13 +190,19 @@ class Compose:
         return sorted(n for n in self.podman(*args).splitlines() if n)
 
     def down(self) -> None:
-        """`down`, timed, then teardown.sh: nothing of the project may be left."""
+        """`down --remove-orphans` as docs/deploy.md gives it, timed: no container of the
+        project may be left, replicas added by `up --scale` included; then teardown.sh
+        (networks, volumes), after which nothing of the project may be left."""
         started = time.monotonic()
-        self("down", timeout_s=120, check=False)
+        proc = self("down", "--remove-orphans", timeout_s=120, check=False)
         self.timed("down_s", started)
+        label = f"label=io.podman.compose.project={self.project}"
+        left_by_down = self.podman("ps", "-a", "--format", "{{.Names}}", "--filter", label)
         teardown = ["deploy/podman/teardown.sh", "--volumes", self.project]
         run(teardown, self.env, timeout_s=120)
-        label = f"label=io.podman.compose.project={self.project}"
+        assert not left_by_down, (
+            f"containers left by `down --remove-orphans`: {left_by_down}\n{proc}"
+        )
         for kind in ("ps -a", "network ls", "volume ls"):
             left = self.podman(*kind.split(), "-q", "--filter", label)
             assert not left, f"{kind} after teardown: {left}"

@@ -1,10 +1,11 @@
-"""docker-compose.yml for real: the images built, the deployment up under podman-compose with
-three pose workers, experiments over the REST API from the host, a worker killed mid-run,
-the recorder's file, every service stopped by SIGTERM, everything torn down.
+"""docker-compose.yml for real: the images built, the deployment up under podman-compose and
+scaled to three pose workers, the API's token as a compose secret, experiments over the
+REST API from the host, a worker killed mid-run, the recorder's file, every service stopped
+by SIGTERM, `down` leaving nothing behind.
 
-The only change to the shipped file is tests/deploy/compose.test.yml's router (no registry
-here: a Python router from the project's image instead of eclipse/zenoh). Build, start-up
-and fault timings go to results/deploy/compose-timings.json; nothing asserts a time.
+The files are the user's: docker-compose.yml with deploy/compose.python-router.yml (no
+registry here: the Python router from the project's image instead of eclipse/zenoh). Build,
+start-up and fault timings go to results/deploy/compose-timings.json; nothing asserts a time.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from .helpers import (
     ApiError,
     Compose,
     Images,
+    api_token_secret,
+    image,
     in_process_cost,
     run,
     step_sources,
@@ -42,19 +45,18 @@ SERVICES = ("router", "planner", "pose_worker", "predictor", "sim", "recorder")
 
 
 @pytest.fixture(scope="module")
-def compose(images: Images) -> Iterator[Compose]:
-    env = dict(images.env)
+def compose(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Compose]:
+    env = {k: v for k, v in images.env.items() if not k.startswith("COTRANSPORT_API_TOKEN")}
+    secrets_dir = tmp_path_factory.mktemp("secrets")
     env.update(
-        COTRANSPORT_API_TOKEN=secrets.token_hex(16),
+        COTRANSPORT_SECRETS_DIR=str(secrets_dir),
         COTRANSPORT_API_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ZENOH_PUBLISH=f"127.0.0.1:{free_port()}",
-        # podman-compose counts replicas from the file on `down` too: --scale on `up`
-        # alone would leave the extra workers running.
-        COTRANSPORT_POSE_WORKERS=str(WORKERS),
         COTRANSPORT_ROBOT=ROBOT,
         COTRANSPORT_LOCAL_CHOICE="false",  # the tests exercise the workers: every step to them
     )
     deployment = Compose(f"cotransport-test-{secrets.token_hex(3)}", env)
+    deployment.token = api_token_secret(secrets_dir)
     deployment.timings["build_s"] = images.build_s
     try:
         yield deployment
@@ -70,11 +72,11 @@ def compose(images: Images) -> Iterator[Compose]:
 @pytest.fixture(scope="module")
 def api(compose: Compose) -> Api:
     started = time.monotonic()
-    compose("up", "-d", timeout_s=300)
+    # the file's 2 workers, scaled up on `up` alone: `down --remove-orphans` must still
+    # remove the third (Compose.down checks)
+    compose("up", "-d", "--scale", f"pose_worker={WORKERS}", timeout_s=300)
     compose.timed("up_command_s", started)
-    client = Api(
-        f"http://{compose.env['COTRANSPORT_API_PUBLISH']}", compose.env["COTRANSPORT_API_TOKEN"]
-    )
+    client = Api(f"http://{compose.env['COTRANSPORT_API_PUBLISH']}", compose.token)
     wait_for("the API's /healthz", client.alive, 120)
     compose.timed("up_to_healthz_s", started)
     wait_for(
@@ -103,11 +105,10 @@ IMAGE_HOLDS = {
 
 
 def test_images_run_unprivileged_and_hold_their_role_only(compose: Compose) -> None:
-    prefix = "localhost/cotransport"
     for service in SERVICES:
-        image = f"{prefix}/{service}:latest"
-        assert compose.podman("image", "inspect", "--format", "{{.Config.User}}", image) == (
-            "cotransport"
+        assert (
+            compose.podman("image", "inspect", "--format", "{{.Config.User}}", image(service))
+            == "cotransport"
         )
     probe = (
         "import importlib.util as u, shutil; "
@@ -115,32 +116,37 @@ def test_images_run_unprivileged_and_hold_their_role_only(compose: Compose) -> N
     )
     for service in SERVICES:
         out = compose.podman(
-            "run", "--rm", "--entrypoint", "python", f"{prefix}/{service}:latest", "-c", probe
+            "run", "--rm", "--entrypoint", "python", image(service), "-c", probe
         ).split()
         assert out[-1] == "True", f"{service}: a compiler"
         assert set(out[:-1]) == IMAGE_HOLDS[service], f"{service}: {out[:-1]}"
 
 
 def test_bad_settings_are_refused_at_start(compose: Compose) -> None:
-    image = "localhost/cotransport/pose_worker:latest"
-    argv = ["podman", "run", "--rm", "-e", "COTRANSPORT_ZENOH_CONNECT=tcp/router", image]
+    argv = ["podman", "run", "--rm", "-e", "COTRANSPORT_ZENOH_CONNECT=tcp/router",
+            image("pose_worker")]  # fmt: skip
     proc = run(argv, compose.env, timeout_s=120, check=False)
     assert proc.returncode == 2
     assert "refusing to start: COTRANSPORT_ZENOH_CONNECT" in proc.stderr
-    # the planner's API on 0.0.0.0 without a token
-    proc = run(
-        ["podman", "run", "--rm", "localhost/cotransport/planner:latest", "serve",
-         "--connect", "tcp/127.0.0.1:7447"],
-        compose.env, timeout_s=120, check=False,
-    )  # fmt: skip
-    assert proc.returncode == 2
-    assert "COTRANSPORT_API_TOKEN" in proc.stderr
-    # and compose itself, before anything starts
-    env = {k: v for k, v in compose.env.items() if k != "COTRANSPORT_API_TOKEN"}
-    argv = ["podman-compose", "-f", "docker-compose.yml", "config"]
-    proc = run(argv, env, timeout_s=60, check=False)
-    assert proc.returncode != 0
-    assert "COTRANSPORT_API_TOKEN" in proc.stdout + proc.stderr
+    # the planner's API on 0.0.0.0 without a token, or with its file missing
+    serve = ["serve", "--connect", "tcp/127.0.0.1:7447"]
+    for env in ([], ["-e", "COTRANSPORT_API_TOKEN_FILE=/run/secrets/api_token"]):
+        proc = run(["podman", "run", "--rm", *env, image("planner"), *serve],
+                   compose.env, timeout_s=120, check=False)  # fmt: skip
+        assert proc.returncode == 2
+        assert "COTRANSPORT_API_TOKEN" in proc.stderr
+    assert "COTRANSPORT_API_TOKEN_FILE: /run/secrets/api_token cannot be read" in proc.stderr
+
+
+def test_the_token_is_a_secret(compose: Compose, api: Api) -> None:
+    """The API took its token from the secret's file (the `api` fixture used it); it is in
+    neither what compose prints of the configuration nor the container's environment."""
+    assert compose.token not in compose("config")
+    planner = compose.containers("planner")[0]
+    environment = compose.podman("inspect", "--format", "{{json .Config.Env}}", planner)
+    assert compose.token not in environment
+    assert "COTRANSPORT_API_TOKEN_FILE=/run/secrets/api_token" in environment
+    assert api.request("GET", "/workers")["count"] == WORKERS
 
 
 def test_every_service_passes_its_healthcheck(compose: Compose, api: Api) -> None:
@@ -239,6 +245,10 @@ def test_the_recorder_file_and_sigterm_everywhere(compose: Compose, api: Api) ->
     started = time.monotonic()
     compose("stop", timeout_s=300)
     compose.timed("stop_all_s", started)
+    # podman-compose stops the file's replicas only (2): the one `up --scale` added is
+    # stopped by podman, with the same SIGTERM (docs/deploy.md: scale in .env instead)
+    for name in compose.containers():
+        compose.podman("stop", "-t", "10", name)
     for name in compose.containers(all_states=True):
         code = compose.podman("inspect", "--format", "{{.State.ExitCode}}", name)
         assert code == "0", f"{name} exited with {code} on SIGTERM"

@@ -3,9 +3,10 @@
 deploy/compose.worker.yml, each side with its own certificate from deploy/tls/make-certs.sh.
 
 The "other machine" is a second compose project on the central project's network; the
-only test-specific parts are the router swap (compose.test.yml, compose.test-tls.yml) and
-the network (compose.test-worker.yml). The central host runs no pose worker of its own, so
-every candidate scored away from the planner crossed a TLS link.
+router is the user-facing Python one (deploy/compose.python-router.yml, no registry here),
+and the only test-specific part is the network (compose.test-worker.yml). The central host
+runs no pose worker of its own, so every candidate scored away from the planner crossed a
+TLS link.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from .helpers import (
     Api,
     Compose,
     Images,
+    api_token_secret,
     in_process_cost,
     run,
     step_sources,
@@ -55,11 +57,13 @@ def deployment(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iter
     subprocess.run(
         [*make, "router:router", "pose-worker@worker-b"], check=True, capture_output=True
     )
-    for key in ("router.key", "worker-b.key"):  # the Python router runs as the image's user too
+    for key in ("router.key", "worker-b.key"):  # as docs/deploy.md says: both read by uid 10001
         os.chown(certs / key, IMAGE_UID, -1)
-    env = dict(images.env)
+    env = {k: v for k, v in images.env.items() if not k.startswith("COTRANSPORT_API_TOKEN")}
+    secrets_dir = tmp_path_factory.mktemp("secrets")
+    token = api_token_secret(secrets_dir)
     env.update(
-        COTRANSPORT_API_TOKEN=secrets.token_hex(16),
+        COTRANSPORT_SECRETS_DIR=str(secrets_dir),
         COTRANSPORT_API_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ZENOH_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ZENOH_TLS_PUBLISH=f"127.0.0.1:{free_port()}",
@@ -70,9 +74,8 @@ def deployment(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iter
     central = Compose(
         f"cotransport-tls-{secrets.token_hex(3)}",
         env,
-        ("docker-compose.yml", "deploy/compose.tls.yml", "tests/deploy/compose.test.yml",
-         "tests/deploy/compose.test-tls.yml"),
-    )  # fmt: skip
+        ("docker-compose.yml", "deploy/compose.tls.yml", "deploy/compose.python-router.yml"),
+    )
     worker_env = dict(images.env)
     worker_env.update(
         COTRANSPORT_ROUTER="tls/router:7448",
@@ -89,7 +92,7 @@ def deployment(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iter
     try:
         started = time.monotonic()
         central("up", "-d", "planner", timeout_s=300)
-        api = Api(f"http://{env['COTRANSPORT_API_PUBLISH']}", env["COTRANSPORT_API_TOKEN"])
+        api = Api(f"http://{env['COTRANSPORT_API_PUBLISH']}", token)
         wait_for("the API's /healthz", api.alive, 120)
         workers("up", "-d", timeout_s=300)
         wait_for(
@@ -169,3 +172,18 @@ def test_a_worker_that_cannot_read_its_key_is_refused(deployment: Deployment) ->
     proc = run(argv, env, timeout_s=120, check=False)
     assert proc.returncode != 0
     assert "node.key is not readable by this user" in proc.stdout + proc.stderr
+
+
+def test_a_wrong_node_name_stops_before_anything_starts(deployment: Deployment) -> None:
+    """A COTRANSPORT_TLS_NODE with no files: compose refuses the mount, with its path,
+    instead of making empty folders where the certificate and key should be."""
+    env = {**deployment.workers.env, "COTRANSPORT_TLS_NODE": "worker-typo"}
+    argv = ["podman-compose", "-p", f"{deployment.workers.project}-y",
+            "-f", "deploy/compose.worker.yml", "-f", "tests/deploy/compose.test-worker.yml",
+            "run", "--rm", "pose_worker"]  # fmt: skip
+    proc = run(argv, env, timeout_s=120, check=False)
+    assert proc.returncode != 0
+    missing = deployment.certs / "worker-typo.pem"
+    assert f"bind source path does not exist: {missing}" in proc.stdout + proc.stderr
+    assert not missing.exists()
+    assert not (deployment.certs / "worker-typo.key").exists()

@@ -175,6 +175,26 @@ def test_tls_endpoint_needs_its_files(tmp_path: Path) -> None:
     assert "bad.json5" in refusal({**tls, "COTRANSPORT_ZENOH_CONFIG": str(unparsable)}).problem
 
 
+def test_a_folder_in_place_of_a_tls_file_is_refused(tmp_path: Path) -> None:
+    """What compose leaves where a bind mount's source was missing: an empty folder, which
+    passes a readability check and makes Zenoh wait forever. The real entrypoint exits 2."""
+    config = tls_config(tmp_path, "connect", set(entrypoint.TLS_FILES["connect"]))
+    key = tmp_path / "connect_private_key.pem"
+    key.unlink()
+    key.mkdir()
+    env = {**CLIENT, "COTRANSPORT_ZENOH_CONNECT": "tls/router:7448",
+           "COTRANSPORT_ZENOH_CONFIG": str(config)}  # fmt: skip
+    assert "is not a regular file" in refusal(env).problem
+    proc = subprocess.run(
+        [sys.executable, "-m", "cotransport.apps.entrypoint"],
+        env={**os.environ, **env}, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert f"connect_private_key = {key} is not a regular file" in proc.stderr
+    env["COTRANSPORT_ZENOH_CONFIG"] = str(tmp_path)  # the config file itself
+    assert "is not a regular file" in refusal(env).problem
+
+
 def test_tls_listener_needs_the_listen_side(tmp_path: Path) -> None:
     config = tls_config(tmp_path, "connect", set(entrypoint.TLS_FILES["connect"]))
     env = {

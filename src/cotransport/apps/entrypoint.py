@@ -159,13 +159,28 @@ def check_tls(config_file: str | None, sides: set[str]) -> None:
                     "COTRANSPORT_ZENOH_CONFIG",
                     f"{config_file}: transport/link/tls/{key} is not set ({side} over tls)",
                 )
-            path = Path(str(value))
-            if not os.access(path, os.R_OK):
-                why = "is not readable by this user" if path.exists() else "does not exist"
+            why = file_problem(Path(str(value)))
+            if why is not None:
                 raise SettingError(
                     "COTRANSPORT_ZENOH_CONFIG",
-                    f"{config_file}: transport/link/tls/{key} = {path} {why}",
+                    f"{config_file}: transport/link/tls/{key} = {value} {why}",
                 )
+
+
+def file_problem(path: Path) -> str | None:
+    """Why ``path`` is not a file this process can read, or None.
+
+    A directory passes ``os.access(R_OK)``, and compose makes an empty one where a bind
+    mount's source is missing (a wrong file name): Zenoh then waits silently for a
+    certificate it can never load, so only a regular file will do.
+    """
+    if not path.exists():
+        return "does not exist"
+    if not path.is_file():
+        return "is not a regular file (a folder: was the file missing on the host?)"
+    if not os.access(path, os.R_OK):
+        return f"is not readable by this user (uid {os.getuid()}: chown it on the host)"
+    return None
 
 
 def service_of(env: Mapping[str, str]) -> tuple[str, Service]:
@@ -193,8 +208,8 @@ def command(env: Mapping[str, str], args: Sequence[str]) -> list[str]:
     connect = parse_endpoints(env, "COTRANSPORT_ZENOH_CONNECT")
     listen = parse_endpoints(env, "COTRANSPORT_ZENOH_LISTEN")
     config_file = env.get("COTRANSPORT_ZENOH_CONFIG") or None
-    if config_file is not None and not os.access(config_file, os.R_OK):
-        raise SettingError("COTRANSPORT_ZENOH_CONFIG", f"{config_file} is not a readable file")
+    if config_file is not None and (why := file_problem(Path(config_file))) is not None:
+        raise SettingError("COTRANSPORT_ZENOH_CONFIG", f"{config_file} {why}")
 
     zenoh_args: list[str] = []
     if service.takes_mode:
