@@ -177,7 +177,10 @@ def file_problem(path: Path) -> str | None:
     if not path.exists():
         return "does not exist"
     if not path.is_file():
-        return "is not a regular file (a folder: was the file missing on the host?)"
+        return (
+            "is not a regular file (compose makes an empty folder where a mounted file is "
+            "missing on the host)"
+        )
     if not os.access(path, os.R_OK):
         return f"is not readable by this user (uid {os.getuid()}: chown it on the host)"
     return None
