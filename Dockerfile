@@ -54,6 +54,10 @@ FROM deps AS deps-recorder
 COPY --from=requirements /requirements/recorder.txt /requirements/
 RUN pip --python /opt/venv/bin/python install -r /requirements/recorder.txt
 
+FROM deps AS deps-viz
+COPY --from=requirements /requirements/viz.txt /requirements/
+RUN pip --python /opt/venv/bin/python install -r /requirements/viz.txt
+
 # The wheelhouse is mounted, not copied (no 190 MB wheel in a layer), so it is not part of
 # the layer's cache key: after filling it where torch came from the index before, build
 # with --no-cache once.
@@ -108,6 +112,14 @@ USER cotransport
 WORKDIR /data
 ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
 
+FROM deps-viz AS app-viz
+COPY --from=build /dist/ /tmp/dist/
+RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
+ && rm -rf /tmp/dist
+USER cotransport
+WORKDIR /data
+ENTRYPOINT ["python", "-m", "cotransport.apps.entrypoint"]
+
 FROM deps-predictor AS app-predictor
 COPY --from=build /dist/ /tmp/dist/
 RUN pip --python /opt/venv/bin/python install --no-deps /tmp/dist/*.whl \
@@ -141,6 +153,12 @@ VOLUME ["/data/recordings"]
 
 FROM app-predictor AS predictor
 ENV COTRANSPORT_SERVICE=predictor
+
+# The live view (Foxglove's WebSocket protocol, no authentication): publish its port on the
+# host's loopback only.
+FROM app-viz AS viz
+ENV COTRANSPORT_SERVICE=viz
+EXPOSE 8765
 
 FROM app-planner AS planner
 ENV COTRANSPORT_SERVICE=planner COTRANSPORT_HOST=0.0.0.0 COTRANSPORT_PORT=8000 \

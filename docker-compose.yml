@@ -1,5 +1,6 @@
 # cotransport on one machine: a Zenoh router, the planner with its HTTP API, the simulator,
-# the predictor, pose workers (scalable), a recorder; the Fetch bridge with --profile robot.
+# the predictor, pose workers (scalable), a recorder, the live view; the Fetch bridge with
+# --profile robot.
 #
 #   mkdir -p -m 700 deploy/secrets && openssl rand -hex 24 > deploy/secrets/api_token
 #   docker compose --parallel 1 build              # the shared stages once (podman-compose too)
@@ -165,6 +166,17 @@ services:
       COTRANSPORT_ROBOT: ${COTRANSPORT_ROBOT:-fetch0}
     volumes:
       - recordings:/data/recordings
+
+  # The live view: Foxglove connects to ws://127.0.0.1:8765 (README, "Watch a run"). The
+  # protocol has no authentication: keep the port on the host's loopback (an SSH tunnel
+  # from elsewhere).
+  viz:
+    <<: *service
+    build: { <<: *build, target: viz }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/viz:${COTRANSPORT_TAG:-latest}
+    command: ["--robot", "${COTRANSPORT_ROBOT:-fetch0}", "--host", "0.0.0.0", "--port", "8765"]
+    ports:
+      - "${COTRANSPORT_VIZ_PUBLISH:-127.0.0.1:8765}:8765"
 
   fetch_bridge:
     <<: *service

@@ -20,6 +20,7 @@ import pytest
 
 from cotransport.apps.stack import free_port
 from cotransport.runtime.recording import read_messages
+from stack.foxglove_client import FoxgloveClient
 
 from .helpers import (
     REPO,
@@ -41,7 +42,7 @@ pytestmark = pytest.mark.timeout(1500)  # a cold build (no image cached) takes m
 WORKERS = 3
 ROBOT = "fetch0"
 TIMINGS = REPO / "results" / "deploy" / "compose-timings.json"
-SERVICES = ("router", "planner", "pose_worker", "predictor", "sim", "recorder")
+SERVICES = ("router", "planner", "pose_worker", "predictor", "sim", "recorder", "viz")
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +53,7 @@ def compose(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iterato
         COTRANSPORT_SECRETS_DIR=str(secrets_dir),
         COTRANSPORT_API_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ZENOH_PUBLISH=f"127.0.0.1:{free_port()}",
+        COTRANSPORT_VIZ_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ROBOT=ROBOT,
         COTRANSPORT_LOCAL_CHOICE="false",  # the tests exercise the workers: every step to them
     )
@@ -92,13 +94,14 @@ def api(compose: Compose) -> Api:
 
 
 #: The packages of each role's extra (pyproject.toml), by the module they install.
-ROLE_MODULES = ("torch", "mujoco", "fastapi", "matplotlib", "mcap", "pinocchio")
+ROLE_MODULES = ("torch", "mujoco", "fastapi", "matplotlib", "mcap", "foxglove", "pinocchio")
 #: What each image holds of them: its role's extra only (Pinocchio is the tests' alone).
 IMAGE_HOLDS = {
     "router": set(),
     "pose_worker": set(),
     "sim": {"mujoco"},
     "recorder": {"mcap"},
+    "viz": {"foxglove"},
     "predictor": {"torch"},
     "planner": {"torch", "fastapi", "matplotlib", "mcap"},
 }
@@ -120,6 +123,21 @@ def test_images_run_unprivileged_and_hold_their_role_only(compose: Compose) -> N
         ).split()
         assert out[-1] == "True", f"{service}: a compiler"
         assert set(out[:-1]) == IMAGE_HOLDS[service], f"{service}: {out[:-1]}"
+
+
+def test_the_live_view_draws_a_run_in_foxglove(compose: Compose, api: Api) -> None:
+    """The viz container, reached as Foxglove reaches it (its published port, the SDK's
+    subprotocol), serves the robot's model and its links while a run goes."""
+    client = FoxgloveClient(int(compose.env["COTRANSPORT_VIZ_PUBLISH"].rsplit(":", 1)[1]))
+    try:
+        assert client.pump_until(lambda: "/robot_description" in client.topics(), 30)
+        run_id = api.request("POST", "/runs", {"algorithms": ["PO-HU"], "n_points": 20})["id"]
+        links = f"cotransport/{ROBOT}/state/links"
+        assert client.pump_until(lambda: len(client.messages[links]) >= 10, 120)
+        assert api.wait_run(run_id, 120)["state"] == "finished"
+    finally:
+        client.close()
+    assert client.topics()[links]["schemaName"] == "foxglove.FrameTransforms"
 
 
 def test_bad_settings_are_refused_at_start(compose: Compose) -> None:
