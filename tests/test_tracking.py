@@ -150,3 +150,67 @@ def test_a_recorded_human_is_replayed_in_process() -> None:
             Variant.PO_HU,
             [0],
         )
+
+
+def test_one_source_speaks_for_the_handle() -> None:
+    """A second publisher is a conflict (the handle is lost while it speaks), never a
+    takeover; after the bound one is gone for stale_s, another may bind. Stamps advance."""
+    clock = Clock()
+    tracker = HandleTracker(Calibration("mocap"), TrackerLimits(stale_s=0.3), clock)
+    here = [1.0, 0.0, 0.9]
+    assert tracker.offer("mocap", here, IDENTITY, "/mocap", 1.0) == ""
+    clock.now += 0.01
+    assert tracker.offer("mocap", here, IDENTITY, "/mocap", 1.0).startswith("old stamp")
+    assert tracker.offer("mocap", here, IDENTITY, "/mocap", 1.01) == ""
+    assert tracker.offer("mocap", [1.01, 0.0, 0.9], IDENTITY, "/intruder", 5.0).startswith(
+        "other source: '/intruder', bound to '/mocap'"
+    )
+    with pytest.raises(HandleLostError, match="two sources publish the handle"):
+        tracker.handle()
+    for _ in range(40):  # the person goes on; the conflict ends 0.3 s after the intruder
+        clock.now += 0.01
+        assert tracker.offer("mocap", here, IDENTITY, "/mocap", clock.now) == ""
+    np.testing.assert_allclose(tracker.handle()[:3, 3], here)
+    clock.now += 0.31  # the mocap is gone: a new node (a restart) binds
+    assert tracker.offer("mocap", here, IDENTITY, "/mocap_restarted", 0.5) == ""
+    assert tracker.counts["other_source"] == 1
+    assert tracker.counts["old_stamp"] == 1
+
+
+def test_a_bad_recording_or_calibration_is_a_parameter_error(tmp_path: Path) -> None:
+    from cotransport.runtime.recording import McapRecorder, recorded_human
+    from cotransport.wire.messages import Contract
+
+    path = tmp_path / "odd.mcap"
+    recorder = McapRecorder(path, Contract())
+    recorder.close()
+    with pytest.raises(ParameterError, match="a recording with a cotransport/<robot>/human"):
+        recorded_human(path)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap")
+    with pytest.raises(ParameterError, match="a readable MCAP recording"):
+        recorded_human(tmp_path / "junk.mcap")
+    calibration = tmp_path / "calibration.json"
+    for entry in (
+        {"xyz": ["a", 0, 0], "quat_xyzw": [0, 0, 0, 1]},
+        {"xyz": [0, 0, 0], "quat_xyzw": {}},
+    ):
+        calibration.write_text(json.dumps({"tracker_to_odom": entry}))
+        with pytest.raises(ParameterError, match="tracker_to_odom"):
+            Calibration.load(calibration)
+
+
+def test_a_half_turn_survives_the_file(tmp_path: Path) -> None:
+    half_turn = np.eye(4)
+    half_turn[:3, :3] = [[0, -1, 0], [-1, 0, 0], [0, 0, -1]]  # 180° about (1, -1, 0)/√2
+    path = tmp_path / "calibration.json"
+    path.write_text(Calibration("world", half_turn).to_json())
+    np.testing.assert_allclose(Calibration.load(path).tracker_to_odom, half_turn, atol=1e-12)
+
+
+def test_a_recorded_person_may_move_faster_than_the_robot() -> None:
+    """A recording is a person's: steps up to 3 m/s (0.32 m a step) replay; beyond, not."""
+    rows = [[0.15 * i, 0.0, 0.0, 0.0, 0.0, 0.0] for i in range(10)]
+    spec = RunSpec(human="recorded", human_recording=rows, n_points=10)
+    assert spec.human_recording == rows
+    with pytest.raises(ValueError, match="a person's 3 m/s"):
+        RunSpec(human="recorded", human_recording=[[0.4 * i, 0, 0, 0, 0, 0] for i in range(10)])

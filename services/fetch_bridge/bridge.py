@@ -201,6 +201,7 @@ class Bridge(RobotSide):
         self._clock_s = clock
         self._motion_lock = threading.Lock()
         self._moving = False
+        self._halting = ""  # the run whose tracker loss stopped the robot
         self._queue: queue.Queue[tuple[RobotRun, int, FloatArray] | None] = queue.Queue()
         self._threads = [
             threading.Thread(target=self._control_loop, name="bridge-control", daemon=True),
@@ -269,28 +270,38 @@ class Bridge(RobotSide):
 
     def _watchdog_loop(self) -> None:
         while not self._closing.wait(WATCHDOG_POLL_S):
-            self._check_tracker()
             with self._motion_lock:
                 now = self._clock_s()
                 if self.watchdog.expired(now):
                     self.counts["watchdog"] += 1
                     silence = self.watchdog.silence_s(now)
                     self._stop_locked(f"watchdog: no valid command for {silence:.3f} s", False)
+            try:
+                self._check_tracker()
+            except Exception:  # the watchdog must outlive a bug here: stop, and go on
+                log.exception("robot %s: checking the tracker failed", self.config.robot)
+                self.stop("internal error in the tracker check", force=True)
 
     def _check_tracker(self) -> None:
-        """A tracked run whose tracker went quiet halts now, not at its next step: the base
-        keeps its speed between steps."""
+        """A tracked run whose handle is lost stops now, not at its next step (the base
+        keeps its speed between steps): stopped and latched here, under the motion lock
+        alone; the run is halted by a thread of its own, which may wait for the run's lock
+        (held while a step's state is published) without holding up the watchdog."""
         run, tracker = self.run, self.tracker
-        if run is None or tracker is None or not run.tracked:
+        if run is None or tracker is None or not run.tracked or run.finished:
             return
-        silence_s = tracker.silence_s()
-        if silence_s > tracker.limits.stale_s:
-            with run.lock:
-                if not run.finished:
-                    why = f"tracker: no handle pose for {silence_s:.3f} s"
-                    self.halt(run, f"{why} (limit {tracker.limits.stale_s} s)")
+        why = tracker.lost()
+        if not why or self._halting == run.setup.run_id:
+            return
+        self._halting = run.setup.run_id
+        self._latch(why)
+        threading.Thread(target=self._halt_run, args=(run, why), daemon=True).start()
 
-    def _halted(self, run: RobotRun, why: str) -> None:
+    def _halt_run(self, run: RobotRun, why: str) -> None:
+        with run.lock:
+            self.halt(run, why)
+
+    def _latch(self, why: str) -> None:
         """Stop, and latch: the robot moves again only after the operator's release."""
         with self._motion_lock:
             self.estop.engage(0, why, time.time_ns())
@@ -305,6 +316,11 @@ class Bridge(RobotSide):
             log.info(
                 "robot %s: handle poses at the halt: %s", self.config.robot, self.tracker.summary()
             )
+
+    def _halted(self, run: RobotRun, why: str) -> None:
+        if self._halting != run.setup.run_id:  # lost at a step, not by the watchdog's check
+            self._halting = run.setup.run_id
+            self._latch(why)
 
     def _tracker_to_run(self, run: RobotRun) -> FloatArray:
         frame: RunFrame = run.body

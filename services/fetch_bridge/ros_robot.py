@@ -150,7 +150,12 @@ class RosFetch:
 
     def _on_handle(self, msg: PoseStamped, tracker: HandleTracker, robot: str) -> None:
         p, q = msg.pose.position, msg.pose.orientation
-        refused = tracker.offer(msg.header.frame_id, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+        # The publishing node: the tracker binds to one (a second one is a conflict).
+        source = str(getattr(msg, "_connection_header", {}).get("callerid", ""))
+        stamp_s = msg.header.stamp.to_sec() or None  # 0: a tracker that does not stamp
+        refused = tracker.offer(
+            msg.header.frame_id, [p.x, p.y, p.z], [q.x, q.y, q.z, q.w], source, stamp_s
+        )
         tracker.report(log, robot, refused)
 
     def missing(self) -> list[str]:

@@ -60,23 +60,56 @@ class Simulator(RobotSide):
         self._trackers_lock = threading.Lock()
 
     def handle_pose(self, payload: bytes, key: str) -> None:
-        """Take a ``handle_pose`` for its robot's tracker; never raises."""
+        """Take a ``handle_pose`` for its robot's tracker; never raises. The key carries no
+        publisher's identity: anyone who may put it moves the simulated person (the real
+        robot's tracker is the bridge's, over ROS)."""
         try:
             message = self.contract.decode("handle_pose", payload)
             robot = message["robot"]
             if key != keys.handle(robot):
+                self.contract.rejected["handle_pose"] += 1
                 raise BadMessage("handle_pose", "robot", "does not match the key")
-            with self._trackers_lock:
-                tracker = self.trackers.get(robot)
-                if tracker is None:
-                    if len(self.trackers) >= MAX_TRACKED_ROBOTS:
-                        raise BadMessage("handle_pose", "robot", "too many tracked robots")
-                    tracker = self.trackers[robot] = HandleTracker(self.calibration, self.limits)
+            tracker = self._tracker_for(robot)
         except BadMessage as exc:
             self.contract.report(log, exc)
             return
-        refused = tracker.offer(message["frame"], message["position"], message["orientation"])
+        refused = tracker.offer(
+            message["frame"],
+            message["position"],
+            message["orientation"],
+            stamp_s=message["stamp_us"] / 1e6,
+        )
         tracker.report(log, robot, refused)
+
+    def _tracker_for(self, robot: str) -> HandleTracker:
+        """The tracker of ``robot``, made on its first pose; when the table is full, one
+        whose poses stopped (stale) makes room, never one in use.
+
+        Raises:
+            BadMessage: every tracker in the table is live.
+        """
+        with self._trackers_lock:
+            tracker = self.trackers.get(robot)
+            if tracker is not None:
+                return tracker
+            if len(self.trackers) >= MAX_TRACKED_ROBOTS:
+                stale = [
+                    name
+                    for name, t in self.trackers.items()
+                    if t.silence_s() > t.limits.stale_s and not self._live(name)
+                ]
+                if not stale:
+                    self.contract.rejected["handle_pose"] += 1
+                    raise BadMessage(
+                        "handle_pose", "robot", f"{MAX_TRACKED_ROBOTS} robots' handles are live"
+                    )
+                del self.trackers[stale[0]]
+            tracker = self.trackers[robot] = HandleTracker(self.calibration, self.limits)
+            return tracker
+
+    def _live(self, robot: str) -> bool:
+        run = self.run_of(robot)
+        return run is not None and not run.finished
 
     def _tracker_of(self, robot: str) -> HandleTracker | None:
         with self._trackers_lock:

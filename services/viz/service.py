@@ -2,9 +2,12 @@
 
 ``cotransport-viz --robot fetch0`` serves ``ws://127.0.0.1:8765`` (Foxglove: Open connection,
 Foxglove WebSocket). It subscribes to the robot's ``state``, ``human``, ``horizon`` and
-``events`` keys, validates every message as every receiver does (a bad one is rejected,
-counted and logged), and shows each on a channel of its key (the JSON form, the project's
-schema) and the views of :mod:`cotransport.runtime.scene`. The model file is the parameter
+``events`` keys, validates every message against the contract as every receiver does (a
+bad one is rejected, counted and logged), and shows each on a channel of its key (the JSON
+form, the project's schema) and the views of :mod:`cotransport.runtime.scene`. It cannot
+check who sent a message (a run's keys go to its planner alone): it shows what the bus
+carries for the robot, a forged state or event included, so it is a view, never the word
+on whether the robot is stopped. The model file is the parameter
 ``/robot_description`` and, every second, a message on the topic of that name: the 3D panel
 draws the Fetch at the link transforms of every state.
 
@@ -182,7 +185,11 @@ class LiveView:
             if item is None:
                 return
             if item[0]:
-                self.show(*item)
+                try:
+                    self.show(*item)
+                except Exception:  # a bug in a view must not end the drawing
+                    self.counts["failed"] += 1
+                    log.exception("showing a message of %s failed", item[0])
             if time.monotonic() >= next_status:
                 next_status = time.monotonic() + STATUS_INTERVAL_S
                 self._status()

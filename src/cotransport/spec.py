@@ -31,7 +31,7 @@ from cotransport.errors import ParameterError
 from cotransport.numerics.actuators import PRESETS, Actuators
 from cotransport.numerics.backends import BackendName
 from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigma_from_q
-from cotransport.numerics.human import human_path
+from cotransport.numerics.human import check_recording, human_path
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import PlannerConfig, Sampling, ScoreError, Variant
 from cotransport.numerics.trajectories import (
@@ -175,9 +175,10 @@ class RunSpec(BaseModel):
         None,
         max_length=MAX_PATH_POINTS,
         description="The handle's recorded poses for human = 'recorded', rows [x, y, z, roll, "
-        "pitch, yaw] one every τ = 0.1 s, read as `path` is (offsets from the first row, "
-        "started at the carry pose); at least as many as the run's points (`cotransport run "
-        "--human FILE` reads a CSV or the human channel of an MCAP recording).",
+        "pitch, yaw] one every τ = 0.1 s, taken as `path` is (offsets from the first row, "
+        "started at the carry pose), each step within a person's 3 m/s and 2π rad/s; at "
+        "least as many as the run's points (`cotransport run --human FILE` reads a CSV or "
+        "the human channel of an MCAP recording).",
     )
     path_shown: bool = Field(
         False,
@@ -338,11 +339,13 @@ class RunSpec(BaseModel):
 
     @field_validator("path", "human_recording")
     @classmethod
-    def _followable_path(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+    def _followable_path(
+        cls, value: list[list[float]] | None, info: ValidationInfo
+    ) -> list[list[float]] | None:
         if value is None:
             return None
         try:
-            check_path(value)
+            check_path(value) if info.field_name == "path" else check_recording(value)
         except ParameterError as exc:
             raise ValueError(f"expected {exc.expected}, got {exc.got}") from None
         return value
@@ -445,7 +448,7 @@ class RunSpec(BaseModel):
             raise ParameterError("human", "a simulated or recorded human here", "tracked")
         if self.human_recording is not None:
             start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-            return custom(start, check_path(self.human_recording)).poses[: self.points()]
+            return custom(start, check_recording(self.human_recording)).poses[: self.points()]
         return human_path(self.nominal(kinematics), self.human_sigma(), self.seed, trial)
 
     def human_sigma(self) -> FloatArray:

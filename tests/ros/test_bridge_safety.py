@@ -700,7 +700,7 @@ def test_human_is_simulated_exactly_as_the_sim_does(make: Any) -> None:
 
 # ---------------------------------------------------------------------- a tracked human
 
-TRACKED = {"human": "tracked", "reference": "predicted", "algorithms": ["PO-HU"]}
+TRACKED: dict[str, Any] = {"human": "tracked", "reference": "predicted", "algorithms": ["PO-HU"]}
 
 
 def quaternion_z(yaw: float) -> list[float]:
@@ -750,3 +750,68 @@ def test_a_quiet_tracker_stops_the_robot_latches_and_halts_the_run(make: Any) ->
     assert h.bridge.estop.engaged
     h.estop(False)
     assert not h.bridge.estop.engaged
+
+
+class StallingOutbox(Outbox):
+    """Blocks the first publish of state 1 for ``stall_s`` (a congested link: the control
+    keys' publishers block), calling ``on_stall`` as it starts."""
+
+    def __init__(self, stall_s: float, on_stall: Any) -> None:
+        super().__init__()
+        self.stall_s, self.on_stall, self.stalled = stall_s, on_stall, False
+
+    def __call__(self, key: str, payload: bytes, tag: bytes = b"") -> None:
+        if key == keys.state(ROBOT) and not self.stalled and b'"step":1' in payload:
+            self.stalled = True
+            self.on_stall()
+            time.sleep(self.stall_s)
+        super().__call__(key, payload, tag)
+
+
+@pytest.mark.parametrize("tracked", [False, True])
+def test_a_stalled_publish_holds_up_neither_the_watchdog_nor_the_tracker_stop(
+    tracked: bool,
+) -> None:
+    """State 1's publish blocks for 1.5 s (the run's lock held) just as the tracker goes
+    quiet: the base stops by the watchdog's time all the same, tracked or not."""
+    gripper = KIN.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    feeding = threading.Event()
+    feeding.set()
+    tracker = HandleTracker(limits=TrackerLimits(stale_s=0.15)) if tracked else None
+
+    def feed() -> None:
+        assert tracker is not None
+        while feeding.is_set():
+            tracker.offer("world", gripper[:3].tolist(), quaternion_z(gripper[5]))
+            time.sleep(0.01)
+
+    robot = MemoryRobot()
+    out = StallingOutbox(1.5, feeding.clear)
+    bridge = Bridge(robot, BridgeConfig(ROBOT), out, kinematics=KIN, tracker=tracker)
+    bridge.start()
+    contract = Contract()
+    try:
+        if tracked:
+            threading.Thread(target=feed, daemon=True).start()
+            time.sleep(0.05)
+        fields: dict[str, Any] = {"n_points": 30, **(TRACKED if tracked else {})}
+        setup = setup_message(ROBOT, "stall", **fields)
+        reply = contract.decode(
+            "setup_reply", bridge.handle_setup(contract.encode("run_setup", setup))
+        )
+        assert reply["ok"], reply
+        payload = command_frame(contract, ROBOT, "stall", 0, u_of(v=0.3))
+        sent = time.monotonic()
+        bridge.handle_command(payload, None, auth.sign(bytes.fromhex(reply["run_key"]), payload))
+        time.sleep(2.0)
+        stops = [t - sent for t, (v, eta) in robot.of("drive") if v == 0.0 and eta == 0.0]
+        print(f"tracked={tracked}: the first zero Twist {stops[0]:.3f} s after the command")
+        assert stops[0] < 0.25 + SLACK_S + 0.1  # the watchdog's 0.25 s (or the tracker's)
+        if tracked:
+            assert bridge.estop.engaged
+            halt = out.state(2, timeout_s=2.0)
+            assert halt is not None
+            assert halt["halt"].startswith("tracker: no handle pose")
+    finally:
+        feeding.clear()
+        bridge.close()

@@ -199,3 +199,20 @@ def test_calibration_from_the_gripper_touching_the_handle(
     O[:3, :3] = Rotation.from_quat(measured["handle_to_ee"]["quat_xyzw"]).as_matrix()
     O[:3, 3] = measured["handle_to_ee"]["xyz"]
     np.testing.assert_allclose(O, GRIPPER_IN_HANDLE, atol=0.005)
+
+
+def test_two_publishers_of_the_handle_are_refused(
+    carrying_fetch: RosGraph, ros_gen_dir: Path, tmp_path: Path
+) -> None:
+    """A second node on the tracker's topic (a stray tracker, or one that would lead the
+    robot away slowly) is a conflict: the bridge will not take the handle from either."""
+    touch = write_walk(tmp_path / "touch.json", tracker_poses(carry_pose()[None], np.eye(4)))
+    for _ in range(2):
+        node = carrying_fetch.start_probe(
+            "--walk", str(touch), "--duration-s", "20", script=FAKE_TRACKER
+        )
+        node.wait_ready()
+    done = calibrate(carrying_fetch, ros_gen_dir, "--tracker-frame", "mocap",
+                     "--calibrate-tracker", str(tmp_path / "calibration.json"))  # fmt: skip
+    assert done.returncode == 3, done.stderr
+    assert "two sources publish the handle" in done.stderr

@@ -60,8 +60,15 @@ class Walker(threading.Thread):
     or ``quiet_after_s``; keeps every pose a good tracker would have sent. The person holds
     the first pose until the run's first state (the robot is ready), then walks."""
 
-    def __init__(self, endpoint: str, poses: np.ndarray, quiet_after_s: float = math.inf):
+    def __init__(
+        self,
+        endpoint: str,
+        poses: np.ndarray,
+        quiet_after_s: float = math.inf,
+        robot: str = ROBOT,
+    ):
         super().__init__(daemon=True)
+        self.robot = robot
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
         self.contract = Contract()
         self.poses = poses
@@ -71,14 +78,14 @@ class Walker(threading.Thread):
         self.last_good_s = 0.0
         self.stop = threading.Event()
         self.going = threading.Event()
-        self._state = self.session.declare_subscriber(keys.state(ROBOT), lambda _: self.going.set())
+        self._state = self.session.declare_subscriber(keys.state(robot), lambda _: self.going.set())
         self._rng = np.random.default_rng(3)
 
     def message(self, pose: np.ndarray, frame: str = "world") -> bytes:
         return self.contract.encode(
             "handle_pose",
             {
-                "robot": ROBOT,
+                "robot": self.robot,
                 "stamp_us": now_us(),
                 "frame": frame,
                 "position": [float(v) for v in pose[:3]],
@@ -87,7 +94,7 @@ class Walker(threading.Thread):
         )
 
     def run(self) -> None:
-        publisher = zenoh_config.control_publisher(self.session, keys.handle(ROBOT))
+        publisher = zenoh_config.control_publisher(self.session, keys.handle(self.robot))
         started, walked_from = time.monotonic(), math.inf
         for n in range(10**6):
             now = time.monotonic()
@@ -325,3 +332,20 @@ def test_the_shipped_script_moves_the_handle_with_the_keys(stack: Stack, planner
     assert 0.15 < -moved[1] < 0.4  # 0.2 m/s for 1 s, and up to 0.6 s of the key's hold
     assert abs(moved[0]) < 1e-9
     assert abs(moved[2]) < 1e-9
+
+
+def test_a_flood_of_robot_names_does_not_lock_a_person_out(stack: Stack, planner: Planner) -> None:
+    """One pose for each of 64 made-up robots fills the sim's table of trackers; they go
+    quiet, and a real person's robot still gets one (a stale tracker makes room)."""
+    walker = Walker(stack.endpoint, walk(), robot="victim0")
+    for i in range(64):
+        fake = walker.message(walk()[0]).replace(b"victim0", f"junk{i}".encode())
+        walker.session.put(keys.handle(f"junk{i}"), fake)
+    time.sleep(0.5)  # stale: older than 0.3 s
+    walker.start()
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        result = planner.run(robot="victim0", n_points=10, **TRACKED)
+    finally:
+        walker.close()
+    assert result.steps == 9

@@ -14,6 +14,27 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.numerics.disturbance import realized_reference, sample_disturbance
+from cotransport.numerics.trajectories import DT_S, check_path
+
+#: Fastest a person moves the handle (m/s) and turns it (rad/s): a tracked pose implying
+#: more is an outlier (a marker swap, a reflection), and a recorded person moves no faster.
+MAX_SPEED_MPS = 3.0
+MAX_TURN_RADPS = 2.0 * np.pi
+#: Tracker noise allowed on top of those speeds between two poses (m, rad).
+NOISE_M = 0.02
+NOISE_RAD = 0.05
+
+
+def check_recording(rows: object) -> FloatArray:
+    """A recorded person's handle as offsets from its first pose (:func:`check_path`), each
+    step within what a person does in τ."""
+    return check_path(
+        rows,
+        "human_recording",
+        MAX_SPEED_MPS * DT_S + NOISE_M,
+        MAX_TURN_RADPS * DT_S + NOISE_RAD,
+        "a person's 3 m/s and 2π rad/s",
+    )
 
 
 class TrialRandomness(NamedTuple):

@@ -191,8 +191,19 @@ MAX_STEP_RAD = 0.45
 PATH_COLUMNS = ("t", "x", "y", "z", "roll", "pitch", "yaw")
 
 
-def check_path(rows: object) -> FloatArray:
+def check_path(
+    rows: object,
+    name: str = "path",
+    max_step_m: float = MAX_STEP_M,
+    max_step_rad: float = MAX_STEP_RAD,
+    bound_by: str = "the base's 1 m/s",
+) -> FloatArray:
     """A path of one's own as (T, 6) offsets [x, y, z, roll, pitch, yaw] from its first pose.
+
+    Args:
+        name: what the errors call it.
+        max_step_m, max_step_rad: the largest step between rows, and ``bound_by``, what sets
+            it (the robot's speed for a trajectory; a person's for a recorded human).
 
     Raises:
         ParameterError: not 2 to MAX_PATH_POINTS rows of 6 finite numbers, or a step the
@@ -201,32 +212,32 @@ def check_path(rows: object) -> FloatArray:
     try:
         poses = np.asarray(rows, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ParameterError("path", "rows of 6 numbers", "rows of other lengths") from None
+        raise ParameterError(name, "rows of 6 numbers", "rows of other lengths") from None
     if poses.ndim != 2 or poses.shape[1] != 6 or not 2 <= len(poses) <= MAX_PATH_POINTS:
         raise ParameterError(
-            "path", f"2 to {MAX_PATH_POINTS} rows of 6 numbers", f"shape {poses.shape}"
+            name, f"2 to {MAX_PATH_POINTS} rows of 6 numbers", f"shape {poses.shape}"
         )
     bad = np.argwhere(~np.isfinite(poses))
     if len(bad):
         row, col = bad[0]
         raise ParameterError(
-            "path", "finite numbers", f"{poses[row, col]} at row {row}, {PATH_COLUMNS[col + 1]}"
+            name, "finite numbers", f"{poses[row, col]} at row {row}, {PATH_COLUMNS[col + 1]}"
         )
     step = np.diff(poses, axis=0)
     moved = np.linalg.norm(step[:, :3], axis=1)
     turned = np.abs((step[:, 3:] + np.pi) % (2 * np.pi) - np.pi)
-    if (far := np.flatnonzero(moved > MAX_STEP_M)).size:
+    if (far := np.flatnonzero(moved > max_step_m)).size:
         row = int(far[0]) + 1
         raise ParameterError(
-            "path",
-            f"steps of at most {MAX_STEP_M} m (the base's 1 m/s over τ = {DT_S} s)",
+            name,
+            f"steps of at most {max_step_m:g} m ({bound_by} over τ = {DT_S} s)",
             f"{moved[row - 1]:.3f} m from row {row - 1} to row {row}",
         )
-    if (wide := np.argwhere(turned > MAX_STEP_RAD)).size:
+    if (wide := np.argwhere(turned > max_step_rad)).size:
         row, col = int(wide[0][0]) + 1, int(wide[0][1])
         raise ParameterError(
-            "path",
-            f"angle steps of at most {MAX_STEP_RAD} rad over τ = {DT_S} s",
+            name,
+            f"angle steps of at most {max_step_rad:g} rad over τ = {DT_S} s",
             f"{turned[row - 1, col]:.3f} rad of {PATH_COLUMNS[col + 4]} "
             f"from row {row - 1} to row {row}",
         )

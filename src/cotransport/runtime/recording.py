@@ -34,6 +34,7 @@ import zenoh
 
 from cotransport.errors import ParameterError
 from cotransport.extras import requires_extra
+from cotransport.numerics.trajectories import MAX_PATH_POINTS
 from cotransport.runtime.scene import (
     FOXGLOVE_SCHEMAS,
     ROBOT_DESCRIPTION_TOPIC,
@@ -477,10 +478,18 @@ def recorded_human(path: Path) -> list[list[float]]:
     for message in messages:
         if kind_of_key(message.topic) != "human_observation" or message.message_encoding != "json":
             continue
-        observed = message.json()
-        run_id = run_id or observed["run_id"]
+        try:
+            observed = message.json()
+            step, pose = observed["step"], [float(v) for v in observed["pose"][0]]
+            if not (isinstance(step, int) and 0 <= step < MAX_PATH_POINTS and len(pose) == 6):
+                raise ValueError(f"step {step!r}, pose of {len(pose)}")
+            run_id = run_id or observed["run_id"]
+        except (ValueError, TypeError, KeyError, IndexError, RecursionError) as exc:
+            raise ParameterError(
+                "human", "human observations as the recorder writes them", f"{path}: {exc!r}"
+            ) from None
         if observed["run_id"] == run_id:
-            poses.setdefault(observed["step"], observed["pose"][0])  # a repeat is the same
+            poses.setdefault(step, pose)  # a repeat is the same
     if not poses:
         raise ParameterError("human", "a recording with a cotransport/<robot>/human channel", path)
     missing = sorted(set(range(max(poses) + 1)) - set(poses))

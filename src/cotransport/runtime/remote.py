@@ -134,6 +134,10 @@ class Mailbox:
                 return
             step, tag = head["step"], auth.attachment_of(sample)
             with self._ready:
+                if name == "state" and "halt" in head and name in self._keys:
+                    self._take(name, step, frame, payload, tag)  # whatever its step
+                    self._ready.notify_all()
+                    return
                 if not self._consumed[name] < step <= self._consumed[name] + self.STEPS_AHEAD:
                     return  # old, or further ahead than any service of the run can be
                 if name in self._keys:

@@ -306,7 +306,7 @@ class RobotSide:
     def halt(self, run: RobotRun, why: str) -> None:
         """End ``run`` here (the caller holds ``run.lock``): stop the robot, and tell the
         planner why with a state whose ``halt`` says it."""
-        if run.ended:
+        if run.finished:
             return
         run.ended = True
         self.counts["halted"] += 1

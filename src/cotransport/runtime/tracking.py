@@ -34,17 +34,12 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError, ParameterError
+from cotransport.numerics.human import MAX_SPEED_MPS, MAX_TURN_RADPS, NOISE_M, NOISE_RAD
 from cotransport.numerics.urdf import relative, rotation_rpy
+from cotransport.runtime.scene import quaternion_from_matrix
 
 #: Staleness limit (s): three control periods without a pose stop the robot.
 STALE_S = 0.3
-#: Fastest a person moves the handle (m/s) and turns it (rad/s); a pose implying more is an
-#: outlier (a marker swap, a reflection), refused.
-MAX_SPEED_MPS = 3.0
-MAX_TURN_RADPS = 2.0 * math.pi
-#: Tracker noise allowed on top of those speeds between two poses (m, rad).
-NOISE_M = 0.02
-NOISE_RAD = 0.05
 #: Refusals are logged at most this often (s): a tracker at 100 Hz in the wrong frame
 #: must not flood the log.
 REPORT_EVERY_S = 1.0
@@ -105,20 +100,18 @@ def rotation_angle(a: FloatArray, b: FloatArray) -> float:
 def _transform_of(entry: Any, name: str) -> FloatArray:
     if entry is None:
         return np.eye(4)
+    form = '{"xyz": [x, y, z], "quat_xyzw": [x, y, z, w]} of numbers'
     if not isinstance(entry, dict) or set(entry) != {"xyz", "quat_xyzw"}:
-        raise ParameterError(name, '{"xyz": [x, y, z], "quat_xyzw": [x, y, z, w]}', entry)
-    return pose_matrix(entry["xyz"], entry["quat_xyzw"])
+        raise ParameterError(name, form, entry)
+    try:
+        return pose_matrix(entry["xyz"], entry["quat_xyzw"])
+    except (TypeError, ValueError) as exc:  # strings, objects: not numbers
+        raise ParameterError(name, form, f"{entry} ({exc})") from None
 
 
 def _entry_of(matrix: FloatArray) -> dict[str, list[float]]:
-    R = matrix[:3, :3]
-    d = np.diag(R)
-    # Each component's size from the diagonal, its sign from the skew part (w ≥ 0).
-    w = math.sqrt(max(0.0, 1.0 + d[0] + d[1] + d[2])) / 2.0
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + d[0] - d[1] - d[2])) / 2.0, R[2, 1] - R[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - d[0] + d[1] - d[2])) / 2.0, R[0, 2] - R[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - d[0] - d[1] + d[2])) / 2.0, R[1, 0] - R[0, 1])
-    return {"xyz": [float(v) for v in matrix[:3, 3]], "quat_xyzw": [x, y, z, w]}
+    q = quaternion_from_matrix(matrix[:3, :3])
+    return {"xyz": [float(v) for v in matrix[:3, 3]], "quat_xyzw": [q[k] for k in "xyzw"]}
 
 
 @dataclass(frozen=True)
@@ -215,6 +208,15 @@ class TrackerLimits:
 class HandleTracker:
     """The latest accepted handle pose (thread-safe: poses arrive on the tracker's thread).
 
+    One source speaks for the handle: the tracker binds to the first publisher it hears
+    (``source``, a ROS caller id) and refuses the others; a second one heard within
+    ``stale_s`` of the first is a conflict, and :meth:`handle` raises until it has been
+    quiet for ``stale_s``: with two publishers nobody knows which is the person, and one
+    that moves slower than a person could otherwise take the handle over. After the bound
+    source has been quiet for ``stale_s`` (the robot has stopped), a new one may bind. A
+    pose must be stamped later than the last accepted one of its source (a replayed or
+    frozen message is refused).
+
     Args:
         calibration: the tracker's frame and the handle's offset.
         limits: staleness and the fastest plausible motion.
@@ -234,10 +236,22 @@ class HandleTracker:
         self._clock = clock
         self._lock = threading.Lock()
         self._latest: tuple[FloatArray, float] | None = None  # r in odom (4, 4), received_s
+        self._source = ""  # the publisher bound to
+        self._heard_s = -math.inf  # when the bound source last spoke (accepted or not)
+        self._stamp = -math.inf  # the bound source's last accepted stamp (s)
+        self._conflict: tuple[str, float] | None = None  # another source, when last heard
         self._reported_s = -math.inf
 
-    def offer(self, frame: str, position: Sequence[float], quaternion_xyzw: Sequence[float]) -> str:
-        """Take one tracker pose; returns why it was refused ("" when accepted)."""
+    def offer(
+        self,
+        frame: str,
+        position: Sequence[float],
+        quaternion_xyzw: Sequence[float],
+        source: str = "",
+        stamp_s: float | None = None,
+    ) -> str:
+        """Take one tracker pose from ``source`` stamped ``stamp_s`` (the tracker's clock);
+        returns why it was refused ("" when accepted)."""
         now = self._clock()
         refusal = ("", "")
         if frame != self.calibration.frame:
@@ -248,12 +262,23 @@ class HandleTracker:
             except ParameterError as exc:
                 refusal = ("not_unit" if exc.name == "quaternion" else "non_finite", str(exc))
         with self._lock:
+            if now - self._heard_s > self.limits.stale_s:  # the bound source is gone
+                self._source, self._stamp = source, -math.inf
+            if source != self._source:
+                self._conflict = (source, now)
+                refusal = ("other_source", f"{source[:64]!r}, bound to {self._source[:64]!r}")
+            else:
+                self._heard_s = now
+                if not refusal[0] and stamp_s is not None and not stamp_s > self._stamp:
+                    refusal = ("old_stamp", f"stamped {stamp_s:.6f}, not after {self._stamp:.6f}")
             if not refusal[0] and self._latest is not None:
                 refusal = self._implausible(r, now)
             if refusal[0]:
                 self.counts[refusal[0]] += 1
                 return f"{refusal[0].replace('_', ' ')}: {refusal[1]}"
             self._latest = (r, now)
+            if stamp_s is not None:
+                self._stamp = stamp_s
             self.counts["accepted"] += 1
         return ""
 
@@ -286,11 +311,17 @@ class HandleTracker:
         """r (4, 4) in the robot's fixed frame, from a pose at most ``stale_s`` old.
 
         Raises:
-            HandleLostError: no pose yet, or the last one is too old.
+            HandleLostError: no pose yet, the last one is too old, or a second source spoke
+                within ``stale_s``.
         """
         with self._lock:
-            latest = self._latest
+            latest, conflict, source = self._latest, self._conflict, self._source
             now = self._clock()
+        if conflict is not None and now - conflict[1] <= self.limits.stale_s:
+            raise HandleLostError(
+                f"tracker: two sources publish the handle ({source[:64]!r} and "
+                f"{conflict[0][:64]!r}): which one is the person is not known"
+            )
         if latest is None:
             raise HandleLostError(
                 f"tracker: no handle pose in frame {self.calibration.frame!r} has come"
@@ -301,6 +332,14 @@ class HandleTracker:
                 f"tracker: no handle pose for {age_s:.3f} s (limit {self.limits.stale_s} s)"
             )
         return latest[0]
+
+    def lost(self) -> str:
+        """Why the handle is lost now ("" while it is not): what :meth:`handle` raises."""
+        try:
+            self.handle()
+        except HandleLostError as exc:
+            return str(exc)
+        return ""
 
     def summary(self) -> str:
         """The counts of accepted and refused poses, in words."""
