@@ -21,7 +21,10 @@ COMMAND = [sys.executable, "-m", "cotransport.apps.cli", "table1"]
 def test_table1_command_writes_the_report(tmp_path: Path) -> None:
     out = tmp_path / "t1"
     proc = subprocess.run(
-        [*COMMAND, "--trials", "2", "--out", str(out)], capture_output=True, text=True, timeout=600
+        [*COMMAND, "--trials", "2", "--n-points", "100", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
     assert "[64/64]" in proc.stdout  # progress, unit by unit
@@ -56,6 +59,7 @@ SMALL: dict[str, Any] = {
     "chunk": 1,
     "trajectory": ["A"],
     "algorithms": ["PO-HU", "NPO-HU"],
+    "n_points": 100,  # the resume and its bookkeeping, not the whole walk
 }
 GRID_FIELDS = set(Grid.model_fields)
 
@@ -84,8 +88,9 @@ def test_resume_redoes_only_missing_units(tmp_path: Path) -> None:
 
 
 def test_a_resume_with_another_configuration_is_refused(tmp_path: Path) -> None:
-    run_sweep(tmp_path, SweepConfig(**SMALL), jobs=1, progress=lambda s: None)
-    other = SweepConfig(**{**SMALL, "seed": 1})
+    one_cell = {**SMALL, "reference": ["nominal"], "Q": [1000.0], "q": [0.4], "n_points": 20}
+    run_sweep(tmp_path, SweepConfig(**one_cell), jobs=1, progress=lambda s: None)
+    other = SweepConfig(**{**one_cell, "seed": 1})
     with pytest.raises(ParameterError, match="same configuration"):
         run_sweep(tmp_path, other, jobs=1, progress=lambda s: None)
 
