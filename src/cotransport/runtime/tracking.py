@@ -4,9 +4,10 @@ A motion-capture or marker tracker publishes the handle's pose in its own frame 
 ``geometry_msgs/PoseStamped`` on the robot, the ``handle_pose`` message on Zenoh in the
 sim). :class:`HandleTracker` takes each pose as it arrives, refuses and counts what a person
 cannot have done (a pose from another frame, a non-finite one or one whose quaternion is not
-a unit one, a jump faster than a person moves the handle), and gives the robot side the
-latest accepted pose when a step is published, or :class:`HandleLostError` when none came
-for ``stale_s``.
+a unit one, one stamped no later than the last, a jump faster than a person moves the
+handle) and what another publisher says, and gives the robot side the latest accepted pose
+when a step is published, or :class:`HandleLostError` when none came for ``stale_s`` or a
+second publisher spoke.
 
 Frames: the tracker's poses ``h`` are mapped into the robot's fixed frame (its odometry
 frame on the Fetch, the world in the sim) by the calibration, ``r = T · h · O``:
