@@ -16,8 +16,9 @@ whose human is ``tracked`` publish the tracked handle, calibrated into the run's
 each step's human observation, and only those runs are taken: a person holds the object.
 A tracker quiet for its staleness limit, or a second node on its topic, stops the robot at
 once (checked with the watchdog, every 5 ms), engages the e-stop latch, which the operator
-releases, and halts the run with the reason. Without a tracker the bridge simulates the human exactly as the sim does, from
-the run setup's trajectory, seed and trial (:meth:`cotransport.spec.RunSpec.human_path`).
+releases, and halts the run with the reason. Without a tracker the bridge simulates the
+human exactly as the sim does, from the run setup's trajectory, seed and trial
+(:meth:`cotransport.spec.RunSpec.human_path`).
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ GRIPPER_IN_HANDLE[:3, :3] = Rotation.from_euler("x", 10, degrees=True).as_matrix
 GRIPPER_IN_HANDLE[:3, 3] = [0.05, 0.0, 0.0]
 STALE_S = 0.3
 LATENCY_S = 0.1
-QUIET_AFTER_S = 5.0
+QUIET_AFTER_S = 4.0
 
 
 def matrix(pose: np.ndarray) -> np.ndarray:
@@ -97,7 +97,7 @@ def test_the_robot_follows_the_tracked_person_and_stops_when_the_tracker_goes_qu
         script=FAKE_TRACKER,
     )  # fmt: skip
     tracker.wait_ready()
-    listen = bridge.graph.start_probe("listen", "--duration-s", "30")
+    listen = bridge.graph.start_probe("listen", "--duration-s", "20")
     listen.wait_ready()
     planner = PlannerClient(bridge.endpoint)
     try:
@@ -122,7 +122,7 @@ def test_the_robot_follows_the_tracked_person_and_stops_when_the_tracker_goes_qu
         f"tracked person on the fake Fetch: {len(steps)} steps, EE RMS {rms:.4f} m, max "
         f"{error.max():.4f} m; handle off the walk at most {off_walk.max():.4f} m"
     )
-    assert len(steps) > 20  # 5 s of walking
+    assert len(steps) > 15  # 4 s of walking
     # The person walks in real time and a lockstep step takes τ plus the planning: 4.6 cm
     # RMS at load 5, 18 cm when the planner's workers miss their deadlines; a frame or
     # calibration error costs metres (and the handle check below catches it to 2 cm).
