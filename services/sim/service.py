@@ -37,7 +37,8 @@ from cotransport.runtime.zenoh_config import Publishers
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
-#: Robot namespaces with a live handle at most (a flood of made-up names is refused).
+#: Robot namespaces with a handle tracker at most: when full, a stale one makes room (a
+#: flood of made-up names cannot lock a person out for longer than the staleness limit).
 MAX_TRACKED_ROBOTS = 64
 
 log = logging.getLogger("cotransport.sim")
