@@ -37,8 +37,8 @@ from cotransport.runtime.zenoh_config import Publishers
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
-#: Robot namespaces with a handle tracker at most: when full, a stale one makes room (a
-#: flood of made-up names cannot lock a person out for longer than the staleness limit).
+#: Robot namespaces with a handle tracker at most: when full, one whose poses stopped makes
+#: room; while all are live (a sustained flood of names), a new name is refused and counted.
 MAX_TRACKED_ROBOTS = 64
 
 log = logging.getLogger("cotransport.sim")
