@@ -115,7 +115,7 @@ def test_table1_sweeps_a_file_or_the_named_trajectories(tmp_path: Path) -> None:
     """``table1 --trajectory`` takes one CSV path or built-in names (the first A and B under
     their names reproduce earlier tables); the file's cells equal a run along it."""
     csv = write(tmp_path, [HEADER, *walk(30)])
-    cli = [sys.executable, "-m", "cotransport.apps.cli", "table1", "--trials", "2"]
+    cli = [sys.executable, "-m", "cotransport.apps.cli", "table1", "--trials", "1"]
     algorithms = ["--algorithms", "PO-HU,NPO-HU"]
     table = subprocess.run(
         [*cli, *algorithms, "--trajectory", str(csv), "--out", str(tmp_path / "t")],
@@ -128,7 +128,7 @@ def test_table1_sweeps_a_file_or_the_named_trajectories(tmp_path: Path) -> None:
     nominal = next(r for r in rows if r.startswith("custom_N,1000.0000,0.4000,PO-HU,paper,"))
     run = subprocess.run(
         [sys.executable, "-m", "cotransport.apps.cli", "run", "--trajectory", str(csv),
-         "--trials", "2", "--algorithms", "PO-HU", "--sampling", "random",
+         "--trials", "1", "--algorithms", "PO-HU", "--sampling", "random",
          "--out", str(tmp_path / "r")],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip

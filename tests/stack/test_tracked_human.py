@@ -213,7 +213,8 @@ def test_a_handle_far_from_the_gripper_is_refused(stack: Stack, planner: Planner
     walker.start()
     try:
         assert wait_until(lambda: len(walker.good) > 5)
-        with pytest.raises(RunError, match=r"the tracked handle is 0\.3\d* m .* from the gripper"):
+        # 0.3 m off, give or take the tracker's 2 mm of noise
+        with pytest.raises(RunError, match=r"the tracked handle is 0\.(29|30)\d m .* the gripper"):
             planner.run(robot=ROBOT, n_points=N_POINTS, **TRACKED)
     finally:
         walker.close()
