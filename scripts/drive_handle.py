@@ -37,6 +37,7 @@ import zenoh
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.trajectories import DT_S, TrajectoryName
 from cotransport.runtime import zenoh_config
+from cotransport.runtime.scene import quaternion_from_rpy
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract, now_us
@@ -52,19 +53,6 @@ KEYS = {
 }  # fmt: skip
 
 
-def quaternion_of_rpy(roll: float, pitch: float, yaw: float) -> list[float]:
-    """(x, y, z, w) of R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    ]
-
-
 def message(contract: Contract, robot: str, pose: np.ndarray) -> bytes:
     return contract.encode(
         "handle_pose",
@@ -73,7 +61,7 @@ def message(contract: Contract, robot: str, pose: np.ndarray) -> bytes:
             "stamp_us": now_us(),
             "frame": "world",
             "position": [float(v) for v in pose[:3]],
-            "orientation": quaternion_of_rpy(*(float(v) for v in pose[3:])),
+            "orientation": list(quaternion_from_rpy(*(float(v) for v in pose[3:])).values()),
         },
     )
 

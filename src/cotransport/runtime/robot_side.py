@@ -312,15 +312,8 @@ class RobotSide:
         self.counts["halted"] += 1
         log.error("robot %s: run %s halted: %s", run.setup.robot, run.setup.run_id, why)
         self._halted(run, why)
-        head = {
-            "robot": run.setup.robot, "run_id": run.setup.run_id, "step": run.step + 1,
-            "stamp_us": now_us(), "lanes": run.lanes, "halt": why[:MAX_HALT_CHARS],
-        }  # fmt: skip
-        ee = self.kinematics.ee_pose(run.base_xy, run.theta)
-        arrays = [("base_xy", run.base_xy), ("theta", run.theta), ("ee_pose", ee)]
-        state = self.contract.encode_frame(
-            "robot_state", head, [*arrays, ("u_executed", run.u_executed)], check=False
-        )
+        head = self._head(run, run.step + 1, halt=why[:MAX_HALT_CHARS])
+        state = self.contract.encode_frame("robot_state", head, self._state(run), check=False)
         self._publish_raw(keys.state(run.setup.robot), state, auth.sign(run.key, state))
 
     def run_of(self, robot: str) -> RobotRun | None:
@@ -412,31 +405,43 @@ class RobotSide:
             except HandleLostError as exc:
                 self.halt(run, str(exc))
                 return
-        ee = self.kinematics.ee_pose(run.base_xy, run.theta)
-        head = {
-            "robot": setup.robot,
-            "run_id": setup.run_id,
-            "step": run.step,
-            "stamp_us": now_us(),
-            "lanes": run.lanes,
-        }
-        arrays = [("base_xy", run.base_xy), ("theta", run.theta), ("ee_pose", ee)]
-        numbers = [a for _, a in arrays] + [run.u_executed]
-        if not all(np.all(np.isfinite(a)) for a in numbers):
+        head, arrays = self._head(run, run.step), self._state(run)
+        if not all(np.all(np.isfinite(a)) for _, a in arrays):
             self.counts["unpublished"] += 1
             log.error("robot %s: non-finite state at step %d not published", setup.robot, run.step)
             return
         human = self.contract.encode_frame(
             "human_observation", head, [("pose", run.human[:, run.step])], check=False
         )
-        state = self.contract.encode_frame(
-            "robot_state", head, [*arrays, ("u_executed", run.u_executed)], check=False
-        )
+        state = self.contract.encode_frame("robot_state", head, arrays, check=False)
         run.published = [
             (keys.human(setup.robot), human, auth.sign(run.key, human)),
             (keys.state(setup.robot), state, auth.sign(run.key, state)),
         ]
         self._publish_again(run)
+
+    @staticmethod
+    def _head(run: RobotRun, step: int, **extra: Any) -> dict[str, Any]:
+        """The header of ``run``'s frames of ``step``."""
+        setup = run.setup
+        return {
+            "robot": setup.robot,
+            "run_id": setup.run_id,
+            "step": step,
+            "stamp_us": now_us(),
+            "lanes": run.lanes,
+            **extra,
+        }
+
+    def _state(self, run: RobotRun) -> list[tuple[str, FloatArray]]:
+        """The arrays of ``run``'s state now, in the robot_state frame's order."""
+        ee = self.kinematics.ee_pose(run.base_xy, run.theta)
+        return [
+            ("base_xy", run.base_xy),
+            ("theta", run.theta),
+            ("ee_pose", ee),
+            ("u_executed", run.u_executed),
+        ]
 
     def _publish_again(self, run: RobotRun) -> None:
         """The frames of ``run.step`` as they were first sent (the same bytes: the planner
