@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import signal
 import threading
-import time
 from pathlib import Path
 
 import httpx
@@ -61,13 +60,14 @@ def test_kill_9_of_the_api_loses_no_finished_result(stack: Stack, tmp_path: Path
         second.stop()
 
 
-def follow(base_url: str, run_id: str) -> None:
-    """Read a run's event stream until the server ends or cuts it."""
+def follow(base_url: str, run_id: str, reading: threading.Event) -> None:
+    """Read a run's event stream until the server ends or cuts it (``reading`` set at its
+    first line)."""
     with httpx.Client(base_url=base_url, timeout=60.0) as client:
         try:
             with client.stream("GET", f"/runs/{run_id}/events") as response:
                 for _ in response.iter_lines():
-                    pass
+                    reading.set()
         except httpx.HTTPError:
             pass  # cut by the stopping server
 
@@ -77,9 +77,10 @@ def test_stopping_the_api_interrupts_the_run_in_progress(stack: Stack, tmp_path:
     first = server(stack, data, "first")
     run_id = first.submit(algorithms=["PO-HU"], clock="realtime", n_points=200)
     first.wait(run_id, lambda r: r["progress"]["steps_done"] >= 5)
-    follower = threading.Thread(target=follow, args=(first.base_url, run_id), daemon=True)
+    reading = threading.Event()
+    follower = threading.Thread(target=follow, args=(first.base_url, run_id, reading), daemon=True)
     follower.start()  # an open event stream does not hold the stop up
-    time.sleep(0.5)
+    assert reading.wait(30)
     assert first.stop(signal.SIGTERM, timeout_s=30.0) == 0  # at its next control step
     follower.join(10)
     assert not follower.is_alive()

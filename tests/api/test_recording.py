@@ -39,7 +39,7 @@ from cotransport.runtime.scene import (
 )
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import Contract, load_schemas
-from stack.helpers import Planner, chain_to_world
+from stack.helpers import Planner, chain_to_world, wait_until
 
 from .helpers import SHORT, ApiServer
 
@@ -227,16 +227,28 @@ def test_what_no_viewer_could_read_is_left_out(tmp_path: Path) -> None:
 
 
 class Listener:
-    """The test's own subscriber: every sample of a key expression, with its arrival time."""
+    """The test's own subscriber: every sample of a key expression ``…/**``, with its arrival
+    time. Ready once a probe put from another session came back through the router (then
+    the subscription is there before anything of a run is published)."""
 
     def __init__(self, endpoint: str, key_expr: str) -> None:
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
         self.samples: dict[str, list[tuple[bytes, float]]] = defaultdict(list)
         self._lock = threading.Lock()
+        self._probe = key_expr.removesuffix("**") + "listener-probe"
+        self._probed = threading.Event()
         self._subscriber = self.session.declare_subscriber(key_expr, self._on_sample)
-        time.sleep(0.5)  # the subscription reaches the router before anything is published
+        with zenoh.open(zenoh_config.config("client", [endpoint])) as other:
+            for _ in range(300):  # 30 s at most
+                other.put(self._probe, b"")
+                if self._probed.wait(0.1):
+                    break
+        assert self._probed.is_set(), f"{key_expr}: the subscription never reached the router"
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if str(sample.key_expr) == self._probe:
+            self._probed.set()
+            return
         with self._lock:
             self.samples[str(sample.key_expr)].append((sample.payload.to_bytes(), time.monotonic()))
 
@@ -318,7 +330,8 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
     run_id = api.submit(algorithms=["PO-HU", "NPO-HU"], n_points=SHORT, recording=True)
     run = api.wait(run_id)
     assert run["state"] == "finished"
-    time.sleep(0.3)  # the listener's last samples
+    events = f"cotransport/{ROBOT}/events"
+    assert wait_until(lambda: len(listener.payloads(events)) >= SHORT + 1, 30.0)  # the last
     ended_ns = time.time_ns()
     names = [a["name"] for a in api.client.get(f"/runs/{run_id}/artifacts").json()["artifacts"]]
     assert "recording.mcap" in names
@@ -370,6 +383,14 @@ def recorder_log(stack: Stack, name: str) -> str:
     return (stack.log_dir / f"{name}.log").read_text(errors="replace")
 
 
+def streamed(path: Path, topic: str) -> int:
+    """How many messages of ``topic`` a recording being written holds so far."""
+    try:
+        return sum(m.topic == topic for m in recover_messages(path).messages)
+    except (OSError, McapError):  # not there yet, or not even its header
+        return 0
+
+
 def start_recorder(stack: Stack, name: str, robot: str, out: Path) -> None:
     stack.start(
         name, "cotransport.services.recorder", "record",
@@ -398,7 +419,9 @@ def test_recorder_service_stopped_normally(
     start_recorder(stack, "recorder-term", ROBOT, out)
     result = planner.run(robot=ROBOT, trajectory="B", variant="PO-HU", n_points=SHORT)
     assert result.steps == SHORT - 1
-    time.sleep(0.5)
+    # the recorder streams its file (flushed every 0.2 s): stopped once the run's last event
+    # is in it, what is checked below is what the recorder did, not how fast it was
+    assert wait_until(lambda: streamed(out, f"cotransport/{ROBOT}/events") >= SHORT + 1, 30.0)
     stack.kill("recorder-term", signal.SIGTERM)
     assert stack.processes["recorder-term"].returncode == 0, recorder_log(stack, "recorder-term")
 
@@ -424,7 +447,8 @@ def test_a_recorder_that_cannot_write_says_so(
     start_recorder(stack, "recorder-full", ROBOT, Path("/dev/full"))
     result = planner.run(robot=ROBOT, trajectory="B", variant="PO-HU", n_points=SHORT)
     assert result.steps == SHORT - 1
-    time.sleep(0.5)
+    failed = "recorder cannot write /dev/full"
+    assert wait_until(lambda: failed in recorder_log(stack, "recorder-full"), 30.0)
     stack.kill("recorder-full", signal.SIGTERM)
     log = recorder_log(stack, "recorder-full")
     assert stack.processes["recorder-full"].returncode == 1, log

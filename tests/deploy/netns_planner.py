@@ -39,11 +39,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--spec", help="a batch as JSON: RunSpec fields, variant, lanes (trials 0.., robot fetch0)"
     )
     parser.add_argument("--progress-every", type=int, default=10)
+    parser.add_argument(
+        "--spread", action="store_true", help="split every step over every live worker"
+    )
+    parser.add_argument(
+        "--patient", action="store_true", help="wait for every worker's reply (30 s at most)"
+    )
+    parser.add_argument(
+        "--pace-s", type=float, default=0.0,
+        help="each step takes at least this long (s): a run a fault must fall inside",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     contract = Contract()
     kinematics = FetchKinematics()
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        pool = WorkerPool(session, contract, kinematics, local_choice=False)
+        deadlines = {"deadline_s": 30.0, "max_deadline_s": 30.0} if args.patient else {}
+        pool = WorkerPool(
+            session, contract, kinematics, local_choice=False, spread=args.spread, **deadlines
+        )
         pool.wait_for(args.workers, args.timeout)
         print(json.dumps({"live": pool.live()}), flush=True)
         if args.spec:
@@ -56,6 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 """Called once per step, when the step is planned."""
                 who = sorted({w for plan in plans for w in plan.sources})
                 planned.append((time.time_ns(), who))
+                time.sleep(args.pace_s)
                 if len(planned) % args.progress_every == 0:
                     print(f"progress {len(planned)}", flush=True)
 

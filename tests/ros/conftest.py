@@ -411,6 +411,15 @@ class BridgeStack:
     def log(self, name: str = "bridge") -> str:
         return (self.stack.log_dir / f"{name}.log").read_text(errors="replace")
 
+    def wait_log(self, text: str, count: int = 1, timeout_s: float = 30.0) -> str:
+        """The bridge's log once ``text`` is in it ``count`` times (the bridge has acted on
+        what the test sent); fails after ``timeout_s``, which only bounds a hang."""
+        end = time.monotonic() + timeout_s
+        while (log := self.log()).count(text) < count:
+            assert time.monotonic() < end, f"{text!r} not {count} times in the bridge's log"
+            time.sleep(0.02)
+        return log
+
 
 BridgeStarter = Callable[..., BridgeStack]
 

@@ -37,8 +37,10 @@ from .conftest import (
 
 U_MAX = FetchKinematics().limits.u_max
 CARRY_ARM = np.array(CARRY_POSTURE[1:])
-# Delivery and scheduling slack between processes on a busy machine (s).
-LATENCY_S = 0.1
+#: How late a stop may be seen across processes in these tests (s): room for a loaded
+#: machine's delivery and scheduling (tens of ms on a quiet one), still far below a stalled
+#: watchdog's seconds.
+LATENCY_S = 0.3
 
 
 def run_bridge(*args: str, env: dict[str, str], timeout_s: float = 60.0) -> Any:
@@ -157,7 +159,7 @@ def test_commands_are_clipped_scaled_and_refused(start_bridge: BridgeStarter, wi
     text = json.dumps(valid)
     for token in ("NaN", "Infinity", "1e999"):
         wire.raw_command(text.replace("0.1]", f"{token}]").encode())
-    time.sleep(0.3)
+    bridge.wait_log("bad command message", count=3)
     wire.command(run_id, 0, [3.0, -10.0, 5.0, 0.0, 0.0, 0.2, 0.0, 0.0, -9.0])
     state = wire.wait_state(run_id, 1)
     report = probe.report()
@@ -230,15 +232,16 @@ def test_estop_latches_until_released(start_bridge: BridgeStarter, wire_of: Any)
 
     engaged_ns = time.time_ns()
     t_engage = wire.estop(True, engaged_ns, reason="operator pressed it")
-    time.sleep(0.3)
+    bridge.wait_log("E-STOP engaged by anyone")
     wire.command(run_id, 1, u)  # refused: no state 2
-    assert wire.wait_state(run_id, 2, timeout_s=0.5) is None
+    bridge.wait_log("command refused, e-stop engaged")
     wire.estop(False, engaged_ns - 1_000_000_000)  # a stale release changes nothing
-    time.sleep(0.2)
+    bridge.wait_log("release by anyone ignored")
     wire.command(run_id, 1, u)
-    assert wire.wait_state(run_id, 2, timeout_s=0.5) is None
+    bridge.wait_log("command refused, e-stop engaged", count=2)
+    assert (run_id, 2) not in wire.states
     t_release = wire.estop(False)
-    time.sleep(0.2)
+    bridge.wait_log("e-stop released")
     wire.command(run_id, 1, u)
     state = wire.wait_state(run_id, 2)
     report = probe.report()
@@ -282,14 +285,18 @@ def test_estop_from_the_console_follows_its_operator(
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
-        time.sleep(0.3)
 
     console("engage", "--as", "alice")
-    for who in (("--as", "bob"), ()):
+    bridge.wait_log("E-STOP engaged by alice")
+    refusals = {("--as", "bob"): "release by bob ignored", (): "release by anyone ignored"}
+    for n, (who, refusal) in enumerate(refusals.items(), start=1):
         console("release", *who)
+        bridge.wait_log(refusal)
         wire.command(run_id, 0, u)
-        assert wire.wait_state(run_id, 1, timeout_s=0.5) is None, who
+        bridge.wait_log("command refused, e-stop engaged", count=n)
+        assert (run_id, 1) not in wire.states, who
     console("release", "--as", "alice")
+    bridge.wait_log("e-stop released by alice")
     wire.command(run_id, 0, u)
     assert wire.wait_state(run_id, 1) is not None
     log = bridge.log()

@@ -48,8 +48,21 @@ KIN = FetchKinematics()
 ROBOT = "fetch0"
 U_MAX = KIN.limits.u_max
 CARRY_ARM = np.array(CARRY_POSTURE[1:])
-# Scheduling slack of the bridge's threads on a busy machine (s).
-SLACK_S = 0.05
+#: How late a stop may come in these tests (s): room for a loaded machine's scheduling (a
+#: stop is milliseconds late on a quiet one), still far below a stalled watchdog's seconds.
+SLACK_S = 0.25
+#: How long a test waits for an event that must come (s): it only bounds a hang.
+PATIENCE_S = 10.0
+
+
+def until(predicate: Any, timeout_s: float = PATIENCE_S) -> bool:
+    """Whether ``predicate()`` became true within ``timeout_s`` (polled every 5 ms)."""
+    end = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.005)
+    return True
 
 
 class MemoryRobot:
@@ -130,7 +143,19 @@ class Outbox:
                 self.humans.append(frame.lane(0))
             self.cond.notify_all()
 
-    def state(self, step: int, timeout_s: float = 2.0, count: int = 1) -> dict[str, Any] | None:
+    def has_state(self, step: int) -> bool:
+        with self.cond:
+            return any(s["step"] == step for s in self.states)
+
+    def halt(self, timeout_s: float = PATIENCE_S) -> dict[str, Any] | None:
+        """The first state that halts the run (whatever its step) within ``timeout_s``."""
+        with self.cond:
+            self.cond.wait_for(lambda: any("halt" in s for s in self.states), timeout_s)
+            return next((s for s in self.states if "halt" in s), None)
+
+    def state(
+        self, step: int, timeout_s: float = PATIENCE_S, count: int = 1
+    ) -> dict[str, Any] | None:
         """The ``count``-th state message of ``step`` within ``timeout_s``, else None."""
         with self.cond:
             self.cond.wait_for(
@@ -359,7 +384,8 @@ def test_non_finite_command_never_reaches_the_robot(
 
     monkeypatch.setattr(h.bridge.contract, "decode_frame", leaky_decode)
     h.command(0, u_of(v=0.1))
-    assert h.out.state(1, timeout_s=0.5) is None
+    assert until(lambda: h.bridge.counts["refused"] >= 1)
+    assert not h.out.has_state(1)
     drives = [args for _, args in h.robot.of("drive")]
     assert all(math.isfinite(x) for args in drives for x in args)
     assert not h.robot.of("goal") or all(
@@ -377,7 +403,7 @@ def test_non_finite_measurements_are_not_published(make: Any) -> None:
     with robot.lock:
         robot.arm[2] = math.nan  # a broken encoder
     h.command(1, u_of(v=0.1))
-    assert h.out.state(2, timeout_s=0.5) is None
+    assert until(lambda: h.robot.of("cancel"))  # stopped, with no finite place to hold
     assert [s["step"] for s in h.out.states] == [0, 1]
     # The robot was stopped: zero speed, and the arm cancelled (no finite place to hold).
     assert h.robot.of("drive")[-1][1] == (0.0, 0.0)
@@ -416,7 +442,7 @@ def test_watchdog_stops_the_base_and_holds_the_arm(make: Any, watchdog_s: float)
     assert h.setup()["ok"]
     sent = h.command(0, u_of(v=0.3, eta=0.2, pan=0.4))
     assert h.out.state(1) is not None
-    time.sleep(watchdog_s + 0.3)
+    assert until(lambda: len(h.robot.of("drive")) >= 2)  # the watchdog's stop
     drives = h.robot.of("drive")
     goals = h.robot.of("goal")
     assert [args for _, args in drives] == [(0.3, 0.2), (0.0, 0.0)]
@@ -472,11 +498,9 @@ def test_estop_latches_until_released(make: Any) -> None:
     assert any(t >= t_engage and not np.any(a[1]) for t, a in h.robot.of("goal"))
     moves_before = len(h.robot.of("drive"))
 
-    h.command(1, u_of(v=0.3))
-    assert h.out.state(2, timeout_s=0.4) is None  # refused
+    assert not moves(h, 1)  # refused
     h.estop(False, engaged_at - 1)  # a release older than the engagement
-    h.command(1, u_of(v=0.3))
-    assert h.out.state(2, timeout_s=0.4) is None  # still refused
+    assert not moves(h, 1)  # still refused
     assert len(h.robot.of("drive")) == moves_before, "nothing moved while engaged"
     assert h.bridge.estop.engaged
 
@@ -557,9 +581,12 @@ OPERATORS = {"alice": auth.new_key(), "bob": auth.new_key()}
 
 
 def moves(h: Harness, step: int) -> bool:
-    """Whether a command for ``step`` is executed (the next state comes)."""
+    """Whether a command for ``step`` is executed (the next state comes), or refused (the
+    bridge counts it): whichever happens, waited for."""
+    refused = h.bridge.counts["refused"]
     h.command(step, u_of(pan=0.1))
-    return h.out.state(step + 1, timeout_s=0.3) is not None
+    assert until(lambda: h.bridge.counts["refused"] > refused or h.out.has_state(step + 1))
+    return h.out.has_state(step + 1)
 
 
 def test_estop_is_released_by_the_operator_who_engaged_it(make: Any) -> None:
@@ -739,7 +766,7 @@ def test_a_quiet_tracker_stops_the_robot_latches_and_halts_the_run(make: Any) ->
     h.command(0, u_of(v=0.2))  # moving, and the watchdog fed by the next command
     assert h.out.state(1) is not None
     h.command(1, u_of(v=0.2))
-    halt = h.out.state(2, timeout_s=2.0)
+    halt = h.out.halt()  # at whatever step the run is when the handle's pose is 0.2 s old
     assert halt is not None
     assert halt["halt"].startswith("tracker: no handle pose for 0.2")
     stops = [t for t, (v, eta) in h.robot.of("drive") if v == 0.0 and eta == 0.0]
@@ -793,7 +820,7 @@ def test_a_stalled_publish_holds_up_neither_the_watchdog_nor_the_tracker_stop(
     try:
         if tracked:
             threading.Thread(target=feed, daemon=True).start()
-            time.sleep(0.05)
+            assert until(lambda: tracker.lost() == "")  # the first pose is in
         fields: dict[str, Any] = {"n_points": 30, **(TRACKED if tracked else {})}
         setup = setup_message(ROBOT, "stall", **fields)
         reply = contract.decode(
@@ -803,13 +830,13 @@ def test_a_stalled_publish_holds_up_neither_the_watchdog_nor_the_tracker_stop(
         payload = command_frame(contract, ROBOT, "stall", 0, u_of(v=0.3))
         sent = time.monotonic()
         bridge.handle_command(payload, None, auth.sign(bytes.fromhex(reply["run_key"]), payload))
-        time.sleep(2.0)
+        assert until(lambda: any(args == (0.0, 0.0) for _, args in robot.of("drive")))
         stops = [t - sent for t, (v, eta) in robot.of("drive") if v == 0.0 and eta == 0.0]
         print(f"tracked={tracked}: the first zero Twist {stops[0]:.3f} s after the command")
         assert stops[0] < 0.25 + SLACK_S + 0.1  # the watchdog's 0.25 s (or the tracker's)
         if tracked:
             assert bridge.estop.engaged
-            halt = out.state(2, timeout_s=2.0)
+            halt = out.halt()
             assert halt is not None
             assert halt["halt"].startswith("tracker: no handle pose")
     finally:

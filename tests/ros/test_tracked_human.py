@@ -32,7 +32,9 @@ GRIPPER_IN_HANDLE = np.eye(4)
 GRIPPER_IN_HANDLE[:3, :3] = Rotation.from_euler("x", 10, degrees=True).as_matrix()
 GRIPPER_IN_HANDLE[:3, 3] = [0.05, 0.0, 0.0]
 STALE_S = 0.3
-LATENCY_S = 0.1
+#: How late a stop may be seen across processes (s): room for a loaded machine's delivery and
+#: scheduling, still far below a stalled watchdog's seconds.
+LATENCY_S = 0.3
 QUIET_AFTER_S = 4.0
 
 

@@ -5,7 +5,8 @@ Three at once until SIGTERM: one sends frames no Foxglove client sends (bad JSON
 ops, random binary, ids of no channel, a publish without the capability, raw bytes as a
 handshake), reconnecting whenever it is dropped; one subscribes to every channel and
 unsubscribes again as fast as it can; one subscribes to everything and never reads. Prints
-``ready`` once all three are on, and on SIGTERM one JSON line of what each did.
+``ready`` once all three are at work (:data:`AT_WORK`: whatever the machine's speed, a run
+started then has them all through it), and on SIGTERM one JSON line of what each did.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ JUNK = [
     '"encoding": "json", "schemaName": "x"}]}',
     '{"op": "setParameters", "parameters": [{"name": "/robot_description", "value": "x"}]}',
 ]
+#: What each client has done before ``ready`` (at most 30 s).
+AT_WORK = {"garbage_frames": 200, "storm_subscriptions": 200}
 
 
 def garbage(port: int, stop: threading.Event, done: Counter[str]) -> None:
@@ -83,6 +86,9 @@ def main(port: int) -> None:
     ]
     for thread in threads:
         thread.start()
+    end = time.monotonic() + 30.0
+    while any(done[k] < n for k, n in AT_WORK.items()) and time.monotonic() < end:
+        time.sleep(0.01)
     print("ready", flush=True)
     while not stop.wait(0.1):
         pass

@@ -24,3 +24,12 @@ def planner(stack: Stack) -> Iterator[Planner]:
     assert p.pool.wait_for(2, 30.0), "pose workers did not come up"
     yield p
     p.close()
+
+
+@pytest.fixture
+def patient_planner(stack: Stack) -> Iterator[Planner]:
+    """A planner that waits for every worker's reply (helpers.PATIENT)."""
+    p = Planner(stack.endpoint, patient=True)
+    assert p.pool.wait_for(2, 30.0), "pose workers did not come up"
+    yield p
+    p.close()

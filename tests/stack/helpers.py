@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -13,7 +14,7 @@ import zenoh
 from cotransport.apps.experiments import run_trials
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import Variant
+from cotransport.numerics.planning import Plan, Variant
 from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
@@ -61,34 +62,95 @@ def one_trial(
     robot: str,
     run_id: str | None = None,
     cancel: threading.Event | None = None,
+    on_step: Callable[[int, list[Plan]], None] | None = None,
     **fields: Any,
 ) -> TrialOutcome:
-    """One trial through the stack, as a batch of one lane."""
+    """One trial through the stack, as a batch of one lane (``on_step`` as run_batch's)."""
     spec, lane = trial_spec(**fields)
     result = run_batch(
         session, contract, spec, [lane], robot, run_id or uuid.uuid4().hex, pool, KIN,
-        message_timeout_s=30.0, setup_timeout_s=60.0, cancel=cancel,
+        message_timeout_s=30.0, setup_timeout_s=60.0, cancel=cancel, on_step=on_step,
     )  # fmt: skip
     return outcome(result)
 
 
-class Planner:
-    """The test's own planner process side: a session, a pool, runs."""
+#: Pool deadlines for the tests that assert where the work went: no share is late, however
+#: loaded the machine. (A late share is scored in the planner, which is right, and changes
+#: no number; but these tests look at the workers.)
+PATIENT: dict[str, Any] = {"deadline_s": 30.0, "max_deadline_s": 30.0}
 
-    def __init__(self, endpoint: str) -> None:
+
+class Planner:
+    """The test's own planner process side: a session, a pool, runs.
+
+    Args:
+        endpoint: The stack's router.
+        patient: Wait for every share's reply (:data:`PATIENT`), instead of scoring a late
+            one here.
+    """
+
+    def __init__(self, endpoint: str, patient: bool = False) -> None:
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
         self.contract = Contract()
         # the tests exercise the workers: even one robot's step goes to them
-        self.pool = WorkerPool(self.session, self.contract, KIN, local_choice=False)
+        self.pool = WorkerPool(
+            self.session, self.contract, KIN, local_choice=False, **(PATIENT if patient else {})
+        )
 
     def run(
-        self, robot: str = "fetch0", cancel: threading.Event | None = None, **spec: Any
+        self,
+        robot: str = "fetch0",
+        cancel: threading.Event | None = None,
+        on_step: Callable[[int, list[Plan]], None] | None = None,
+        **spec: Any,
     ) -> TrialOutcome:
-        return one_trial(self.session, self.contract, self.pool, robot, cancel=cancel, **spec)
+        return one_trial(
+            self.session, self.contract, self.pool, robot, cancel=cancel, on_step=on_step, **spec
+        )
 
     def close(self) -> None:
         self.pool.close()
         self.session.close()
+
+
+class Background(threading.Thread):
+    """``call(**kwargs)`` in a thread of its own; after :meth:`join`, its ``result`` or the
+    ``error`` it raised."""
+
+    def __init__(self, call: Callable[..., Any], **kwargs: Any) -> None:
+        super().__init__(daemon=True)
+        self.call, self.kwargs = call, kwargs
+        self.result: Any = None
+        self.error: BaseException | None = None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self.result = self.call(**self.kwargs)
+        except BaseException as exc:  # handed to the test, which asserts on it
+            self.error = exc
+
+
+class Hold:
+    """An ``on_step`` hook that keeps a run live for as long as a test needs it, however fast
+    the machine: from step ``at`` on, each step waits up to ``each_s`` for :meth:`release`
+    (well inside the 5 s after which the services count a silent run as abandoned), so the
+    run cannot end before the test lets it."""
+
+    def __init__(self, at: int = 3, each_s: float = 1.0) -> None:
+        self.at, self.each_s = at, each_s
+        self.step = -1  # the last step planned
+        self.reached = threading.Event()  # the run is at step ``at``, held
+        self._released = threading.Event()
+
+    def __call__(self, step: int, plans: list[Plan]) -> None:
+        self.step = step
+        if step >= self.at:
+            self.reached.set()
+            self._released.wait(self.each_s)
+
+    def release(self) -> None:
+        self._released.set()
 
 
 def in_process_cost(fields: dict[str, Any]) -> float:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ from cotransport.runtime import zenoh_config
 from cotransport.wire import frames, keys
 from cotransport.wire.messages import MAX_PAYLOAD_BYTES
 
-from .helpers import Planner, in_process_cost
+from .helpers import Background, Hold, Planner, in_process_cost, wait_until
 
 ROBOT = "fetch0"
 HEAD = {"robot": ROBOT, "run_id": "intruder", "step": 1, "stamp_us": 1}
@@ -78,8 +77,7 @@ def last_summary(path: Path) -> dict[str, int]:
 
 def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) -> None:
     spec: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "trial": 6, "n_points": 400}
-    outcome: dict[str, Any] = {}
-    runner = threading.Thread(target=lambda: outcome.update(result=planner.run(**spec)))
+    hold = Hold(at=3)  # the run is held at step 3 (live, listening) while the flood goes on
     sent: dict[str, int] = dict.fromkeys(VALID, 0)
     query_errors = {"robot_setup": 0, "predictor_setup": 0, "evaluate": 0}
     key_of = {
@@ -95,8 +93,8 @@ def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) 
             )
             for name in VALID
         }
-        runner.start()
-        time.sleep(0.5)  # the run is under way and listening
+        runner = Background(planner.run, on_step=hold, **spec)
+        assert hold.reached.wait(60)
         for _ in range(20):
             for name, valid in VALID.items():
                 for payload in malformed(valid):
@@ -117,6 +115,11 @@ def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) 
                     for reply in intruder.get(key, payload=payload, timeout=5.0):
                         refused = reply.ok is None or b'"ok":false' in reply.ok.payload.to_bytes()
                         query_errors[name] += refused
+        rejected = planner.contract.rejected  # all arrived (the run listening), then it goes on
+        kinds = {"robot_state": "state", "human_observation": "human"}
+        kinds["reference_horizon"] = "horizon"
+        assert wait_until(lambda: all(rejected[k] >= sent[n] for k, n in kinds.items()), 30.0)
+        hold.release()
         runner.join(120)
 
     total = sum(sent.values()) + sum(query_errors.values())
@@ -125,7 +128,8 @@ def test_a_thousand_bad_messages_change_nothing(stack: Stack, planner: Planner) 
     assert query_errors == dict.fromkeys(targets, n_queries)  # every bad query refused
 
     # the run was not disturbed: same numbers, every step in time
-    result = outcome["result"]
+    assert runner.error is None, runner.error
+    result = runner.result
     assert abs(result.cost_total - in_process_cost(spec)) <= 1e-9 * result.cost_total
     assert result.deadline_misses == 0
 

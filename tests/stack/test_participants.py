@@ -22,13 +22,14 @@ import pytest
 import zenoh
 
 from cotransport.apps.stack import Stack
+from cotransport.numerics.planning import Plan
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.remote import RunError
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract, now_us
 
-from .helpers import Planner, in_process_cost
+from .helpers import Hold, Planner, in_process_cost
 
 ROBOT = "fetch0"
 SPEC: dict[str, Any] = {"trajectory": "B", "variant": "PO-HU", "trial": 2, "n_points": 120}
@@ -172,29 +173,33 @@ def test_a_human_observation_from_elsewhere_stops_the_run(stack: Stack, planner:
 
 def test_setups_from_elsewhere_are_answered_busy(stack: Stack, planner: Planner) -> None:
     """Valid setups for the robot of a live run, on both setup keys, from another session:
-    each is answered busy and the run goes on with the same numbers."""
+    each is answered busy and the run goes on with the same numbers. The run is held at
+    step 3 until every setup has been answered, so it is live for all of them."""
     outcome: dict[str, Any] = {}
-    runner = threading.Thread(target=lambda: outcome.update(r=planner.run(robot=ROBOT, **SPEC)))
+    hold = Hold(at=3)
+    runner = threading.Thread(
+        target=lambda: outcome.update(r=planner.run(robot=ROBOT, on_step=hold, **SPEC))
+    )
     answers: list[dict[str, Any]] = []
     contract = Contract()
     other = RunSpec(trajectory="A", n_points=30)
     with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
         runner.start()
-        time.sleep(1.0)  # the run is under way
-        assert runner.is_alive()
-        message = {"robot": ROBOT, "run_id": "takeover", "trials": [0],
-                   "spec": other.model_dump(mode="json")}  # fmt: skip
-        payload = contract.encode("run_setup", message)
-        for _ in range(10):
-            for key in (keys.robot_setup(ROBOT), keys.predictor_setup(ROBOT)):
-                for reply in session.get(key, payload=payload, timeout=5.0):
-                    assert reply.ok is not None
-                    answer = contract.decode("setup_reply", reply.ok.payload.to_bytes())
-                    if runner.is_alive():  # answered while the run was live
-                        answers.append(answer)
-        runner.join(120)
-    print(f"{len(answers)} of 20 setups answered during the run")
-    assert len(answers) >= 10
+        try:
+            assert hold.reached.wait(60), "the run never reached step 3"
+            message = {"robot": ROBOT, "run_id": "takeover", "trials": [0],
+                       "spec": other.model_dump(mode="json")}  # fmt: skip
+            payload = contract.encode("run_setup", message)
+            for _ in range(10):
+                for key in (keys.robot_setup(ROBOT), keys.predictor_setup(ROBOT)):
+                    for reply in session.get(key, payload=payload, timeout=5.0):
+                        assert reply.ok is not None
+                        answers.append(contract.decode("setup_reply", reply.ok.payload.to_bytes()))
+            assert runner.is_alive()  # held: every answer came while the run was live
+        finally:
+            hold.release()
+            runner.join(120)
+    assert len(answers) == 20
     assert all(a["ok"] is False and a["busy"] is True for a in answers), answers
     assert all("run_key" not in a for a in answers)
     expected = in_process_cost(SPEC)
@@ -205,26 +210,26 @@ def test_the_next_run_starts_at_once_after_the_planner_ends_one(
     stack: Stack, planner: Planner
 ) -> None:
     """A run ended early (cancelled, failed) frees its robot through the signed final
-    command: the next setup is not answered busy."""
+    command: the next setups are not answered busy, as they would be for the 5 s after
+    which an abandoned run is freed."""
     cancel = threading.Event()
-    outcome: dict[str, Any] = {}
 
-    def run() -> None:
-        try:
-            planner.run(robot=ROBOT, **SPEC, cancel=cancel)
-        except RunError as exc:
-            outcome["error"] = exc
+    def cancel_at_step_3(step: int, plans: list[Plan]) -> None:
+        if step == 3:
+            cancel.set()  # the run ends at this step, however fast the machine
 
-    runner = threading.Thread(target=run)
-    runner.start()
-    time.sleep(1.0)
-    cancel.set()
-    runner.join(60)
-    assert "cancelled" in str(outcome["error"])
-    started = time.monotonic()
-    result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 30})
-    assert result.steps == 29
-    assert time.monotonic() - started < 5.0  # not the 5 s of an abandoned run, then the run
+    with pytest.raises(RunError, match="cancelled"):
+        planner.run(robot=ROBOT, cancel=cancel, on_step=cancel_at_step_3, **SPEC)
+    contract = Contract()
+    spec = RunSpec(algorithms=["PO-HU"], trajectory="A", n_points=30)
+    message = {"robot": ROBOT, "run_id": "next", "trials": [0]}
+    payload = contract.encode("run_setup", {**message, "spec": spec.model_dump(mode="json")})
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        for key in (keys.predictor_setup(ROBOT), keys.robot_setup(ROBOT)):
+            (reply,) = list(session.get(key, payload=payload, timeout=30.0))
+            assert reply.ok is not None
+            answer = contract.decode("setup_reply", reply.ok.payload.to_bytes())
+            assert answer["ok"] is True, (key, answer)  # not busy: the robot was freed at once
 
 
 def test_observations_from_elsewhere_do_not_hold_an_abandoned_run(stack: Stack) -> None:

@@ -196,8 +196,9 @@ def test_a_tracker_that_goes_quiet_halts_the_run(stack: Stack, planner: Planner)
     walker.start()
     try:
         assert wait_until(lambda: len(walker.good) > 5)
+        # in real time (a person walks at their pace): 20 s, longer than the 2 s walk
         with pytest.raises(RunError, match=r"halted the run: tracker: no handle pose for 0\.3"):
-            planner.run(robot=ROBOT, n_points=2000 // 10, **TRACKED)  # longer than the walk
+            planner.run(robot=ROBOT, n_points=200, clock="realtime", **TRACKED)
     finally:
         walker.close()
 
@@ -284,15 +285,18 @@ DRIVE_HANDLE = Path(__file__).resolve().parents[2] / "scripts" / "drive_handle.p
 
 def test_the_shipped_script_walks_a_person_for_the_sim(stack: Stack, planner: Planner) -> None:
     """``scripts/drive_handle.py --walk``: a real process the sim's tracked run follows."""
+    heard = threading.Event()
+    subscriber = planner.session.declare_subscriber(keys.handle("walker0"), lambda _: heard.set())
     script = subprocess.Popen(
         [sys.executable, str(DRIVE_HANDLE), "--walk", "slalom", "--robot", "walker0",
          "--connect", stack.endpoint],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
     )  # fmt: skip
     try:
-        time.sleep(3.0)  # its session is up and publishing the start
+        assert heard.wait(60), "the script never published the handle"
         result = planner.run(robot="walker0", n_points=20, clock="realtime", **TRACKED)
     finally:
+        subscriber.undeclare()
         script.terminate()
         script.wait(10)
     assert result.steps == 19
@@ -317,10 +321,13 @@ def test_the_shipped_script_moves_the_handle_with_the_keys(stack: Stack, planner
     try:
         assert wait_until(lambda: len(seen) > 10, 20.0)
         before = np.array(seen[-1]["position"])
+        pressed = time.monotonic()
         for _ in range(20):  # a held key, repeated every 50 ms for 1 s
             os.write(leader, b"d")
             time.sleep(0.05)
-        time.sleep(0.7)  # the key's hold ends: the handle stops
+        held_s = time.monotonic() - pressed
+        # the key's hold ends: the handle stops (its last 10 poses, 0.2 s, are one)
+        assert wait_until(lambda: len({tuple(m["position"]) for m in seen[-10:]}) == 1, 20.0)
         after = np.array(seen[-1]["position"])
         os.write(leader, b"x")
         assert script.wait(10) == 0
@@ -329,8 +336,10 @@ def test_the_shipped_script_moves_the_handle_with_the_keys(stack: Stack, planner
         subscriber.undeclare()
         os.close(leader)
     moved = after - before
-    print(f"'d' held for 1 s: the handle moved {np.round(moved, 3).tolist()} m")
-    assert 0.15 < -moved[1] < 0.4  # 0.2 m/s for 1 s, and up to 0.6 s of the key's hold
+    print(f"'d' held for {held_s:.2f} s: the handle moved {np.round(moved, 3).tolist()} m")
+    # 0.2 m/s while held, and up to the script's 0.6 s hold after the last key (its reads
+    # may lag the writes by a publishing period or a moment's load: 0.3 s)
+    assert 0.2 * (held_s - 0.3) < -moved[1] < 0.2 * (held_s + 0.6 + 0.3)
     assert abs(moved[0]) < 1e-9
     assert abs(moved[2]) < 1e-9
 

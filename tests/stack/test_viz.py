@@ -155,12 +155,11 @@ def bad_clients(port: int) -> Iterator[Counter[str]]:
 
 def test_bad_clients_cannot_slow_the_control_loop(viz_stack: Stack, planner: Planner) -> None:
     port = port_of(viz_stack)
-    with bad_clients(port) as done:
-        time.sleep(0.5)
+    with bad_clients(port) as done:  # all three at work, then the run
         result = planner.run(**SPEC)
     assert done["slow_subscribed"] > 10  # they were there, all through the run
-    assert done["garbage_frames"] > 100
-    assert done["storm_subscriptions"] > 100
+    assert done["garbage_frames"] >= 200
+    assert done["storm_subscriptions"] >= 200
     expected = in_process_cost(SPEC)
     assert result.deadline_misses == 0
     assert abs(result.cost_total - expected) <= 1e-9 * expected  # the same run, to the bit

@@ -174,6 +174,8 @@ class WorkerPool:
         max_workers: Use at most this many of the live workers (None: all).
         local_choice: Score a call here when that takes less than a worker's round trip
             (False: always ask a usable worker, to exercise or measure the workers).
+        spread: Split every call over every usable worker, not only as many as pay for
+            their round trips (to exercise or measure them all).
     """
 
     def __init__(
@@ -185,6 +187,7 @@ class WorkerPool:
         max_deadline_s: float = 0.08,
         max_workers: int | None = None,
         local_choice: bool = True,
+        spread: bool = False,
     ) -> None:
         self.session = session
         self.contract = contract
@@ -194,6 +197,7 @@ class WorkerPool:
         self.max_workers = max_workers
         self.stats: dict[str, WorkerStats] = {}
         self.local_choice = local_choice
+        self.spread = spread
         self.local_stats = WorkerStats(rate=LOCAL_RATE, latency_s=LOCAL_LATENCY_S)
         self.local_parts = 0  # calls scored here because no worker was usable
         self.kept_local = 0  # calls scored here because that was predicted faster
@@ -382,7 +386,7 @@ class WorkerPool:
         for m in range(1, len(workers) + 1):
             rate = sum(s.rate for s in stats[:m])
             t = max(s.latency_s for s in stats[:m]) * (1 + FANOUT_COST * (m - 1)) + total / rate
-            if t < best_t * 0.95:  # a worker more must save 5 %
+            if t < best_t * 0.95 or self.spread:  # a worker more must save 5 %
                 best_m, best_t = m, t
         # a small call done here before a worker's reply could be back stays here
         here = self.local_stats
