@@ -53,7 +53,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     contract = Contract()
     kinematics = FetchKinematics()
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        deadlines = {"deadline_s": 30.0, "max_deadline_s": 30.0} if args.patient else {}
+        deadlines: dict[str, Any] = {"deadline_s": 30.0, "max_deadline_s": 30.0}
+        if not args.patient:
+            deadlines = {}
         pool = WorkerPool(
             session, contract, kinematics, local_choice=False, spread=args.spread, **deadlines
         )

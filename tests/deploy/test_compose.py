@@ -214,9 +214,9 @@ def test_an_experiment_over_the_api(compose: Compose, api: Api, tmp_path: Path) 
     assert all(sources <= workers | {"local"} for _, _, sources in steps)
     for worker in workers:
         assert any(worker in sources for _, _, sources in steps), worker
-    compose.timings["experiment_steps_per_worker"] = [
-        sum(worker in sources for _, _, sources in steps) for worker in sorted(workers)
-    ]
+    compose.timings["experiment_steps_of_the_least_used_worker"] = min(
+        sum(worker in sources for _, _, sources in steps) for worker in workers
+    )
     compose.timings["experiment_steps_with_a_local_part"] = sum(
         "local" in sources for _, _, sources in steps
     )

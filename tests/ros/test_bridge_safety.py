@@ -820,7 +820,7 @@ def test_a_stalled_publish_holds_up_neither_the_watchdog_nor_the_tracker_stop(
     try:
         if tracked:
             threading.Thread(target=feed, daemon=True).start()
-            assert until(lambda: tracker.lost() == "")  # the first pose is in
+            assert until(lambda: tracker is not None and not tracker.lost())  # a first pose
         fields: dict[str, Any] = {"n_points": 30, **(TRACKED if tracked else {})}
         setup = setup_message(ROBOT, "stall", **fields)
         reply = contract.decode(
