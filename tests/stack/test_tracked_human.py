@@ -57,8 +57,9 @@ def quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
 
 class Walker(threading.Thread):
     """Publishes a walk along ``poses`` (one every 0.1 s) as a tracker would, until stopped
-    or ``quiet_after_s``; keeps every pose a good tracker would have sent. The person holds
-    the first pose until the run's first state (the robot is ready), then walks."""
+    or ``quiet_after_s`` into the run; keeps every pose a good tracker would have sent. The
+    person holds the first pose until the run's first state (the robot is ready), then
+    walks."""
 
     def __init__(
         self,
@@ -95,10 +96,10 @@ class Walker(threading.Thread):
 
     def run(self) -> None:
         publisher = zenoh_config.control_publisher(self.session, keys.handle(self.robot))
-        started, walked_from = time.monotonic(), math.inf
+        walked_from = math.inf
         for n in range(10**6):
             now = time.monotonic()
-            if self.stop.is_set() or now - started > self.quiet_after_s:
+            if self.stop.is_set() or now - walked_from > self.quiet_after_s:
                 break
             if self.going.is_set():
                 walked_from = min(walked_from, now)
