@@ -760,8 +760,8 @@ def test_a_quiet_tracker_stops_the_robot_latches_and_halts_the_run(make: Any) ->
     tracker = HandleTracker(limits=TrackerLimits(stale_s=0.2))
     h = make(tracker=tracker)
     gripper = KIN.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+    last_pose = time.monotonic()  # at most the pose's own stamp: the stop's lower bound holds
     assert tracker.offer("world", gripper[:3].tolist(), quaternion_z(gripper[5])) == ""
-    last_pose = time.monotonic()
     assert h.setup(**TRACKED)["ok"]
     h.command(0, u_of(v=0.2))  # moving, and the watchdog fed by the next command
     assert h.out.state(1) is not None
