@@ -720,6 +720,8 @@ static PyObject *evaluate(PyObject *self, PyObject *args) {
                     double v = r[k * NX + i] - r[(k + 1) * NX + i];
                     steps[(g * H + k) * NX + i] = i >= 3 ? wrap_angle(v) : v;
                 }
+            if (!score_current)
+                continue; /* theta0's own EE pose scores nothing: a FK saved per trial */
             chain_one(pl, ax, tp, nj, t0 + g * nj, dt, cos_pitch_min, current + g * NX,
                       Bscratch + g * NX * nu);
             current[g * NX] += bb[2 * g];
@@ -772,7 +774,174 @@ done:
     return result;
 }
 
+/* ---------------------------------------------------------------- limits */
+
+/* np.maximum and np.minimum of two numbers: NaN propagates, and a tie (0 and -0) gives the
+ * second, so that even the sign of a zero is numpy's. */
+static inline double max2(double a, double b) { return (a > b || isnan(a)) ? a : b; }
+static inline double min2(double a, double b) { return (a < b || isnan(a)) ? a : b; }
+
+/*
+ * The candidate sets of k trials (k x (s + 1) x nq): theta0 first, then theta0 + offsets
+ * (k x s x nq) clipped into [lower, upper] as Limits.clip_theta does.
+ */
+static PyObject *candidate_sets(PyObject *self, PyObject *args) {
+    Py_buffer theta0, offsets, lower, upper, out;
+    int nq;
+    Py_ssize_t k, s;
+    if (!PyArg_ParseTuple(args, "inny*y*y*y*w*", &nq, &k, &s, &theta0, &offsets, &lower, &upper,
+                          &out))
+        return NULL;
+    PyObject *result = NULL;
+    if (nq < 0 || k < 0 || s < 0) {
+        PyErr_Format(PyExc_ValueError, "bad sizes: nq=%d k=%zd s=%zd", nq, k, s);
+        goto done;
+    }
+    if (!check_len(&theta0, k * nq, "theta0") || !check_len(&offsets, k * s * nq, "offsets") ||
+        !check_len(&lower, nq, "lower") || !check_len(&upper, nq, "upper") ||
+        !check_len(&out, k * (s + 1) * nq, "out"))
+        goto done;
+    {
+        const double *t0 = theta0.buf, *off = offsets.buf, *lo = lower.buf, *hi = upper.buf;
+        double *o = out.buf;
+        for (Py_ssize_t i = 0; i < k; i++, t0 += nq) {
+            for (int q = 0; q < nq; q++) *o++ = t0[q];
+            for (Py_ssize_t j = 0; j < s; j++)
+                for (int q = 0; q < nq; q++) *o++ = min2(max2(t0[q] + *off++, lo[q]), hi[q]);
+        }
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&theta0); PyBuffer_Release(&offsets); PyBuffer_Release(&lower);
+    PyBuffer_Release(&upper); PyBuffer_Release(&out);
+    return result;
+}
+
+/*
+ * Limits.clip_command of one command u (nq + 1) at positions theta (nq), into out: a NaN
+ * entry of u is 0, u[0] is clipped to +-u_max[0] and each joint rate to the interval that
+ * keeps theta + dt * rate within [lower, upper] (at most its speed limit; a joint outside
+ * its limits only moves back). A non-finite theta stops its joint. With a target (nq, or
+ * NULL) the joint rates first get the pose change (target - theta) / dt. The same
+ * operations in the same order as numpy's (kinematics.py), so the same numbers.
+ */
+static void clip_one(int nq, const double *u, const double *theta, const double *target,
+                     const double *lower, const double *upper, const double *u_max, double dt,
+                     double *out) {
+    double x = isnan(u[0]) ? 0.0 : u[0];
+    out[0] = max2(min2(x, u_max[0]), -u_max[0]);
+    for (int j = 0; j < nq; j++) {
+        double c = u_max[j + 1], low = 0.0, high = 0.0;
+        if (isfinite(theta[j])) { /* lower - theta is never NaN: lower < +inf */
+            low = max2(min2((lower[j] - theta[j]) / dt, c), -c);
+            high = max2(min2((upper[j] - theta[j]) / dt, c), -c);
+        }
+        x = target ? u[j + 1] + (target[j] - theta[j]) / dt : u[j + 1];
+        out[j + 1] = max2(min2(isnan(x) ? 0.0 : x, high), low);
+    }
+}
+
+/* Limits.clip_command: m commands u (m x (nq + 1)) at positions theta (m x nq). */
+static PyObject *clip_command(PyObject *self, PyObject *args) {
+    Py_buffer u, theta, lower, upper, u_max, out;
+    int nq;
+    Py_ssize_t m;
+    double dt;
+    if (!PyArg_ParseTuple(args, "iny*y*y*y*y*dw*", &nq, &m, &u, &theta, &lower, &upper, &u_max,
+                          &dt, &out))
+        return NULL;
+    PyObject *result = NULL;
+    if (nq < 0 || m < 0) {
+        PyErr_Format(PyExc_ValueError, "bad sizes: nq=%d m=%zd", nq, m);
+        goto done;
+    }
+    if (!check_len(&u, m * (nq + 1), "u") || !check_len(&theta, m * nq, "theta") ||
+        !check_len(&lower, nq, "lower") || !check_len(&upper, nq, "upper") ||
+        !check_len(&u_max, nq + 1, "u_max") || !check_len(&out, m * (nq + 1), "out"))
+        goto done;
+    {
+        const double *ub = u.buf, *tb = theta.buf;
+        double *ob = out.buf;
+        for (Py_ssize_t i = 0; i < m; i++)
+            clip_one(nq, ub + i * (nq + 1), tb + i * nq, NULL, lower.buf, upper.buf, u_max.buf,
+                     dt, ob + i * (nq + 1));
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
+done:
+    PyBuffer_Release(&u); PyBuffer_Release(&theta); PyBuffer_Release(&lower);
+    PyBuffer_Release(&upper); PyBuffer_Release(&u_max); PyBuffer_Release(&out);
+    return result;
+}
+
+/*
+ * Algorithm 1, line 11, for k trials of n candidates once the winners best (k, intp) are
+ * known: theta_bar = candidates[i, best[i]] (k x nq), u0_best = u0[i, best[i]] (u0 is
+ * k x n x (nq + 1)) or u0[i, 0] (u0 holds the winners' only, k x 1 x (nq + 1)), and the
+ * command u = u0_best plus the pose change (theta_bar - theta0) / dt, clipped (clip_one).
+ * Returns how many trials' theta0 has a cost (costs[i, 0], costs k x n) that is not finite.
+ */
+static PyObject *command(PyObject *self, PyObject *args) {
+    Py_buffer costs, best, cand, u0, theta0, lower, upper, u_max, tb_out, u0_out, u_out;
+    int nq;
+    Py_ssize_t k, n, n_u0;
+    double dt;
+    if (!PyArg_ParseTuple(args, "innny*y*y*y*y*y*y*y*dw*w*w*", &nq, &k, &n, &n_u0, &costs, &best,
+                          &cand, &u0, &theta0, &lower, &upper, &u_max, &dt, &tb_out, &u0_out,
+                          &u_out))
+        return NULL;
+    PyObject *result = NULL;
+    int nu = nq + 1;
+    if (nq < 0 || k < 0 || n < 1 || (n_u0 != n && n_u0 != 1)) {
+        PyErr_Format(PyExc_ValueError, "bad sizes: nq=%d k=%zd n=%zd n_u0=%zd", nq, k, n, n_u0);
+        goto done;
+    }
+    if (!check_len(&costs, k * n, "costs") || !check_len(&cand, k * n * nq, "candidates") ||
+        !check_len(&u0, k * n_u0 * nu, "u0") || !check_len(&theta0, k * nq, "theta0") ||
+        !check_len(&lower, nq, "lower") || !check_len(&upper, nq, "upper") ||
+        !check_len(&u_max, nu, "u_max") || !check_len(&tb_out, k * nq, "theta_bar") ||
+        !check_len(&u0_out, k * nu, "u0_best") || !check_len(&u_out, k * nu, "u"))
+        goto done;
+    if (best.len != k * (Py_ssize_t)sizeof(Py_ssize_t)) {
+        PyErr_SetString(PyExc_ValueError, "best: expected one intp per trial");
+        goto done;
+    }
+    {
+        const double *cb = costs.buf, *c = cand.buf, *ub = u0.buf, *t0 = theta0.buf;
+        const Py_ssize_t *bb = best.buf;
+        double *tb = tb_out.buf, *u0b = u0_out.buf, *uo = u_out.buf;
+        Py_ssize_t refused = 0;
+        for (Py_ssize_t i = 0; i < k; i++) {
+            Py_ssize_t b = bb[i];
+            if (b < 0 || b >= n) {
+                PyErr_Format(PyExc_IndexError, "best[%zd] = %zd: not a candidate", i, b);
+                goto done;
+            }
+            refused += !isfinite(cb[i * n]);
+            memcpy(tb + i * nq, c + (i * n + b) * nq, sizeof(double) * nq);
+            memcpy(u0b + i * nu, ub + (i * n_u0 + (n_u0 == 1 ? 0 : b)) * nu, sizeof(double) * nu);
+            clip_one(nq, u0b + i * nu, t0 + i * nq, tb + i * nq, lower.buf, upper.buf, u_max.buf,
+                     dt, uo + i * nu);
+        }
+        result = PyLong_FromSsize_t(refused);
+    }
+done:
+    PyBuffer_Release(&costs); PyBuffer_Release(&best); PyBuffer_Release(&cand);
+    PyBuffer_Release(&u0); PyBuffer_Release(&theta0); PyBuffer_Release(&lower);
+    PyBuffer_Release(&upper); PyBuffer_Release(&u_max); PyBuffer_Release(&tb_out);
+    PyBuffer_Release(&u0_out); PyBuffer_Release(&u_out);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"candidate_sets", candidate_sets, METH_VARARGS,
+     "candidate_sets(nq, k, s, theta0, offsets, lower, upper, out)"},
+    {"clip_command", clip_command, METH_VARARGS,
+     "clip_command(nq, m, u, theta, lower, upper, u_max, dt, out)"},
+    {"command", command, METH_VARARGS,
+     "command(nq, k, n, n_u0, costs, best, candidates, u0, theta0, lower, upper, u_max, dt, "
+     "theta_bar_out, u0_best_out, u_out) -> trials whose theta0 cost is not finite"},
     {"chain_fk", chain_fk, METH_VARARGS,
      "chain_fk(placements, axes, tip, nj, m, theta, dt, cos_pitch_min, pose_out, B_out, "
      "status_out) -> number of configurations at gimbal lock"},

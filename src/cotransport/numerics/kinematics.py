@@ -97,6 +97,11 @@ class Limits:
     theta_upper: FloatArray
     u_max: FloatArray
 
+    def __post_init__(self) -> None:
+        for name in ("theta_lower", "theta_upper", "u_max"):  # as the kernels read them
+            value = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            object.__setattr__(self, name, value)
+
     def clip_theta(self, theta: FloatArray) -> FloatArray:
         """θ projected into its position limits."""
         return np.clip(theta, self.theta_lower, self.theta_upper)
@@ -131,12 +136,20 @@ class Limits:
         A joint outside its limits may only move back towards them (at most at its speed
         limit); a non-finite θ stops its joint; a non-finite entry of u is 0 (NaN) or the
         limit of its sign (±inf). The result is always finite and within ±u_max.
+
+        :meth:`rate_bounds`' rule, joint by joint in the compiled kernel: in numpy it is a
+        dozen operations on a few numbers, and it runs on every command.
         """
-        low, high = self.rate_bounds(theta, dt_s)
-        out = np.array(u, dtype=np.float64)  # a copy; ±inf are clipped below
-        out[np.isnan(out)] = 0.0
-        out[..., 0] = np.maximum(np.minimum(out[..., 0], self.u_max[0]), -self.u_max[0])
-        out[..., 1:] = np.maximum(np.minimum(out[..., 1:], high), low)
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        lanes = u.shape[:-1]
+        theta = np.ascontiguousarray(theta, dtype=np.float64)
+        if theta.shape[:-1] != lanes:
+            theta = np.ascontiguousarray(np.broadcast_to(theta, (*lanes, theta.shape[-1])))
+        out = np.empty_like(u)
+        _kernels.clip_command(
+            len(self.theta_lower), u.size // u.shape[-1], u, theta,
+            self.theta_lower, self.theta_upper, self.u_max, float(dt_s), out,
+        )  # fmt: skip
         return out
 
 

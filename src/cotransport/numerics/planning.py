@@ -152,6 +152,10 @@ class CandidateScores(NamedTuple):
     gimbal_locked: NDArray[np.bool_]  # (trials, N)
 
 
+#: The kernel's gimbal-lock test: |cos(pitch)| below sin(margin).
+_SIN_LOCK_MARGIN = float(np.sin(GIMBAL_LOCK_MARGIN_RAD))
+
+
 def score_candidates(
     kinematics: FetchKinematics,
     weights: CostWeights,
@@ -179,15 +183,15 @@ def score_candidates(
     cost = np.empty((trials, n))
     u0 = np.empty((trials, n, N_INPUT))
     pose = np.empty((trials, n, 6))
-    status = np.empty((trials, n), dtype=np.uint8)
+    locked = np.empty((trials, n), dtype=np.bool_)  # the kernel writes 0 or 1
     _kernels.evaluate(
         *kinematics.chain, N_THETA, trials * n, n, H,
         np.ascontiguousarray(candidates), np.ascontiguousarray(base_xy),
         np.ascontiguousarray(theta0), np.ascontiguousarray(r_horizon),
-        int(score_error is ScoreError.CURRENT), float(dt_s), np.sin(GIMBAL_LOCK_MARGIN_RAD),
-        weights.kappa, weights.Q, weights.R_inv, weights.S, cost, u0, pose, status,
+        int(score_error is ScoreError.CURRENT), float(dt_s), _SIN_LOCK_MARGIN,
+        weights.kappa, weights.Q, weights.R_inv, weights.S, cost, u0, pose, locked,
     )  # fmt: skip
-    return CandidateScores(cost, u0, pose, status.view(np.bool_))
+    return CandidateScores(cost, u0, pose, locked)
 
 
 class Block(NamedTuple):
@@ -266,6 +270,15 @@ COST_TOLERANCE = 1e-9
 SPOT_EVERY = 16
 
 
+def _scored_by(origin: NDArray[np.intp], origins: tuple[str, ...]) -> dict[str, int]:
+    """How many candidates each of ``origins`` scored, by ``origin`` (indices into it);
+    only those that scored some, in the order of ``origins``."""
+    if len(origins) == 1:  # one scorer (this process, or one worker): no counting
+        return {origins[0]: origin.size} if origin.size else {}
+    counts = np.bincount(origin.reshape(-1), minlength=len(origins))
+    return {name: int(c) for name, c in zip(origins, counts.tolist(), strict=True) if c}
+
+
 class Planner:
     """Algorithm 1 on the Fetch model for one algorithm; stateless between steps.
 
@@ -297,9 +310,15 @@ class Planner:
         offsets = self.config.radius_rad * noise
         if self.config.sampling is Sampling.NULLSPACE:
             offsets = self._project_on_null_space(theta0, offsets)
+        trials, samples, nq = offsets.shape
         limits = self.kinematics.limits
-        samples = limits.clip_theta(theta0[:, None, :] + offsets)
-        return np.concatenate([theta0[:, None, :], samples], axis=1)
+        candidates = np.empty((trials, samples + 1, nq))
+        _kernels.candidate_sets(
+            nq, trials, samples, np.ascontiguousarray(theta0, dtype=np.float64),
+            np.ascontiguousarray(offsets, dtype=np.float64), limits.theta_lower,
+            limits.theta_upper, candidates,
+        )  # fmt: skip
+        return candidates  # θ₀, then θ₀ + offsets within the limits (Limits.clip_theta)
 
     def _project_on_null_space(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
         """Keep each offset's norm, turn it into the null space of J(θ₀) (6 x 8, rank 6)."""
@@ -340,62 +359,80 @@ class Planner:
         Raises:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
         """
-        costs, u0 = scores.costs.copy(), scores.u0
+        costs, u0 = np.array(scores.costs, dtype=np.float64), scores.u0  # a copy
         faults: dict[str, str] = {}
-        best = np.argmin(costs, axis=1)
-        rows = np.arange(len(best))
-        if u0 is None:
-            # The winners (their u*(0) makes the command) and one random candidate in every
-            # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate;
-            # θ₀ too wherever its cost is claimed infinite (a run would end at gimbal lock).
-            k, n = costs.shape
-            spot_rows = self._spot.integers(0, k, size=-(-k // SPOT_EVERY))  # repeats: harmless
-            locked = np.flatnonzero(~np.isfinite(costs[:, 0]))
-            at_rows = np.concatenate([rows, spot_rows, locked])
-            at_cols = np.concatenate(
-                [best, self._spot.integers(0, n, size=len(spot_rows)), np.zeros_like(locked)]
-            )
-            checked = block._replace(
-                candidates=block.candidates[at_rows, at_cols, None],
-                base_xy=block.base_xy[at_rows],
-                theta0=block.theta0[at_rows],
-                r_horizon=block.r_horizon[at_rows],
-            )
-            own = self.local.score(checked)
-            mine, claimed = own.cost[:, 0], costs[at_rows, at_cols]
-            # not np.isclose (ten times slower on so few numbers); equal infinities agree
-            with np.errstate(invalid="ignore"):  # inf - inf
-                close = np.abs(mine - claimed) <= COST_TOLERANCE * (1.0 + np.abs(mine))
-            disagree = ~((close & np.isfinite(mine)) | (mine == claimed))
-            for i in np.flatnonzero(disagree):
-                who = scores.origins[scores.origin[at_rows[i], at_cols[i]]]
-                faults[who] = f"J* {claimed[i]!r} where the planner finds {mine[i]!r}"[:200]
-                scorer.fault(who, faults[who])
-            wrong = np.zeros(k, dtype=bool)
-            wrong[at_rows[disagree]] = True
-            u0_best = own.u0[:k, 0]
-            if wrong.any():  # the wrong trials' candidate sets, scored here
-                again = self.local.score(block.rows(np.flatnonzero(wrong)))
-                costs[wrong] = again.cost
-                best[wrong] = np.argmin(again.cost, axis=1)
-                u0_best[wrong] = again.u0[np.arange(len(again.cost)), best[wrong]]
-        else:
-            u0_best = u0[rows, best]
-        cfg, theta0 = self.config, block.theta0
-        if not np.all(np.isfinite(costs[:, 0])):  # θ₀ itself refused
+        best = costs.argmin(axis=1)
+        wrong = None
+        if u0 is None:  # (k, 1, 9): the winners' own
+            u0, wrong = self._check(block, scores, costs, best, scorer, faults)
+        cfg, theta0, limits = self.config, block.theta0, self.kinematics.limits
+        (k, n), nq = costs.shape, theta0.shape[1]
+        theta_bar, u0_best, u = np.empty((k, nq)), np.empty((k, nq + 1)), np.empty((k, nq + 1))
+        # θ̄* and u*(0) of the winners, u = u*(0) + (θ̄* − θ₀)/τ within the limits
+        # (Limits.clip_command), and θ₀'s refusals, in one compiled pass over the trials
+        refused = _kernels.command(
+            nq, k, n, u0.shape[1], costs, best, np.ascontiguousarray(block.candidates),
+            np.ascontiguousarray(u0, dtype=np.float64),
+            np.ascontiguousarray(theta0, dtype=np.float64), limits.theta_lower,
+            limits.theta_upper, limits.u_max, float(cfg.dt_s), theta_bar, u0_best, u,
+        )  # fmt: skip
+        if refused:  # θ₀ itself at gimbal lock
             pitch = self.kinematics.evaluate(theta0, cfg.dt_s).ee_pose_xi[:, 4]
             raise GimbalLockError(
                 float(pitch[~np.isfinite(costs[:, 0])][0]), GIMBAL_LOCK_MARGIN_RAD
             )
-        theta_bar = block.candidates[rows, best]
-        u = u0_best.copy()
-        u[:, 1:] += (theta_bar - theta0) / cfg.dt_s
-        u = self.kinematics.limits.clip_command(u, theta0, cfg.dt_s)
-        labels, counts = np.unique(scores.origin, return_counts=True)
-        sources = {scores.origins[i]: int(c) for i, c in zip(labels, counts, strict=True)}
-        if u0 is None and wrong.any():
-            sources[LOCAL] = sources.get(LOCAL, 0) + int(wrong.sum()) * costs.shape[1]
+        sources = _scored_by(scores.origin, scores.origins)
+        if wrong is not None:
+            sources[LOCAL] = sources.get(LOCAL, 0) + len(wrong) * costs.shape[1]
         return Plan(u, u0_best, theta_bar, block.candidates, costs, best, sources, faults)
+
+    def _check(
+        self,
+        block: Block,
+        scores: BlockScores,
+        costs: FloatArray,
+        best: NDArray[np.intp],
+        scorer: Scorer,
+        faults: dict[str, str],
+    ) -> tuple[FloatArray, NDArray[np.intp] | None]:
+        """:meth:`select`'s check of costs from elsewhere: the winners' u*(0) (k, 1, 9) and
+        the trials scored again here (None: none was), whose ``costs`` and ``best`` it
+        updates."""
+        # The winners (their u*(0) makes the command) and one random candidate in every
+        # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate;
+        # θ₀ too wherever its cost is claimed infinite (a run would end at gimbal lock).
+        k, n = costs.shape
+        spot_rows = self._spot.integers(0, k, size=-(-k // SPOT_EVERY))  # repeats: harmless
+        locked = np.flatnonzero(~np.isfinite(costs[:, 0]))
+        at_rows = np.concatenate([np.arange(k), spot_rows, locked])
+        at_cols = np.concatenate(
+            [best, self._spot.integers(0, n, size=len(spot_rows)), np.zeros_like(locked)]
+        )
+        checked = block._replace(
+            candidates=block.candidates[at_rows, at_cols, None],
+            base_xy=block.base_xy[at_rows],
+            theta0=block.theta0[at_rows],
+            r_horizon=block.r_horizon[at_rows],
+        )
+        own = self.local.score(checked)
+        mine, claimed = own.cost[:, 0], costs[at_rows, at_cols]
+        # not np.isclose (ten times slower on so few numbers); equal infinities agree
+        with np.errstate(invalid="ignore"):  # inf - inf
+            close = np.abs(mine - claimed) <= COST_TOLERANCE * (1.0 + np.abs(mine))
+        disagree = ~((close & np.isfinite(mine)) | (mine == claimed))
+        u0_best = own.u0[:k]  # (k, 1, 9)
+        if not disagree.any():
+            return u0_best, None
+        for i in np.flatnonzero(disagree):
+            who = scores.origins[scores.origin[at_rows[i], at_cols[i]]]
+            faults[who] = f"J* {claimed[i]!r} where the planner finds {mine[i]!r}"[:200]
+            scorer.fault(who, faults[who])
+        wrong = np.unique(at_rows[disagree])
+        again = self.local.score(block.rows(wrong))  # the wrong trials' sets, scored here
+        costs[wrong] = again.cost
+        best[wrong] = np.argmin(again.cost, axis=1)
+        u0_best[wrong, 0] = again.u0[np.arange(len(wrong)), best[wrong]]
+        return u0_best, wrong
 
     def plan(
         self,
@@ -419,9 +456,9 @@ class Planner:
         Raises:
             GimbalLockError: The current pose θ₀ of some trial is at gimbal lock.
         """
-        return plan_lanes(
+        return plan_groups(
             [(self, slice(None))], self.scorer, base_xy, theta0, r_horizon, noise, step
-        )[1][0]
+        )[0]
 
 
 def plan_lanes(
@@ -447,6 +484,23 @@ def plan_lanes(
     Returns:
         u (lanes, 9), the command of every lane, and each group's plan.
     """
+    plans = plan_groups(groups, scorer, base_xy, theta0, r_horizon, noise, step)
+    u = np.empty((len(theta0), N_INPUT))
+    for (_, lanes), plan in zip(groups, plans, strict=True):
+        u[lanes] = plan.u
+    return u, plans
+
+
+def plan_groups(
+    groups: Sequence[tuple[Planner, slice | NDArray[np.intp]]],
+    scorer: Scorer,
+    base_xy: FloatArray,
+    theta0: FloatArray,
+    r_horizon: FloatArray,
+    noise: FloatArray | None,
+    step: int,
+) -> list[Plan]:
+    """:func:`plan_lanes` without the commands put together: each group's plan."""
     blocks = [
         planner.block(
             base_xy[lanes], theta0[lanes], r_horizon[lanes],
@@ -458,10 +512,7 @@ def plan_lanes(
     scores: dict[int, BlockScores] = dict(
         zip(remote, scorer([blocks[i] for i in remote]), strict=True)
     )
-    plans = []
-    u = np.empty((len(theta0), N_INPUT))
-    for i, ((planner, lanes), block) in enumerate(zip(groups, blocks, strict=True)):
-        plan = planner.select(block, scores.get(i) or planner.local([block])[0], scorer)
-        u[lanes] = plan.u
-        plans.append(plan)
-    return u, plans
+    return [
+        planner.select(block, scores.get(i) or planner.local([block])[0], scorer)
+        for i, ((planner, _), block) in enumerate(zip(groups, blocks, strict=True))
+    ]
