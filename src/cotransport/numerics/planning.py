@@ -270,6 +270,11 @@ COST_TOLERANCE = 1e-9
 SPOT_EVERY = 16
 
 
+def _norms(x: FloatArray) -> FloatArray:
+    """‖x‖ over the last axis, (..., 1): np.linalg.norm's very sum, without its dispatch."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=True))
+
+
 def _scored_by(origin: NDArray[np.intp], origins: tuple[str, ...]) -> dict[str, int]:
     """How many candidates each of ``origins`` scored, by ``origin`` (indices into it);
     only those that scored some, in the order of ``origins``."""
@@ -325,9 +330,7 @@ class Planner:
         J = self.kinematics.evaluate(theta0, 1.0).B[..., 1:]  # (trials, 6, 8)
         null = np.linalg.svd(J)[2][:, 6:, :]  # (trials, 2, 8), orthonormal rows
         projected = np.einsum("tki,tni->tnk", null, offsets) @ null  # (trials, N-1, 8)
-        scale = np.linalg.norm(offsets, axis=-1, keepdims=True) / np.maximum(
-            np.linalg.norm(projected, axis=-1, keepdims=True), 1e-300
-        )
+        scale = _norms(offsets) / np.maximum(_norms(projected), 1e-300)
         return projected * scale
 
     def block(
@@ -402,12 +405,11 @@ class Planner:
         # SPOT_EVERY trials, drawn at random, as the rows of one block of one candidate;
         # θ₀ too wherever its cost is claimed infinite (a run would end at gimbal lock).
         k, n = costs.shape
-        spot_rows = self._spot.integers(0, k, size=-(-k // SPOT_EVERY))  # repeats: harmless
-        locked = np.flatnonzero(~np.isfinite(costs[:, 0]))
-        at_rows = np.concatenate([np.arange(k), spot_rows, locked])
-        at_cols = np.concatenate(
-            [best, self._spot.integers(0, n, size=len(spot_rows)), np.zeros_like(locked)]
-        )
+        # uniform rows and columns from one draw (Generator.integers costs ten times more)
+        spots = self._spot.random((2, -(-k // SPOT_EVERY)))  # repeats: harmless
+        locked = np.nonzero(~np.isfinite(costs[:, 0]))[0]
+        at_rows = np.concatenate([np.arange(k), (spots[0] * k).astype(np.intp), locked])
+        at_cols = np.concatenate([best, (spots[1] * n).astype(np.intp), np.zeros_like(locked)])
         checked = block._replace(
             candidates=block.candidates[at_rows, at_cols, None],
             base_xy=block.base_xy[at_rows],
@@ -421,13 +423,13 @@ class Planner:
             close = np.abs(mine - claimed) <= COST_TOLERANCE * (1.0 + np.abs(mine))
         disagree = ~((close & np.isfinite(mine)) | (mine == claimed))
         u0_best = own.u0[:k]  # (k, 1, 9)
-        if not disagree.any():
+        if not np.count_nonzero(disagree):
             return u0_best, None
         for i in np.flatnonzero(disagree):
             who = scores.origins[scores.origin[at_rows[i], at_cols[i]]]
             faults[who] = f"J* {claimed[i]!r} where the planner finds {mine[i]!r}"[:200]
             scorer.fault(who, faults[who])
-        wrong = np.unique(at_rows[disagree])
+        wrong = np.unique(at_rows[disagree])  # sorted
         again = self.local.score(block.rows(wrong))  # the wrong trials' sets, scored here
         costs[wrong] = again.cost
         best[wrong] = np.argmin(again.cost, axis=1)

@@ -147,18 +147,23 @@ def arrays_of(kind: str, header: dict[str, Any], payload: bytes, offset: int) ->
     sizes = [math.prod(shape) for _, shape in expected]
     if len(payload) - offset != 8 * sum(sizes):
         raise FrameError("$", f"{len(payload) - offset} bytes of arrays, expected {8 * sum(sizes)}")
-    out = {}
+    data = np.frombuffer(payload, dtype="<f8", count=sum(sizes), offset=offset)
+    out, start = {}, 0
     for (name, shape), size in zip(expected, sizes, strict=True):
-        array = np.frombuffer(payload, dtype="<f8", count=size, offset=offset).reshape(shape)
-        offset += 8 * size
-        if name.rpartition(".")[2] in PLUS_INF_ALLOWED:
-            bad = bool(np.isnan(array).any() or (array == -np.inf).any())
-        else:
-            bad = not np.isfinite(array).all()
-        if bad:
+        out[name] = data[start : start + size].reshape(shape)
+        start += size
+    rules = [name.rpartition(".")[2] in PLUS_INF_ALLOWED for name, _ in expected]
+    if len(set(rules)) == 1 and _admissible(data, rules[0]):
+        return out  # one pass over the data where every array has the same rule
+    for (name, array), plus_inf in zip(out.items(), rules, strict=True):
+        if not _admissible(array, plus_inf):
             raise FrameError(name, "non-finite values")
-        out[name] = array
     return out
+
+
+def _admissible(array: FloatArray, plus_inf: bool) -> bool:
+    """Finite values, or (``plus_inf``) values that are not NaN or -inf."""
+    return bool((array > -np.inf).all() if plus_inf else np.isfinite(array).all())
 
 
 #: Per-lane kinds: every array's first axis is the lanes (the robot keys' frames).
