@@ -17,7 +17,12 @@ Compared for N candidates and horizon H (one trial):
 * what the Fetch's actuators add to a step (``--actuators fetch``), for one trial and for
   400: the planner's prediction of the state a command acts from, its input with the rate
   paid, its feasible command (nearest in the cost's metric), and the robot side's own
-  limit of it, beside the selection.
+  limit of it, beside the selection;
+* the planner's cost per trial-step on an experiment's path, for 1, 100 and 400 lanes: the
+  closed loop (``run_lanes``) of an experiment's workload (PO-HU, null-space sampling) with
+  the frames a sim and a predictor send decoded and checked, the pool's request encoded and
+  its worker's reply decoded, every winner checked here, the command encoded and signed;
+  the worker's own time (a pose worker of this process answers the pool) is left out.
 
 Σ only adds a constant trace term to the QP's objective, so the QP is checked against the
 DARE with Σ = 0; the timings all use the experiment's Σ.
@@ -29,12 +34,15 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
+import zenoh
 
 from cotransport.extras import requires_extra
 from cotransport.numerics.actuators import FETCH
-from cotransport.numerics.closed_loop import ActuatorMirror, Observation
+from cotransport.numerics.closed_loop import ActuatorMirror, Observation, run_lanes
 from cotransport.numerics.dare import (
     NU,
     NX,
@@ -45,10 +53,24 @@ from cotransport.numerics.dare import (
     reference_steps,
     solve_dare,
 )
+from cotransport.numerics.human import candidate_noise
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.planning import LocalScorer, Planner, PlannerConfig
+from cotransport.numerics.planning import (
+    LocalScorer,
+    Plan,
+    Planner,
+    PlannerConfig,
+    ScoreError,
+    Variant,
+    score_candidates,
+)
 from cotransport.numerics.pose import pose_error
 from cotransport.numerics.trajectories import trajectory
+from cotransport.runtime.pool import WorkerPool
+from cotransport.runtime.remote import explained, first_lane
+from cotransport.spec import RunSpec
+from cotransport.wire import auth, keys
+from cotransport.wire.messages import Contract, now_us
 
 with requires_extra("bench", "benchmark"):
     import osqp
@@ -312,6 +334,160 @@ def _actuator_costs(weights: CostWeights, kin: FetchKinematics, repeats: int) ->
     return figures
 
 
+class _Loopback:
+    """What the pool asks of a Zenoh session, answered in this process: one live pose
+    worker, which scores every request as the service does; its time is kept apart."""
+
+    def __init__(self, contract: Contract, kin: FetchKinematics) -> None:
+        self.contract, self.kin = contract, kin
+        self.worker_s = 0.0
+
+    def liveliness(self) -> _Loopback:
+        return self
+
+    def declare_subscriber(self, key: str, handler: Callable[[Any], None], **_: Any) -> Any:
+        token = SimpleNamespace(key_expr=keys.worker_token("bench"), kind=zenoh.SampleKind.PUT)
+        handler(token)  # the worker's token, as a subscriber's history has it
+        return SimpleNamespace(undeclare=lambda: None)
+
+    def get(self, key: str, payload: bytes, **_: Any) -> list[Any]:
+        started = time.thread_time()
+        reply = self._answer(payload, time.perf_counter())
+        self.worker_s += time.thread_time() - started
+        ok = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: reply))
+        return [SimpleNamespace(ok=ok, replier_id=SimpleNamespace(zid="bench"))]
+
+    def _answer(self, payload: bytes, started: float) -> bytes:
+        """The pose worker's reply (services/pose_worker) to a candidate request."""
+        frame = self.contract.decode_frame("candidate_request", payload)
+        arrays, problems, costs = frame.arrays, frame.header["problems"], []
+        for j, block in enumerate(frame.header["blocks"]):
+            i = block["problem"]
+            weights = CostWeights(
+                Q=arrays[f"p{i}.Q"], R=arrays[f"p{i}.R"], Sigma=arrays[f"p{i}.Sigma"],
+                kappa=problems[i]["kappa"],
+            )  # fmt: skip
+            b = f"b{j}."
+            scores = score_candidates(
+                self.kin, weights, arrays[b + "candidates"], arrays[b + "base_xy"],
+                arrays[b + "theta0"], arrays[b + "r_horizon"], problems[i]["dt_s"],
+                ScoreError(problems[i]["score_error"]),
+            )  # fmt: skip
+            costs.append((f"b{j}.costs", scores.cost))
+        header = {
+            "request_id": frame.header["request_id"],
+            "worker": "bench",
+            "elapsed_us": (time.perf_counter() - started) * 1e6,
+            "blocks": [{"trials": c.shape[0], "candidates": c.shape[1]} for _, c in costs],
+        }
+        return self.contract.encode_frame("candidate_reply", header, costs, check=False)
+
+
+class _FramesWorld:
+    """A run's lanes as the planner sees them through the services, the network left out:
+    each step takes the state, human and horizon frames a sim and a predictor send (checked
+    and decoded as the planner's mailbox does), and encodes and signs the command. The
+    robots stay where they are: the same frames every step."""
+
+    def __init__(self, contract: Contract, spec: RunSpec, kin: FetchKinematics, lanes: int):
+        self.contract, self.key = contract, auth.new_key()
+        self.head = {"robot": "bench", "run_id": "bench", "step": 0, "stamp_us": now_us()}
+        self.head["lanes"] = lanes
+        theta = np.tile(CARRY_POSTURE, (lanes, 1))
+        r_tilde, H = spec.nominal(kin), spec.horizon_steps
+        state = [
+            ("base_xy", np.zeros((lanes, 2))),
+            ("theta", theta),
+            ("ee_pose", kin.ee_pose(np.zeros((lanes, 2)), theta)),
+            ("u_executed", np.zeros((lanes, 9))),
+        ]
+        horizon = np.broadcast_to(r_tilde[: H + 1], (lanes, H + 1, 6))
+        self.frames = {
+            "robot_state": contract.encode_frame("robot_state", self.head, state),
+            "human_observation": contract.encode_frame(
+                "human_observation", self.head, [("pose", np.tile(r_tilde[0], (lanes, 1)))]
+            ),
+            "reference_horizon": contract.encode_frame(
+                "reference_horizon", {**self.head, "horizon": H, "observed_tag": ""},
+                [("poses", horizon)],
+            ),
+        }  # fmt: skip
+        self.tags = {kind: auth.sign(self.key, payload) for kind, payload in self.frames.items()}
+
+    def _take(self, kind: str) -> dict[str, Any]:
+        payload = self.frames[kind]
+        frame = self.contract.decode_frame(kind, payload)
+        assert frame.header["run_id"] == "bench"
+        assert frame.header["lanes"] == self.head["lanes"]
+        assert auth.signed_by(self.key, payload, self.tags[kind])
+        return frame.arrays
+
+    def start(self) -> Observation:
+        state, human = self._take("robot_state"), self._take("human_observation")
+        return Observation(
+            np.array(state["base_xy"]), np.array(state["theta"]), np.array(state["ee_pose"]),
+            np.array(state["u_executed"]), np.array(human["pose"]),
+        )  # fmt: skip
+
+    def horizon(self, step: int, observed: np.ndarray) -> np.ndarray:
+        return np.array(self._take("reference_horizon")["poses"])
+
+    def step(self, step: int, u: np.ndarray) -> Observation:
+        header = {**self.head, "step": step, "stamp_us": now_us(), "lanes": len(u)}
+        payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
+        auth.sign(self.key, payload) + auth.sign(self.key, payload)  # the sim's, the predictor's
+        observed = self.start()
+        assert explained(np.zeros_like(u), observed.u_executed)  # what was executed: checked
+        return observed
+
+
+def _experiment_step_us(kin: FetchKinematics, lanes: int, steps: int) -> float:
+    """The planner's CPU time per trial-step of ``steps`` steps of ``lanes`` lanes on an
+    experiment's path (module docstring), the worker's left out (µs). CPU time of this
+    thread, not wall time: what bounds an experiment is the core the planner takes."""
+    spec = RunSpec(algorithms=[Variant.PO_HU])  # the workload of bench-experiments
+    contract = Contract()
+    session = _Loopback(contract, kin)
+    pool = WorkerPool(session, contract, kin, local_choice=False)  # type: ignore[arg-type]
+    if not pool.wait_for(1, 10.0):
+        raise RuntimeError("the pool did not take its worker")
+    world = _FramesWorld(contract, spec, kin, lanes)
+    planner = Planner(kin, spec.planner_config(Variant.PO_HU), pool)
+    noise = np.stack(
+        [candidate_noise(spec.seed, i, steps + 1, spec.candidates) for i in range(lanes)]
+    )
+
+    def step_event(step: int, plans: list[Plan]) -> None:  # what run_batch publishes
+        sources = dict(plans[0].sources)
+        message = {"robot": "bench", "run_id": "bench", "kind": "step", "stamp_us": now_us()}
+        contract.encode("run_event", {**message, "step": step, "lanes": lanes, "tick_us": 0.0,
+                                      "sources": sources, "plan_us": 0.0, "base_xy": [0.0, 0.0],
+                                      **first_lane(plans[0])})  # fmt: skip
+
+    session.worker_s = 0.0
+    started = time.thread_time()
+    run_lanes([(planner, slice(None))], world, spec.weights(), noise, pool, step_event)
+    elapsed = time.thread_time() - started - session.worker_s
+    pool.close()
+    return elapsed / (steps * lanes) * 1e6
+
+
+def _experiment_path(kin: FetchKinematics, repeats: int) -> dict[str, float]:
+    """Per trial-step planner time at 1, 100 and 400 lanes, the median of a few runs."""
+    figures = {}
+    for lanes in (1, 100, 400):
+        steps = max(10, repeats // 2) if lanes == 1 else max(5, repeats // 20)
+        _experiment_step_us(kin, lanes, 2)  # warm
+        runs = [_experiment_step_us(kin, lanes, steps) for _ in range(5)]
+        us = float(np.median(runs))
+        print(
+            f"experiment path, {lanes:3d} lane(s): planner {us:6.1f} us CPU per trial-step "
+            f"({1e6 / us:,.0f} trial-steps/s on one core)"
+        )
+        figures[f"experiment_{lanes}_per_trial_step_us"] = us
+    return figures
+
+
 def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str, float]:
     """Run all cases; ``json_path`` receives the N = 12, H = 8 figures."""
     weights = CostWeights.paper(1000, 0.4)
@@ -324,6 +500,7 @@ def run_benchmark(json_path: Path | None = None, repeats: int = 300) -> dict[str
         "matmul_gflops": gflops,
         **_winner_check(weights, kin, repeats),
         **_actuator_costs(weights, kin, repeats),
+        **_experiment_path(kin, repeats),
     }
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
