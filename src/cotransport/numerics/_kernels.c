@@ -823,8 +823,9 @@ done:
  * entry of u is 0, u[0] is clipped to +-u_max[0] and each joint rate to the interval that
  * keeps theta + dt * rate within [lower, upper] (at most its speed limit; a joint outside
  * its limits only moves back). A non-finite theta stops its joint. With a target (nq, or
- * NULL) the joint rates first get the pose change (target - theta) / dt. The same
- * operations in the same order as numpy's (kinematics.py), so the same numbers.
+ * NULL) the joint rates first get the pose change (target - theta) / dt. The operations
+ * and their order are Limits.rate_bounds' and the numpy rule this replaced, so the numbers
+ * are the same to the bit (tests/test_selection.py holds them to that).
  */
 static void clip_one(int nq, const double *u, const double *theta, const double *target,
                      const double *lower, const double *upper, const double *u_max, double dt,
