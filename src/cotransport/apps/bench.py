@@ -435,7 +435,7 @@ class _FramesWorld:
     def step(self, step: int, u: np.ndarray) -> Observation:
         header = {**self.head, "step": step, "stamp_us": now_us(), "lanes": len(u)}
         payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
-        auth.sign(self.key, payload) + auth.sign(self.key, payload)  # the sim's, the predictor's
+        self.tags["command"] = auth.sign(self.key, payload) + auth.sign(self.key, payload)
         observed = self.start()
         assert explained(np.zeros_like(u), observed.u_executed)  # what was executed: checked
         return observed
