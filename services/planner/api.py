@@ -28,6 +28,7 @@ from cotransport import __version__ as cotransport_version
 from cotransport.apps.experiments import Sweep
 from cotransport.extras import requires_extra
 from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.runtime.fleet import SimFleet
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.process import close_within
 from cotransport.wire.messages import Contract
@@ -58,6 +59,8 @@ from .models import (
     RunPublic,
     RunsPublic,
     RunState,
+    SimPublic,
+    SimsPublic,
     Units,
     WorkerPublic,
     WorkersPublic,
@@ -96,6 +99,7 @@ class Services:
     settings: ApiSettings
     session: zenoh.Session
     pool: WorkerPool
+    fleet: SimFleet
     store: RunStore
     executor: RunExecutor
     views: RunViews
@@ -604,6 +608,24 @@ async def list_workers(held: Held) -> WorkersPublic:
     )
 
 
+# ---------------------------------------------------------------------- simulators
+
+sims_router = APIRouter(
+    prefix="/sims", tags=["sims"], dependencies=[Depends(require_token)], responses=UNAUTHORIZED
+)
+
+
+@sims_router.get("", summary="The live simulators an experiment's batches spread over")
+async def list_sims(held: Held) -> SimsPublic:
+    fleet = held.fleet
+    sims = [
+        SimPublic(id=sim_id, batches=s.batches, lost=s.lost, in_flight=s.in_flight, rate=s.rate())
+        for sim_id in fleet.live()
+        for s in [fleet.stats[sim_id]]
+    ]
+    return SimsPublic(sims=sims, count=len(sims), batches_in_flight=held.settings.batches_in_flight)
+
+
 # ---------------------------------------------------------------------- docs
 
 docs_router = APIRouter(dependencies=[Depends(require_token)], include_in_schema=False)
@@ -629,10 +651,11 @@ def _open(settings: ApiSettings, session: zenoh.Session) -> Services:
         session, contract, kinematics,
         deadline_s=settings.worker_deadline_s, local_choice=settings.local_choice,
     )  # fmt: skip
+    fleet = SimFleet(session)
     store = RunStore(settings.db_path)
-    executor = RunExecutor(session, contract, pool, kinematics, store, settings)
+    executor = RunExecutor(session, contract, pool, kinematics, store, settings, fleet)
     executor.start()
-    return Services(settings, session, pool, store, executor, RunViews())
+    return Services(settings, session, pool, fleet, store, executor, RunViews())
 
 
 def _close(held: Services) -> None:
@@ -642,6 +665,7 @@ def _close(held: Services) -> None:
     def stop_jobs() -> None:
         held.executor.stop(timeout_s=STOP_JOBS_S)
         held.pool.close()
+        held.fleet.close()
 
     close_within(STOP_JOBS_S + 2.0, "planner API", stop_jobs, then=held.session.close)
     held.store.close()
@@ -677,6 +701,7 @@ def create_app(settings: ApiSettings, session: zenoh.Session) -> FastAPI:
     app.include_router(runs_router)
     app.include_router(experiments_router)
     app.include_router(workers_router)
+    app.include_router(sims_router)
     app.include_router(docs_router)
 
     @app.exception_handler(RequestValidationError)

@@ -7,9 +7,10 @@ One job at a time, in submission order:
   other). Its trials go to the :class:`~.store.RunStore` when the batch ends; its artifacts
   come from the batch's result.
 * an **experiment** (``POST /experiments``) is a grid of runs, the Table I sweep through
-  the services: each cell's lanes go in batches of at most ``lanes_per_batch``, and
-  ``batches_in_flight`` batches run at once on robot namespaces of their own, so that one
-  batch plans while the pose workers score another's candidates. A batch writes the same
+  the services: each cell's lanes go in batches of at most ``lanes_per_batch``, and each
+  live simulator runs ``batches_in_flight`` of them at once on robot namespaces of its own
+  (:mod:`~cotransport.runtime.fleet`), so that one batch plans while the pose workers
+  score another's candidates, and every simulator added takes its share. A batch writes the same
   unit files as ``cotransport table1`` (``units/*.npz``) as it ends; the report
   (``table1.csv``, ``table1.md``, the figures) is the same code's. An experiment cut off by
   a stop of the API resumes from its units when the API starts again.
@@ -27,7 +28,6 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +41,7 @@ from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Plan, Variant
 from cotransport.numerics.trajectories import DT_S
+from cotransport.runtime.fleet import SimFleet
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.recording import (
     RecordingError,
@@ -48,7 +49,7 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch
+from cotransport.runtime.remote import Cancel, Lane, RunError, lanes_of, run_batch
 from cotransport.spec import Cell
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
@@ -136,10 +137,12 @@ class RunExecutor:
         kinematics: FetchKinematics,
         store: RunStore,
         settings: ApiSettings,
+        fleet: SimFleet,
     ) -> None:
         self.session = session
         self.contract = contract
         self.pool = pool
+        self.fleet = fleet
         self.kinematics = kinematics
         self.store = store
         self.settings = settings
@@ -380,41 +383,44 @@ class RunExecutor:
             else:
                 todo.append(batch)
         log.info(
-            "experiment %s: %d batches of at most %d lanes, %d to run, %d at once",
+            "experiment %s: %d batches of at most %d lanes, %d to run, %d at once on each of "
+            "the simulators (%s now)",
             run_id, len(batches), settings.lanes_per_batch, len(todo), settings.batches_in_flight,
+            ", ".join(self.fleet.live()) or "none yet",
         )  # fmt: skip
-        slots: queue.Queue[str] = queue.Queue()
-        for slot in range(settings.batches_in_flight):
-            slots.put(f"{settings.sim_robot}-x{slot}")
 
-        def run_one(batch: BatchOfCell) -> None:
-            if live.cancel.is_set():
-                raise RunError("cancelled")
-            robot = slots.get()
-            started = time.perf_counter()
+        def run_one(batch: BatchOfCell, robot: str, stop: Cancel) -> int:
+            started, lanes = time.perf_counter(), len(batch.lanes())
+            done = 0
+
+            def step_done(step: int, plans: list[Plan]) -> None:
+                nonlocal done
+                done += lanes
+                live.add_steps(self._lock, lanes)
+
             try:
                 result = run_batch(
                     self.session, self.contract, batch.cell.spec, batch.lanes(), robot,
                     f"{run_id}.{batch.cell.key}.{batch.trials.start}", self.pool,
                     self.kinematics, message_timeout_s=settings.message_timeout_s,
-                    setup_timeout_s=settings.setup_timeout_s, cancel=live.cancel,
-                    on_step=self._progress(live, len(batch.lanes())),
+                    setup_timeout_s=settings.setup_timeout_s, cancel=stop, on_step=step_done,
                 )  # fmt: skip
-            finally:
-                slots.put(robot)
+            except CotransportError:
+                live.add_steps(self._lock, -done)  # not done: it may run again elsewhere
+                raise
             write_units(sweep, batch, result, time.perf_counter() - started, units_dir)
             with self._lock:
-                live.trials_done += len(batch.lanes())
+                live.trials_done += lanes
                 live.version += 1
+            return int(result.step_cost.size)
 
         failure: CotransportError | None = None
-        with ThreadPoolExecutor(max_workers=settings.batches_in_flight) as threads:
-            for future in [threads.submit(run_one, batch) for batch in todo]:
-                try:
-                    future.result()
-                except CotransportError as exc:
-                    live.cancel.set()  # the batches still queued stop too
-                    failure = failure or exc
+        try:
+            self.fleet.spread(
+                todo, settings.batches_in_flight, run_one, live.cancel, settings.setup_timeout_s
+            )
+        except CotransportError as exc:
+            failure = exc
         if failure is None:
             try:
                 units = {p.stem: dict(np.load(p)) for p in sorted(units_dir.glob("*.npz"))}

@@ -280,6 +280,26 @@ class WorkersPublic(BaseModel):
     )
 
 
+class SimPublic(BaseModel):
+    id: str = Field(description="The simulator's id (its liveliness token); it owns '<id>-…'.")
+    batches: int = Field(ge=0, description="Experiment batches it finished.")
+    lost: int = Field(
+        ge=0, description="Batches it was running when it went away (run again elsewhere)."
+    )
+    in_flight: int = Field(ge=0, description="Batches it runs now.")
+    rate: float = Field(
+        ge=0,
+        description="Trial-steps per second a batch of it ran at (0 before its first): its "
+        "share of an experiment follows it.",
+    )
+
+
+class SimsPublic(BaseModel):
+    sims: list[SimPublic] = Field(description="Live simulators, by id.")
+    count: int = Field(ge=0, description="How many are live.")
+    batches_in_flight: int = Field(ge=1, description="Batches each one runs at once.")
+
+
 class Health(BaseModel):
     status: Literal["ok"] = Field(description="'ok' while the API serves.")
     queued: int = Field(ge=0, description="Runs waiting.")

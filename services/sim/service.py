@@ -10,12 +10,20 @@ whose human is ``tracked``, taken live from ``cotransport/<robot>/handle`` (a tr
 person at the keyboard with ``scripts/drive_handle.py``) through the same calibration and
 checks as the Fetch bridge's tracker, so a lab can rehearse with a person before the robot
 moves.
+
+Simulators scale out like pose workers: each has an id and a liveliness token
+(``cotransport/sims/<id>``) and owns the robot namespaces ``<id>-…``, on which the API runs
+an experiment's batches (``<id>-x0``, ``<id>-x1``, …). One started with ``--id ID``, a
+replica on any host, serves those alone; the default one (id ``sim``) also serves every
+namespace no other simulator owns (``fetch0``, a single robot's runs).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import re
+import socket
 import threading
 from collections.abc import Sequence
 from pathlib import Path
@@ -53,8 +61,9 @@ class Simulator(RobotSide):
         publish: robot_side.Publish,
         calibration: Calibration | None = None,
         limits: TrackerLimits | None = None,
+        service: str = "sim",
     ) -> None:
-        super().__init__(contract, publish, FetchKinematics(), "sim")
+        super().__init__(contract, publish, FetchKinematics(), service)
         self.calibration = calibration or Calibration()
         self.limits = limits or TrackerLimits()
         self.trackers: dict[str, HandleTracker] = {}
@@ -134,25 +143,94 @@ class Simulator(RobotSide):
         return run.body.step(u if u is not None else np.zeros((run.lanes, 9)))
 
 
-class SimulatorService:
-    """A :class:`Simulator` on a session."""
+class OtherSims:
+    """The ids of the other simulators on the bus, from their liveliness tokens: the
+    default simulator leaves their namespaces to them."""
 
-    def __init__(self, session: zenoh.Session, calibration: Calibration | None = None) -> None:
-        self.publishers = Publishers(session)
-        self.sim = Simulator(Contract(), self.publishers, calibration)
-        self._entities = [
-            session.declare_subscriber(
-                keys.handle("*"),
-                lambda s: self.sim.handle_pose(s.payload.to_bytes(), str(s.key_expr)),
-            ),
-            *robot_side.serve(session, self.sim),
-        ]
+    def __init__(self, session: zenoh.Session, own_id: str) -> None:
+        self.own_id = own_id
+        self._live: set[str] = set()
+        self._lock = threading.Lock()
+        self._tokens = session.liveliness().declare_subscriber(
+            keys.SIMS, self._on_token, history=True
+        )
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        sim_id = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._live.add(sim_id)
+            else:
+                self._live.discard(sim_id)
+
+    def own(self, robot: str) -> bool:
+        """Whether another live simulator owns ``robot``'s namespace."""
+        owner = keys.sim_of(robot)
+        with self._lock:
+            return owner != self.own_id and owner in self._live
 
     def close(self) -> None:
+        self._tokens.undeclare()
+
+
+class SimulatorService:
+    """A :class:`Simulator` on a session, as simulator ``sim_id``: the default one
+    (:data:`~cotransport.wire.keys.DEFAULT_SIM`) serves every namespace the others do not
+    own, a replica only its own."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        calibration: Calibration | None = None,
+        sim_id: str = keys.DEFAULT_SIM,
+    ) -> None:
+        self.sim_id = sim_id
+        self.publishers = Publishers(session)
+        service = "sim" if sim_id == keys.DEFAULT_SIM else f"sim {sim_id}"
+        self.sim = Simulator(Contract(), self.publishers, calibration, service=service)
+        self.others: OtherSims | None = None
+        robots = keys.sim_robots(sim_id)
+        serves = None
+        if sim_id == keys.DEFAULT_SIM:
+            others = self.others = OtherSims(session, sim_id)
+            robots, serves = "*", lambda robot: not others.own(robot)
+
+        def on_handle(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            if serves is None or serves(keys.robot_of(key)):
+                self.sim.handle_pose(sample.payload.to_bytes(), key)
+
+        self._entities = [
+            session.declare_subscriber(keys.handle(robots), on_handle),
+            *robot_side.serve(session, self.sim, robots, serves),
+        ]
+        self._token = session.liveliness().declare_token(keys.sim_token(sim_id))
+        log.info("simulator %s serving cotransport/%s/**", sim_id, robots)
+
+    def close(self) -> None:
+        self._token.undeclare()
         for entity in self._entities:
             entity.undeclare()
+        if self.others is not None:
+            self.others.close()
         self.sim.close()
         self.publishers.close()
+
+
+def sim_id_of(value: str) -> str:
+    """A simulator id from ``--id``: as given, or ``auto`` (the host name, with what an id
+    may not hold replaced by '_': each container of a scaled service has its own).
+
+    Raises:
+        ParameterError: not an id (letters, digits, '_'; at most 32).
+    """
+    if value == "auto":
+        value = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname())[:32]
+    if keys.SIM_ID.fullmatch(value) is None:
+        raise ParameterError(
+            "--id", f"{keys.SIM_ID.pattern} (no '-': the simulator owns '<id>-…')", repr(value)
+        )
+    return value
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -163,14 +241,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="calibration of the tracker on cotransport/<robot>/handle (JSON, as the Fetch "
         "bridge's --tracker-calibration); default: poses in frame 'world', the sim's world",
     )
+    parser.add_argument(
+        "--id",
+        default=keys.DEFAULT_SIM,
+        help="this simulator's id; it owns the robot namespaces '<id>-…' (an experiment's "
+        f"batches run there). Default {keys.DEFAULT_SIM!r}: also every namespace no other "
+        "simulator owns. 'auto': the host name (a replica of a scaled service)",
+    )
     zenoh_config.add_arguments(parser)
     args = parser.parse_args(argv)
     try:
         calibration = Calibration.load(args.handle_calibration) if args.handle_calibration else None
+        sim_id = sim_id_of(args.id)
     except ParameterError as exc:
         parser.error(str(exc))
     return serve(
         zenoh_config.from_args(args),
-        "simulator",
-        lambda session: SimulatorService(session, calibration),
+        f"simulator {sim_id}",
+        lambda session: SimulatorService(session, calibration, sim_id),
     )

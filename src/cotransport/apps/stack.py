@@ -122,10 +122,13 @@ def local_stack(
     services: Sequence[str] = ("sim", "predictor"),
     mode: str = "client",
     viz_port: int | None = None,
+    sims: int = 0,
 ) -> Iterator[Stack]:
     """Router on 127.0.0.1, the given services and ``workers`` pose workers.
 
     Args:
+        sims: Also start this many simulator replicas (``--id s0``, ``s1``, …; process
+            names ``sim-s0``, …), beside the default simulator of ``services``.
         viz_port: Also start the live view (``cotransport-viz``, robot ``fetch0``) serving
             Foxglove on ws://127.0.0.1:<viz_port>.
         mode: ``client``: every message goes through the router; ``peer``: the services
@@ -141,6 +144,8 @@ def local_stack(
             stack.start(name, f"cotransport.services.{name}")
         for i in range(workers):
             stack.start(f"worker{i}", "cotransport.services.pose_worker", "--id", f"w{i}")
+        for i in range(sims):
+            stack.start(f"sim-s{i}", "cotransport.services.sim", "--id", f"s{i}")
         if viz_port is not None:
             stack.start("viz", "cotransport.services.viz", "--port", str(viz_port))
         stack.wait_ready()

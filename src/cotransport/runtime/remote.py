@@ -21,7 +21,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 import zenoh
@@ -51,6 +51,12 @@ COST_IN_EVENT_MAX, ANGLE_IN_EVENT_MAX = 1e15, 1e9
 
 class RunError(CotransportError):
     """A run could not go on (a service did not answer, a message never came)."""
+
+
+class Cancel(Protocol):
+    """What stops a run at its next step or wait (a ``threading.Event``)."""
+
+    def is_set(self) -> bool: ...
 
 
 class Mailbox:
@@ -157,15 +163,19 @@ class Mailbox:
         timeout_s: float,
         nudge: Callable[[], None] | None = None,
         nudge_after_s: float = 0.5,
+        cancel: Cancel | None = None,
     ) -> Frame:
         """The ``name`` frame of ``step``; calls ``nudge`` every ``nudge_after_s`` while it
-        is missing (a message lost to a network fault is asked for again)."""
+        is missing (a message lost to a network fault is asked for again), and gives up
+        then if ``cancel`` is set (a robot side gone need not be waited for)."""
         end = time.monotonic() + timeout_s
         next_nudge = time.monotonic() + nudge_after_s
         with self._ready:
             while (name, step) not in self._frames:
                 if self.halted:
                     raise RunError(f"the robot side halted the run: {self.halted}")
+                if cancel is not None and cancel.is_set():
+                    raise RunError("cancelled")
                 now = time.monotonic()
                 if now >= end:
                     raise RunError(f"no {name} message for step {step} within {timeout_s} s")
@@ -241,6 +251,7 @@ class RemoteWorld:
         spec: The run's specification, sent whole to the services.
         message_timeout_s: How long a step waits for one message before the run fails.
         setup_timeout_s: How long the setup waits for the services.
+        cancel: Ends a wait for a message when set.
     """
 
     def __init__(
@@ -253,8 +264,10 @@ class RemoteWorld:
         spec: RunSpec,
         message_timeout_s: float = 10.0,
         setup_timeout_s: float = 30.0,
+        cancel: Cancel | None = None,
     ) -> None:
         self.session = session
+        self.cancel = cancel
         self.contract = contract
         self.robot = robot
         self.run_id = run_id
@@ -307,10 +320,14 @@ class RemoteWorld:
         if self._last is not None:
             self._command(self._last[0])
 
+    def _wait(self, name: str, step: int) -> Frame:
+        return self._mailbox.wait(
+            name, step, self.message_timeout_s, self._resend, cancel=self.cancel
+        )
+
     def _observe(self, step: int) -> Observation:
-        wait = self._mailbox.wait
-        state = wait("state", step, self.message_timeout_s, self._resend).arrays
-        human = wait("human", step, self.message_timeout_s, self._resend).arrays
+        state = self._wait("state", step).arrays
+        human = self._wait("human", step).arrays
         self._human_tags[step] = self._mailbox.last_tag["human"]
         self._human_tags.pop(step - 2, None)
         self._observed_xy = np.array(state["base_xy"][0])
@@ -326,7 +343,7 @@ class RemoteWorld:
         return self._observe(0)
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
-        frame = self._mailbox.wait("horizon", step, self.message_timeout_s, self._resend)
+        frame = self._wait("horizon", step)
         if frame.header.get("observed_tag") != self._human_tags[step].hex():
             raise RunError(
                 f"step {step}: the predictor's horizon comes from a human observation the "
@@ -418,7 +435,7 @@ def run_batch(
     *,
     message_timeout_s: float = 10.0,
     setup_timeout_s: float = 30.0,
-    cancel: threading.Event | None = None,
+    cancel: Cancel | None = None,
     on_step: Callable[[int, list[Plan]], None] | None = None,
 ) -> ClosedLoopResult:
     """Run a batch of lanes through the services, every lane in lockstep with the others:
@@ -432,7 +449,7 @@ def run_batch(
     """
     world = RemoteWorld(
         session, contract, robot, run_id, [lane.trial for lane in lanes], spec,
-        message_timeout_s, setup_timeout_s,
+        message_timeout_s, setup_timeout_s, cancel,
     )  # fmt: skip
     events = session.declare_publisher(
         keys.events(robot),

@@ -461,19 +461,27 @@ class RobotSide:
 
 
 def serve(
-    session: zenoh.Session, side: RobotSide, robot: str = "*"
+    session: zenoh.Session,
+    side: RobotSide,
+    robot: str = "*",
+    serves: Callable[[str], bool] | None = None,
 ) -> list[zenoh.Queryable[None] | zenoh.Subscriber[None]]:
-    """Wire a robot side to a session: its setup queryable and command subscriber."""
+    """Wire a robot side to a session: its setup queryable and command subscriber, for the
+    robot namespaces ``robot`` (a key chunk) matches and, of those, the ones ``serves``
+    takes (the others are another robot side's: not answered, not even decoded)."""
 
     def on_setup(query: zenoh.Query) -> None:
         with query:  # always finalized: the planner must not wait for its timeout
+            key = str(query.key_expr)
+            if serves is not None and not serves(keys.robot_of(key)):
+                return
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            query.reply(query.key_expr, side.handle_setup(payload, str(query.key_expr)))
+            query.reply(query.key_expr, side.handle_setup(payload, key))
 
     def on_command(sample: zenoh.Sample) -> None:
-        side.handle_command(
-            sample.payload.to_bytes(), str(sample.key_expr), auth.attachment_of(sample)
-        )
+        key = str(sample.key_expr)
+        if serves is None or serves(keys.robot_of(key)):
+            side.handle_command(sample.payload.to_bytes(), key, auth.attachment_of(sample))
 
     return [
         session.declare_queryable(keys.robot_setup(robot), on_setup),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 PREFIX = "cotransport"
 
 
@@ -66,3 +68,37 @@ def worker_evaluate(worker_id: str) -> str:
 def worker_id_of(token_key: str) -> str:
     """The worker id of a liveliness token key."""
     return token_key.rsplit("/", 1)[-1]
+
+
+#: Liveliness tokens of the simulators: cotransport/sims/<id>.
+SIMS = f"{PREFIX}/sims/*"
+#: A simulator's id: no '-', so that the robot namespaces '<id>-…' it runs experiments on
+#: are never another simulator's.
+SIM_ID = re.compile(r"[A-Za-z0-9_]{1,32}")
+#: The id of the simulator that also serves every namespace no other simulator owns.
+DEFAULT_SIM = "sim"
+
+
+def sim_token(sim_id: str) -> str:
+    return f"{PREFIX}/sims/{sim_id}"
+
+
+def sim_robots(sim_id: str) -> str:
+    """The robot namespaces a simulator owns, as a key chunk: '<id>-…'."""
+    return f"{sim_id}-$*"
+
+
+def sim_robot(sim_id: str, slot: int) -> str:
+    """The robot namespace of an experiment's batch slot ``slot`` on simulator ``sim_id``."""
+    return f"{sim_id}-x{slot}"
+
+
+def sim_of(robot: str) -> str:
+    """The id of the simulator that owns ``robot`` ('' for a namespace none owns)."""
+    head, dash, _ = robot.partition("-")
+    return head if dash and SIM_ID.fullmatch(head) else ""
+
+
+def robot_of(key: str) -> str:
+    """The robot namespace of a key cotransport/<robot>/…"""
+    return key.split("/", 2)[1]
