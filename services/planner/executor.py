@@ -39,7 +39,7 @@ from cotransport.apps.experiments import Sweep, prepare, summarize, unit_arrays,
 from cotransport.errors import CotransportError
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import Plan, Variant
+from cotransport.numerics.planning import Plan, Scorer, Variant
 from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime.fleet import SimFleet
 from cotransport.runtime.pool import WorkerPool
@@ -50,7 +50,7 @@ from cotransport.runtime.recording import (
     repair,
 )
 from cotransport.runtime.remote import Cancel, Lane, RunError, lanes_of, run_batch
-from cotransport.spec import Cell
+from cotransport.spec import Cell, Clock, RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
 
@@ -282,6 +282,11 @@ class RunExecutor:
                 with self._lock:
                     self._live.pop(run_id, None)
 
+    def scorer_for(self, spec: RunSpec) -> Scorer:
+        """The pool as a run on ``spec``'s clock uses it: a realtime step waits for the
+        workers within τ, a lockstep one as long as a small host needs."""
+        return self.pool if spec.clock is Clock.REALTIME else self.pool.lockstep
+
     def _progress(self, live: LiveRun, lanes: int) -> Callable[[int, list[Plan]], None]:
         """A batch's step callback: ``lanes`` more control steps done."""
 
@@ -324,7 +329,7 @@ class RunExecutor:
                     live.version += 1
                 result = run_batch(
                     self.session, self.contract, spec, batch, robot, f"{run_id}.{i}",
-                    self.pool, self.kinematics,
+                    self.scorer_for(spec), self.kinematics,
                     message_timeout_s=self.settings.message_timeout_s,
                     setup_timeout_s=self.settings.setup_timeout_s, cancel=live.cancel,
                     on_step=self._progress(live, len(batch)),
@@ -401,8 +406,9 @@ class RunExecutor:
             try:
                 result = run_batch(
                     self.session, self.contract, batch.cell.spec, batch.lanes(), robot,
-                    f"{run_id}.{batch.cell.key}.{batch.trials.start}", self.pool,
-                    self.kinematics, message_timeout_s=settings.message_timeout_s,
+                    f"{run_id}.{batch.cell.key}.{batch.trials.start}",
+                    self.scorer_for(batch.cell.spec), self.kinematics,
+                    message_timeout_s=settings.message_timeout_s,
                     setup_timeout_s=settings.setup_timeout_s, cancel=stop, on_step=step_done,
                 )  # fmt: skip
             except CotransportError:

@@ -11,9 +11,13 @@ per worker, one request each, queried concurrently:
   stays here (``local_choice``), else a small call goes to one worker, the workers taking
   turns;
 * **deadline**: a share whose reply has not come in time (five times its predicted time,
-  but at least ``deadline_s`` and at most ``max_deadline_s``: a step never waits past τ) is
-  scored in this process; a worker that was late twice in a row, gone or wrong is left out
-  for a while (1 s, doubling to 30 s) and then tried again;
+  but at least ``deadline_s`` and at most ``max_deadline_s``: a realtime step never waits
+  past τ; a lockstep one, :meth:`WorkerPool.lockstep`, longer) is scored in this process;
+* **small hosts**: a worker's rate is learnt from its replies, and from its late ones too
+  (it did less than its share in the time it had), so a slow worker gets shares it can
+  answer in time, not exclusion; before its first reply it gets a small share
+  (:data:`FIRST_RATE`). A worker gone or wrong, or late even on a small share
+  (:data:`SMALL_SHARE`), is left out for a while (1 s, doubling to 30 s), then tried again;
 * **trust**: only workers with a liveliness token are asked, on their own key; a reply is
   taken only if it answers the request it was sent for, with the shapes that were sent,
   and comes from the Zenoh session pinned by the worker's probe (the one session whose
@@ -43,7 +47,14 @@ import zenoh
 from cotransport.checks import FloatArray
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LOCAL, Block, BlockScores, LocalScorer, ScoreError
+from cotransport.numerics.planning import (
+    LOCAL,
+    Block,
+    BlockScores,
+    LocalScorer,
+    ScoreError,
+    Scorer,
+)
 from cotransport.wire import keys
 from cotransport.wire.messages import BadMessage, Contract
 
@@ -60,6 +71,16 @@ FANOUT_COST = 0.7
 #: on the slow side (a first request also pays for the worker's first validation).
 DEFAULT_RATE = 1e6
 DEFAULT_LATENCY_S = 2e-3
+#: Until its first share is answered, a worker's share is sized at this rate at most: a
+#: host of a twentieth of a core answers it in time, and its reply says its real rate.
+FIRST_RATE = 5e4
+#: A share of at most this much work (candidate-steps: a few robots' steps) that is late
+#: means the worker cannot be used now; later than that on a larger share, only that its
+#: rate was less than thought.
+SMALL_SHARE = 256.0
+#: A lockstep step waits at most this long for a share (s): no clock to keep, only a hung
+#: worker to give up on.
+LOCKSTEP_DEADLINE_S = 2.0
 #: A late worker's deadlines grow by a factor up to this (what it was late for was its own
 #: slowness or a moment's load, not a fault).
 MAX_SLACK = 8.0
@@ -86,6 +107,12 @@ def unit_work(block: Block) -> float:
     return float(block.r_horizon.shape[1] + 1)
 
 
+def sizing_rate(stats: WorkerStats) -> float:
+    """The rate a worker's next share is sized at: its own once measured, else no more
+    than :data:`FIRST_RATE`."""
+    return stats.rate if stats.measured else min(stats.rate, FIRST_RATE)
+
+
 def _work(block: Block) -> float:
     return block.candidates.shape[0] * block.candidates.shape[1] * unit_work(block)
 
@@ -104,6 +131,7 @@ class WorkerStats:
     fallbacks: int = 0  # requests scored here instead (late, gone, or a bad reply)
     faults: int = 0  # costs that disagreed with the planner's evaluation
     misses: int = 0  # requests in a row it was late for or failed
+    measured: bool = False  # a share of it was answered (its rate is its own, not assumed)
     slack: float = 1.0  # its deadlines' factor: doubled when it was late, 1 when in time
     benched_until: float = 0.0  # monotonic time until which it is left out
     backoff_s: float = BACKOFF_S[0]
@@ -128,6 +156,10 @@ class Piece(NamedTuple):
     def work(self, blocks: Sequence[Block]) -> float:
         block = self.of(blocks)
         return block.candidates.shape[0] * block.candidates.shape[1] * unit_work(block)
+
+
+#: The probe's one piece: the whole of its one block.
+PROBE_PIECES = [Piece(0, slice(None), slice(None))]
 
 
 def pieces_between(blocks: Sequence[Block], start: float, end: float) -> list[Piece]:
@@ -235,8 +267,7 @@ class WorkerPool:
         session's replies count. No valid reply, or valid ones from several sessions (some
         other service answers the worker's key too): the worker is not asked, and probed
         again later."""
-        one = [PROBE]
-        pieces = [Piece(0, slice(None), slice(None))]
+        one, pieces = [PROBE], PROBE_PIECES
         valid: dict[str, tuple[float, float]] = {}  # session -> round trip, compute time
         work = 0.0
         try:
@@ -336,7 +367,19 @@ class WorkerPool:
     # ------------------------------------------------------------------ scoring
 
     def __call__(self, blocks: Sequence[Block]) -> list[BlockScores]:
-        """Every block's costs, from the workers where they answer in time, else from here."""
+        """Every block's costs, from the workers where they answer in time (a realtime
+        step's: within ``max_deadline_s``), else from here."""
+        return self.score(blocks, self.max_deadline_s)
+
+    @property
+    def lockstep(self) -> Scorer:
+        """This pool for lockstep runs (an experiment's batches): the same workers and
+        what is known of them, a share waiting up to :data:`LOCKSTEP_DEADLINE_S` (a
+        small host's reply is worth waiting for when no clock runs)."""
+        return _Lockstep(self)
+
+    def score(self, blocks: Sequence[Block], max_deadline_s: float) -> list[BlockScores]:
+        """Every block's costs, a share waiting at most ``max_deadline_s``."""
         shares = self._shares(blocks)
         if not shares:  # no worker to ask, or none worth asking
             started = time.perf_counter()
@@ -346,7 +389,7 @@ class WorkerPool:
         costs = [np.empty(b.candidates.shape[:2]) for b in blocks]
         origin = [np.zeros(b.candidates.shape[:2], dtype=np.intp) for b in blocks]
         origins = [LOCAL]
-        pending = [(w, pieces, self._deadline(t)) for w, pieces, t in shares]
+        pending = [(w, pieces, self._deadline(t, max_deadline_s)) for w, pieces, t in shares]
         sent = [(w, pieces, d, *self._send(w, blocks, pieces, d)) for w, pieces, d in pending]
         missed: list[Piece] = []
         for worker, pieces, deadline_s, request_id, sent_at, replies in sent:
@@ -369,8 +412,8 @@ class WorkerPool:
         with self._lock:
             self._learn(self.local_stats, work, time.perf_counter() - started, 0.0)
 
-    def _deadline(self, predicted_s: float) -> float:
-        return min(max(self.deadline_s, DEADLINE_FACTOR * predicted_s), self.max_deadline_s)
+    def _deadline(self, predicted_s: float, max_deadline_s: float) -> float:
+        return min(max(self.deadline_s, DEADLINE_FACTOR * predicted_s), max_deadline_s)
 
     def _shares(self, blocks: Sequence[Block]) -> list[tuple[str, list[Piece], float]]:
         """(worker, pieces, predicted seconds) for the workers worth asking."""
@@ -394,7 +437,7 @@ class WorkerPool:
         if self.local_choice and small and here.latency_s + total / here.rate < stats[0].latency_s:
             self.kept_local += 1
             return []
-        rates = np.array([s.rate for s in stats[:best_m]])
+        rates = np.array([sizing_rate(s) for s in stats[:best_m]])
         bounds = np.concatenate([[0.0], np.cumsum(rates / rates.sum()) * total])
         bounds[-1] = total
         out = []
@@ -402,7 +445,7 @@ class WorkerPool:
             pieces = pieces_between(blocks, float(start), float(end))
             if pieces:
                 share = sum(p.work(blocks) for p in pieces)
-                out.append((worker, pieces, s.slack * (s.latency_s + share / s.rate)))
+                out.append((worker, pieces, s.slack * (s.latency_s + share / sizing_rate(s))))
         return out
 
     def _send(
@@ -535,27 +578,35 @@ class WorkerPool:
             if outcome != "ok":
                 stats.fallbacks += 1
                 stats.misses += 1
-                if outcome == "late":  # its next share gets a longer deadline
+                small = done <= SMALL_SHARE
+                if outcome == "late":  # its next share is smaller, with a longer deadline
                     stats.slack = min(2 * stats.slack, MAX_SLACK)
-                if outcome == "failed" or stats.misses >= 2:  # once late is a cold start
+                    stats.rate = min(stats.rate, done / max(round_trip_s, 1e-6))
+                # once late is a cold start; late again on a small share, it cannot help now
+                if outcome == "failed" or (stats.misses >= 2 and small):
                     stats.benched_until = time.monotonic() + stats.backoff_s
                     stats.backoff_s = min(2 * stats.backoff_s, BACKOFF_S[1])
                 return
             stats.misses, stats.slack = 0, 1.0
             stats.served += 1
             stats.backoff_s = BACKOFF_S[0]
-            self._learn(stats, done, round_trip_s, elapsed_s)
+            first = not stats.measured and pieces is not PROBE_PIECES
+            self._learn(stats, done, round_trip_s, elapsed_s, 1.0 if first else EWMA)
+            stats.measured = stats.measured or first
 
     @staticmethod
-    def _learn(stats: WorkerStats, done: float, seconds: float, elapsed_s: float) -> None:
+    def _learn(
+        stats: WorkerStats, done: float, seconds: float, elapsed_s: float, weight: float = EWMA
+    ) -> None:
         """A call's time is a fixed latency (learnt from small calls: the probe, one
         robot's steps) plus what grows with the work: compute and, for a worker, the bytes
         both ways. The rate is the work over the latter, so it is the rate a share of this
-        size gets, not the kernel's alone."""
+        size gets, not the kernel's alone; ``weight`` is that of this call's (1 for a
+        worker's first share: what was assumed before is forgotten)."""
         if done < stats.rate * stats.latency_s:  # small: mostly latency
             stats.latency_s += EWMA * (seconds - stats.latency_s)
         growing = max(seconds - stats.latency_s, elapsed_s, 1e-6)
-        stats.rate += EWMA * (done / growing - stats.rate)
+        stats.rate += weight * (done / growing - stats.rate)
 
     def counts(self) -> dict[str, Counter[str]]:
         """Per worker: requests served, fallbacks and faults."""
@@ -564,6 +615,19 @@ class WorkerPool:
                 w: Counter(served=s.served, fallbacks=s.fallbacks, faults=s.faults)
                 for w, s in self.stats.items()
             }
+
+
+class _Lockstep:
+    """:attr:`WorkerPool.lockstep`."""
+
+    def __init__(self, pool: WorkerPool) -> None:
+        self.pool = pool
+
+    def __call__(self, blocks: Sequence[Block]) -> list[BlockScores]:
+        return self.pool.score(blocks, max(LOCKSTEP_DEADLINE_S, self.pool.max_deadline_s))
+
+    def fault(self, origin: str, reason: str) -> None:
+        self.pool.fault(origin, reason)
 
 
 def _replier(reply: Any) -> str:
