@@ -150,6 +150,20 @@ services:
     image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/sim:${COTRANSPORT_TAG:-latest}
     deploy: *limits-large
 
+  # More simulators for experiments (--profile sims): each replica owns the robot namespaces
+  # of its id (its container's host name), and an experiment's batches spread over every
+  # live simulator, the one above included. Scale with the variable (in .env).
+  sim_replica:
+    <<: *service
+    build: { <<: *build, target: sim }
+    image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/sim:${COTRANSPORT_TAG:-latest}
+    profiles: [sims]
+    command: ["--id", "auto"]
+    deploy:
+      <<: *limits-large
+      mode: replicated
+      replicas: ${COTRANSPORT_SIM_REPLICAS:-2}
+
   recorder:
     <<: *service
     build: { <<: *build, target: recorder }

@@ -225,6 +225,30 @@ def cmd_bench_experiments(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_scale(args: argparse.Namespace) -> int:
+    from cotransport.apps.bench_scale import run, table1
+    from cotransport.apps.hosts import HostsError
+
+    try:
+        if args.table1_trials:
+            figures = table1(args.table1_trials, int(args.hosts.split(",")[-1]), args.cores)
+            if args.json:
+                Path(args.json).write_text(json.dumps(figures, indent=2))
+            return 0 if figures["equal_to_inprocess"] else 1
+        figures = run(
+            Path(args.json) if args.json else None,
+            host_counts=[int(n) for n in args.hosts.split(",")],
+            backends=args.backends.split(","),
+            cores=args.cores,
+            delay_ms=args.delay_ms,
+            scale=args.scale,
+        )
+    except HostsError as exc:
+        print(f"cotransport bench-scale: {exc}", file=sys.stderr)
+        return 2
+    return 0 if figures["equal_to_inprocess"] else 1
+
+
 def cmd_trajectories(args: argparse.Namespace) -> int:
     """The built-in trajectories and any CSV path given, checked: figures and a picture."""
     from cotransport.apps.plots import plot_trajectories
@@ -335,6 +359,28 @@ def build_parser() -> argparse.ArgumentParser:
         "stack) beside the same in process; wall times, rows checked equal",
     )
     experiments.set_defaults(func=cmd_bench_experiments)
+
+    scale = sub.add_parser(
+        "bench-scale",
+        help="an experiment over REST on 1, 2 and 4 simulated small hosts (root: network "
+        "namespaces and CPU quotas); the scaling table and CPU shares",
+    )
+    scale.add_argument("--json", help="also write the figures to this file")
+    scale.add_argument("--hosts", default="1,2,4", help="host counts, comma-separated")
+    scale.add_argument("--backends", default="kinematic,mujoco", help="kinematic, mujoco")
+    scale.add_argument("--cores", type=float, default=0.25, help="CPU quota of a host (cores)")
+    scale.add_argument(
+        "--delay-ms", type=float, default=0.5, help="link delay each way (ms; netem)"
+    )
+    scale.add_argument("--scale", type=float, default=1.0, help="multiplies the workloads' trials")
+    scale.add_argument(
+        "--table1-trials",
+        type=int,
+        metavar="N",
+        help="instead: Table I's whole grid at N trials under MuJoCo over REST on the last "
+        "of --hosts, beside the same in process; wall times, rows checked equal",
+    )
+    scale.set_defaults(func=cmd_bench_scale)
 
     from cotransport.apps import estop
     from cotransport.numerics.prediction import add_subcommands
