@@ -45,3 +45,26 @@ def test_bad_input_fails_before_work(tmp_path: Path) -> None:
         assert proc.returncode == 2, (args, proc.stderr)
         assert name in proc.stderr, (args, proc.stderr)
         assert "Traceback" not in proc.stderr
+
+
+def test_demo_shows_the_workers_at_work(tmp_path: Path) -> None:
+    """``cotransport demo`` (``make demo``'s job), Table I at one trial: after the single
+    robot's trials (scored in the planner: faster than a worker's round trip), an
+    experiment's batch through the same stack, which goes to the workers (its 2,400
+    candidates a step are more than may stay in the planner, whatever the machine's speed:
+    the pool's rule forces it), with C_total equal to in process."""
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [*COMMAND, "demo", "--trials", "1", "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    rows = [json.loads(line) for line in (out / "stack" / "experiment.jsonl").open()]
+    assert len(rows) == 200
+    scored_by = rows[0]["scored_by"]
+    workers = {who: share for who, share in scored_by.items() if who != "local"}
+    assert set(workers) <= {"w0", "w1"}
+    assert sum(workers.values()) > 0.5  # the workers did the experiment's scoring
+    assert "through the stack:" in proc.stdout
+    assert "candidates scored: " in proc.stdout
+    assert "largest difference" in proc.stdout

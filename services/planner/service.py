@@ -11,9 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
+import time
 import uuid
 from collections import Counter
 from collections.abc import Sequence
@@ -31,7 +33,7 @@ from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.process import exit_now, interruptibly, stop_on_signals
 from cotransport.runtime.remote import Lane, lanes_of, run_batch
-from cotransport.spec import RunSpec
+from cotransport.spec import Clock, RunSpec
 from cotransport.wire.messages import Contract
 
 from .bench_api import add_arguments as add_bench_arguments
@@ -46,13 +48,17 @@ GRACEFUL_SHUTDOWN_S = 3
 REQUEST_HEAD_TIMEOUT_S = 10.0
 
 
-def trial_lines(spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult) -> list[dict[str, Any]]:
-    """One summary per lane (trial) of a batch's result."""
+def trial_lines(
+    spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult, batch_s: float
+) -> list[dict[str, Any]]:
+    """One summary per lane (trial) of a batch's result: its costs, and the batch's steps,
+    misses, wall time and who scored what share of its candidates."""
     misses = int(np.sum(result.plan_seconds > spec.planner_config(lanes[0].variant).dt_s))
     scored = Counter[str]()
     for step in result.sources:
         scored.update(step)
-    remote = sum(n for who, n in scored.items() if who != LOCAL) / max(sum(scored.values()), 1)
+    total = max(sum(scored.values()), 1)
+    remote = sum(n for who, n in scored.items() if who != LOCAL) / total
     return [
         {
             "variant": lane.variant.value,
@@ -61,9 +67,20 @@ def trial_lines(spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult) -> l
             "steps": len(result.plan_seconds),
             "deadline_misses": misses,
             "scored_by_workers": remote,
+            "scored_by": {who: n / total for who, n in sorted(scored.items())},
+            "batch_s": batch_s,
         }
         for i, lane in enumerate(lanes)
     ]
+
+
+def local_choice_setting() -> bool:
+    """``COTRANSPORT_LOCAL_CHOICE`` (as the API reads it): false sends one robot's steps to
+    the workers too."""
+    value = os.environ.get("COTRANSPORT_LOCAL_CHOICE", "true").strip().lower()
+    if value not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+        raise CotransportError(f"COTRANSPORT_LOCAL_CHOICE={value!r}: true or false")
+    return value in ("true", "1", "yes", "on")
 
 
 def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
@@ -71,8 +88,11 @@ def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
     spec = RunSpec.model_validate_json(args.spec_json) if args.spec_json else spec_from_args(args)
     contract = Contract()
     kinematics = FetchKinematics()
+    local_choice = local_choice_setting()
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        pool = WorkerPool(session, contract, kinematics, deadline_s=args.deadline)
+        pool = WorkerPool(
+            session, contract, kinematics, deadline_s=args.deadline, local_choice=local_choice
+        )
         if args.workers and not pool.wait_for(args.workers, args.setup_timeout):
             log.warning(
                 "only %d of %d workers live; missing parts are scored locally",
@@ -81,12 +101,15 @@ def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
             )
         lanes = lanes_of(spec)
         run_id = f"cli-{uuid.uuid4().hex[:12]}"
+        scorer = pool if spec.clock is Clock.REALTIME else pool.lockstep
+        started = time.perf_counter()
         result = run_batch(
-            session, contract, spec, lanes, args.robot, run_id, pool, kinematics,
+            session, contract, spec, lanes, args.robot, run_id, scorer, kinematics,
             setup_timeout_s=args.setup_timeout, cancel=cancel,
         )  # fmt: skip
+        batch_s = time.perf_counter() - started
         pool.close()
-    for line in trial_lines(spec, lanes, result):
+    for line in trial_lines(spec, lanes, result, batch_s):
         if args.json:
             print(json.dumps({**line, "spec": spec.model_dump(mode="json")}), flush=True)
         else:

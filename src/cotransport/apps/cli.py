@@ -6,18 +6,22 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args, trajectory_names
 from cotransport.errors import CotransportError
 from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.planning import LOCAL, Variant
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
 from cotransport.spec import TABLE1_RUN, Experiment, Grid, RunSpec
+
+if TYPE_CHECKING:
+    from cotransport.apps.stack import Stack
 
 
 def describe(spec: RunSpec) -> str:
@@ -85,24 +89,22 @@ def cmd_stack(args: argparse.Namespace) -> int:
 
 
 def run_through_stack(
-    spec: RunSpec, workers: int, out: Path, viz_port: int | None = None
+    spec: RunSpec,
+    workers: int,
+    out: Path,
+    viz_port: int | None = None,
+    then: Callable[[Stack, list[dict[str, Any]]], int] | None = None,
 ) -> tuple[int, list[dict[str, Any]]]:
     """Trials through a local stack; returns the exit status and one result per trial
     (also written to ``out/trials.jsonl``, one JSON line each). With ``viz_port``, the
-    live view serves Foxglove on ws://127.0.0.1:<viz_port> while it runs.
-
-    The planner service gets the whole specification as JSON: no flag can be lost on the
-    way.
-    """
-    import subprocess
-
+    live view serves Foxglove on ws://127.0.0.1:<viz_port> while it runs;
+    ``then(stack, results)`` runs on the same stack afterwards (its status counts too)."""
     from cotransport.apps.stack import local_stack, pid_alive
 
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     (out / "trials.jsonl").unlink(missing_ok=True)
     started = time.perf_counter()
-    results: list[dict[str, Any]] = []
     with local_stack(log_dir, workers=workers, viz_port=viz_port) as stack:
         viz = f", live view on ws://127.0.0.1:{viz_port}" if viz_port is not None else ""
         print(
@@ -110,25 +112,9 @@ def run_through_stack(
             f"worker(s){viz} (logs in {log_dir}); {describe(spec)}",
             flush=True,
         )
-        planner = [
-            sys.executable, "-m", "cotransport.services.planner", "run", "--json",
-            *stack.zenoh_args(), "--workers", str(workers),
-            "--spec-json", spec.model_dump_json(),
-        ]  # fmt: skip
-        proc = subprocess.Popen(planner, stdout=subprocess.PIPE, text=True)
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            row = json.loads(line)
-            results.append(row)
-            with (out / "trials.jsonl").open("a") as stream:
-                stream.write(line)
-            print(
-                f"  {row['variant']:7s} trial {row['trial']}: C_total = {row['cost_total']:9.2f} "
-                f"({row['steps']} steps, {row['deadline_misses']} deadline misses, "
-                f"{100 * float(row['scored_by_workers']):.0f} % of candidates scored by workers)",
-                flush=True,
-            )
-        code = proc.wait()
+        code, results = planner_run(stack, spec, workers, out / "trials.jsonl", show=True)
+        if then is not None and code == 0:
+            code = then(stack, results)
         pids = [p.pid for p in stack.processes.values()]
     left = [pid for pid in pids if pid_alive(pid)]
     print(
@@ -136,6 +122,78 @@ def run_through_stack(
         f"{len(pids)} processes stopped, {len(left)} left"
     )
     return (code if not left else 1), results
+
+
+def planner_run(
+    stack: Stack, spec: RunSpec, workers: int, jsonl: Path, show: bool
+) -> tuple[int, list[dict[str, Any]]]:
+    """``cotransport-planner run`` on the stack: every trial of ``spec`` as one batch. The
+    planner service gets the whole specification as JSON: no flag can be lost on the
+    way."""
+    import subprocess
+
+    planner = [
+        sys.executable, "-m", "cotransport.services.planner", "run", "--json",
+        *stack.zenoh_args(), "--workers", str(workers), "--spec-json", spec.model_dump_json(),
+    ]  # fmt: skip
+    results: list[dict[str, Any]] = []
+    proc = subprocess.Popen(planner, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        row = json.loads(line)
+        results.append(row)
+        with jsonl.open("a") as stream:
+            stream.write(line)
+        if show:
+            print(
+                f"  {row['variant']:7s} trial {row['trial']}: C_total = {row['cost_total']:9.2f} "
+                f"({row['steps']} steps, {row['deadline_misses']} deadline misses, "
+                f"{100 * float(row['scored_by_workers']):.0f} % of candidates scored by workers)",
+                flush=True,
+            )
+    return proc.wait(), results
+
+
+#: The demo's experiment: this many lanes in lockstep (PO-HU on A_N), of this many points.
+DEMO_LANES, DEMO_POINTS = 200, 100
+
+
+def demo_experiment(stack: Stack, workers: int, out: Path) -> int:
+    """An experiment's batch through the demo's stack beside the same trials in process:
+    throughput, who scored what, and C_total equal."""
+    from cotransport.apps.experiments import run_trials
+
+    spec = RunSpec(algorithms=[Variant.PO_HU], trials=DEMO_LANES, n_points=DEMO_POINTS)
+    steps = DEMO_LANES * (DEMO_POINTS - 1)
+    print(
+        f"\nAn experiment through the same stack: {DEMO_LANES} trials of PO-HU on A_N in "
+        f"lockstep, one batch ({DEMO_LANES * spec.candidates} candidates a step for the "
+        f"workers, {steps:,} trial-steps):",
+        flush=True,
+    )
+    code, rows = planner_run(stack, spec, workers, out / "experiment.jsonl", show=False)
+    if code != 0 or len(rows) != DEMO_LANES:
+        print(f"  the experiment failed (status {code}); see {stack.log_dir}")
+        return code or 1
+    started = time.perf_counter()
+    inprocess = run_trials(spec, Variant.PO_HU, range(DEMO_LANES))
+    inprocess_s = time.perf_counter() - started
+    stack_s = float(rows[0]["batch_s"])
+    scored_by = rows[0]["scored_by"]
+    by_worker = {who: share for who, share in scored_by.items() if who != LOCAL}
+    shares = ", ".join(f"{who} {100 * share:.1f} %" for who, share in by_worker.items())
+    shares += f"; the planner kept {100 * scored_by.get(LOCAL, 0.0):.1f} %"
+    costs = np.array([row["cost_total"] for row in sorted(rows, key=lambda r: r["trial"])])
+    difference = float(np.max(np.abs(costs - inprocess.cost_total)))
+    print(
+        f"  through the stack: {steps / stack_s:,.0f} trial-steps/s ({stack_s:.1f} s); the "
+        f"same trials in this one process: {steps / inprocess_s:,.0f} trial-steps/s\n"
+        f"  candidates scored: {shares}\n"
+        f"  C_total of the {DEMO_LANES} trials against in process: largest difference "
+        f"{difference:.1e}",
+        flush=True,
+    )
+    return 0 if difference <= 1e-9 * float(np.max(np.abs(costs))) else 1
 
 
 #: The grid's fields: table1 sweeps them, so they are not options of the base run.
@@ -199,17 +257,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cell = sweep.cell("A", Reference.NOMINAL, 1000.0, 0.4)
     spec = cell.spec.model_copy(update={"algorithms": RunSpec().algorithms, "trials": 1})
     print(f"\nThe same trials through the distributed stack ({describe(spec)}):")
-    code, results = run_through_stack(spec, 2, out / "stack")
-    for row in results:
-        chunk = sweep.chunks()[0]
-        unit = np.load(
-            out / "table1" / "units" / f"{unit_name(cell, str(row['variant']), chunk)}.npz"
-        )
-        expected = float(unit["cost_total"][0])
+
+    def compare_then_experiment(stack: Stack, results: list[dict[str, Any]]) -> int:
+        for row in results:
+            chunk = sweep.chunks()[0]
+            unit = np.load(
+                out / "table1" / "units" / f"{unit_name(cell, str(row['variant']), chunk)}.npz"
+            )
+            expected = float(unit["cost_total"][0])
+            print(
+                f"  {row['variant']}: distributed {row['cost_total']:.6f}, in process "
+                f"{expected:.6f} (difference {abs(float(row['cost_total']) - expected):.1e})"
+            )
         print(
-            f"  {row['variant']}: distributed {row['cost_total']:.6f}, in process {expected:.6f}"
-            f" (difference {abs(float(row['cost_total']) - expected):.1e})"
+            "  (one robot's 12 candidates a step are scored in the planner: that takes less "
+            "than a worker's round trip)"
         )
+        return demo_experiment(stack, 2, out / "stack")
+
+    code, _ = run_through_stack(spec, 2, out / "stack", then=compare_then_experiment)
     return code
 
 
