@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from cotransport.apps.hosts import cpu_group
 from cotransport.apps.stack import Stack, local_stack
 from cotransport.runtime import zenoh_config
 from cotransport.spec import RunSpec
@@ -38,8 +39,14 @@ GRID: dict[str, Any] = {
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    with local_stack(tmp_path_factory.mktemp("sims") / "logs", workers=2, sims=2) as running:
+    """The default simulator and replicas s0 and s1; s1 on a twentieth of a core (a CPU
+    quota), so that a batch of its lasts seconds whatever the machine's speed."""
+    logs = tmp_path_factory.mktemp("sims") / "logs"
+    with cpu_group(0.05) as small, local_stack(logs, workers=2, sims=1) as running:
+        running.start("sim-s1", "cotransport.services.sim", "--id", "s1", prefix=small)
+        running.wait_ready()
         yield running
+        running.stop()  # before the group goes
 
 
 @pytest.fixture
@@ -88,9 +95,10 @@ def test_an_experiment_spreads_over_every_simulator(api: ApiServer, tmp_path: Pa
 def test_a_simulator_killed_mid_experiment_loses_nothing(
     stack: Stack, api: ApiServer, tmp_path: Path
 ) -> None:
-    """s1 is killed while it runs batches (on the wall clock, 4 s each, so that the kill
-    falls inside them): they run again on the others, and the table is the same."""
-    body = {**GRID, "run": {**GRID["run"], "clock": "realtime"}}
+    """s1 is killed while it runs two batches (300 points on a twentieth of a core: seconds
+    each, so that the kill falls inside them): they run again on the others, and the table
+    is the same."""
+    body = {**GRID, "run": {**GRID["run"], "n_points": 300}}
     run_id = submit(api, body)
 
     def s1_busy() -> bool:
@@ -105,5 +113,3 @@ def test_a_simulator_killed_mid_experiment_loses_nothing(
     assert "s1" not in [s["id"] for s in api.client.get("/sims").json()["sims"]]
     log = api.log_path.read_text()
     assert log.count("simulator s1 left during a batch") == 2  # both of its batches
-    stack.start("sim-s1", "cotransport.services.sim", "--id", "s1")  # back for the others
-    assert wait_until(lambda: api.client.get("/sims").json()["count"] == len(SIMS), 30.0)
