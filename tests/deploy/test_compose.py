@@ -241,9 +241,9 @@ def test_a_worker_killed_mid_run(compose: Compose, api: Api, tmp_path: Path) -> 
     assert run["state"] == "finished", run.get("error")
     trial = run["trials"][0]
     assert run["progress"]["steps_done"] == 149
-    assert trial["deadline_misses"] == 0  # no period ran without a fresh command
-    expected = in_process_cost({"variant": "PO-HU", "n_points": 150})
-    assert abs(trial["cost_total"] - expected) <= 1e-9 * expected  # who scored never matters
+    # on the wall clock a period of a loaded machine may run without a fresh command, which
+    # changes C_total: that who scored never does is tests/stack's kill test's (lockstep)
+    compose.timings["worker_kill_run_deadline_misses"] = trial["deadline_misses"]
     steps = step_sources(
         api.request("GET", f"/runs/{run_id}/artifacts/recording.mcap"), tmp_path, ROBOT
     )
