@@ -14,7 +14,17 @@ import pytest
 from cotransport.spec import RunSpec
 from cotransport.wire import frames
 from cotransport.wire.frames import LAYOUTS
-from cotransport.wire.messages import KINDS, MAX_PAYLOAD_BYTES, BadMessage, Contract, load_schemas
+from cotransport.numerics.trajectories import MAX_PATH_POINTS
+from cotransport.wire.messages import (
+    KINDS,
+    MAX_BYTES_OF,
+    MAX_JSON_NODES,
+    MAX_PAYLOAD_BYTES,
+    BadMessage,
+    Contract,
+    load_schemas,
+    parse_json,
+)
 
 SPEC = RunSpec().model_dump(mode="json")
 HEAD = {
@@ -225,6 +235,56 @@ def test_size_and_syntax(contract: Contract) -> None:
         with pytest.raises(BadMessage):
             contract.decode_frame("command", payload)
     assert contract.rejected["command"] >= 9
+
+
+class Unreadable:
+    """A payload that fails the test if anything copies it (only its size may be asked)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __bytes__(self) -> bytes:
+        raise AssertionError("an oversized payload was copied")
+
+
+@pytest.mark.parametrize("kind", sorted(MAX_BYTES_OF))
+def test_small_kinds_are_refused_by_size_unread(contract: Contract, kind: str) -> None:
+    longest = {
+        "estop": {**EXAMPLES["estop"], "reason": "\U0001f6d1" * 500, "authority": "a" * 64},
+        "handle_pose": {**EXAMPLES["handle_pose"], "frame": "\U0001f6d1" * 256},
+    }[kind]
+    largest = json.dumps({**longest, "robot": "r" * 64}).encode()  # every character escaped
+    assert contract.decode(kind, contract.take(kind, largest)) is not None
+    with pytest.raises(BadMessage, match=f"over {MAX_BYTES_OF[kind]}"):
+        contract.take(kind, Unreadable(MAX_BYTES_OF[kind] + 1))
+    with pytest.raises(BadMessage, match="over"):
+        contract.take("command", Unreadable(frames.max_frame_bytes("command", 1) + 1), 1000)
+    assert contract.rejected[kind] == 1
+
+
+def test_a_message_of_too_many_nodes_is_refused_before_it_is_read() -> None:
+    """``json.loads`` builds strings, arrays and objects in C without letting another thread
+    run: a large message holding more of them than any legal one is refused by a scan."""
+    for unit in (b"[],", b'"",', b"{},"):
+        with pytest.raises(ValueError, match=f"over {MAX_JSON_NODES}"):
+            parse_json(b"[" + unit * (MAX_PAYLOAD_BYTES // 3))
+    small = b"[" + b"[]," * 20_000 + b"[]]"  # below 64 KB: read whatever it holds
+    assert len(parse_json(small)) == 20_001
+
+
+def test_the_largest_legal_setup_is_taken(contract: Contract) -> None:
+    rows = [[0.001 * i + 1e-12, 0.0, 0.0, 0.0, 0.0, 1e-9] for i in range(MAX_PATH_POINTS)]
+    spec = RunSpec(path=rows, human="recorded", human_recording=rows, n_points=MAX_PATH_POINTS)
+    setup = {
+        "robot": "r" * 64,
+        "run_id": "x" * 128,
+        "trials": list(range(10_000)),
+        "spec": spec.model_dump(mode="json"),
+    }
+    assert contract.decode("run_setup", contract.encode("run_setup", setup))["trials"][-1] == 9999
 
 
 def test_plus_infinity_is_a_cost(contract: Contract) -> None:

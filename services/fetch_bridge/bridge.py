@@ -45,7 +45,7 @@ from cotransport.runtime.setup import RunSetup
 from cotransport.runtime.tracking import HandleTracker
 from cotransport.spec import HumanSource
 from cotransport.wire import operators
-from cotransport.wire.messages import BadMessage, Contract
+from cotransport.wire.messages import BadMessage, Contract, Payload
 
 from .safety import CommandGuard, CommandRefusedError, EStopLatch, Watchdog
 
@@ -193,6 +193,7 @@ class Bridge(RobotSide):
             SERVICE,
             config.robot,
             tracker,
+            max_lanes=1,
         )
         self.robot = robot
         self.config = config
@@ -254,9 +255,13 @@ class Bridge(RobotSide):
         was_moving, self._moving = self._moving, False
         self.watchdog.disarm()
         self.counts["stops"] += 1
-        log.warning(
-            "robot %s: stopped (%s)%s", self.config.robot, why, "" if was_moving else ", at rest"
-        )
+        if was_moving or self.contract.may_log("stop at rest"):  # e-stops can come in floods
+            log.warning(
+                "robot %s: stopped (%s)%s",
+                self.config.robot,
+                why,
+                "" if was_moving else ", at rest",
+            )
 
     def _send(self, u: FloatArray, arm_target: FloatArray) -> bool:
         """Send a guarded command; False (nothing sent) while the e-stop is engaged."""
@@ -511,9 +516,14 @@ class Bridge(RobotSide):
 
     # ------------------------------------------------------------------ e-stop
 
-    def handle_estop(self, payload: bytes, tags: bytes | None = None) -> None:
+    def handle_estop(self, data: Payload, tags: bytes | None = None) -> None:
         """Take an ``estop`` message (``tags``: its attachment): engage (stop now, latch) or
-        release; never raises."""
+        release; never raises. A payload larger than an e-stop can be is refused unread."""
+        try:
+            payload = self.contract.take("estop", data)
+        except BadMessage as exc:
+            self.contract.report(log, exc)
+            return
         try:
             message = self.contract.decode("estop", payload)
             if message["robot"] != self.config.robot:
@@ -542,6 +552,8 @@ class Bridge(RobotSide):
                 self.estop.engage(message["stamp_us"] * 1000, reason, now_ns, authority)
                 self.counts["estop"] += 1
                 self._stop_locked(f"E-STOP engaged: {reason or 'no reason given'}", True)
+                if not self.contract.may_log("estop engaged"):
+                    return
                 log.error(
                     "robot %s: E-STOP engaged by %s (%s); every command is refused until released",
                     self.config.robot,
@@ -552,30 +564,34 @@ class Bridge(RobotSide):
             refusal = self.estop.refusal(message["stamp_us"] * 1000, now_ns, authority)
             if refusal:
                 self.counts["release_refused"] += 1
+                if not self.contract.may_log("estop release refused"):
+                    return
                 log.error(
                     "robot %s: e-stop release by %s ignored: %s; the e-stop stays engaged",
                     self.config.robot,
                     who,
                     refusal,
                 )
-            elif self.estop.release(message["stamp_us"] * 1000, now_ns, authority):
+            elif not self.estop.release(message["stamp_us"] * 1000, now_ns, authority):
+                if self.contract.may_log("estop released"):
+                    log.warning(
+                        "robot %s: %s released their e-stop; still engaged by %s",
+                        self.config.robot,
+                        who,
+                        ", ".join(sorted(self.estop.holders)),
+                    )
+            elif self.contract.may_log("estop released"):
                 log.warning(
                     "robot %s: e-stop released by %s (%s); commands are accepted again",
                     self.config.robot,
                     who,
                     reason or "no reason given",
                 )
-            else:
-                log.warning(
-                    "robot %s: %s released their e-stop; still engaged by %s",
-                    self.config.robot,
-                    who,
-                    ", ".join(sorted(self.estop.holders)),
-                )
 
     def _asks_to_stop(self, payload: bytes) -> bool:
         """Whether a message the contract refused is still, as JSON, an engagement of this
-        robot: an object with ``"engaged": true`` and this robot's name."""
+        robot: an object with ``"engaged": true`` and this robot's name (read only because
+        it is no larger than an e-stop may be: ``MAX_BYTES_OF``)."""
         try:
             message = json.loads(payload)
         except (ValueError, RecursionError):

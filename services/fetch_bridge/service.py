@@ -286,7 +286,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
             session.declare_subscriber(
                 keys.estop(args.robot),
-                lambda s: bridge.handle_estop(s.payload.to_bytes(), auth.attachment_of(s)),
+                lambda s: bridge.handle_estop(s.payload, auth.attachment_of(s)),
             ),
         ]
         if args.go_to_carry:

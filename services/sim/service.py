@@ -35,7 +35,7 @@ from cotransport.runtime.setup import RunSetup
 from cotransport.runtime.tracking import Calibration, HandleTracker, TrackerLimits
 from cotransport.runtime.zenoh_config import Publishers
 from cotransport.wire import keys
-from cotransport.wire.messages import BadMessage, Contract
+from cotransport.wire.messages import BadMessage, Contract, Payload
 
 #: Robot namespaces with a handle tracker at most: when full, one whose poses stopped makes
 #: room; while all are live (a sustained flood of names), a new name is refused and counted.
@@ -60,12 +60,15 @@ class Simulator(RobotSide):
         self.trackers: dict[str, HandleTracker] = {}
         self._trackers_lock = threading.Lock()
 
-    def handle_pose(self, payload: bytes, key: str) -> None:
-        """Take a ``handle_pose`` for its robot's tracker; never raises. The key carries no
-        publisher's identity: anyone who may put it moves the simulated person (the real
-        robot's tracker is the bridge's, over ROS)."""
+    def handle_pose(self, payload: Payload, key: str) -> None:
+        """Take a ``handle_pose`` for its robot's tracker; never raises (one larger than a
+        pose can be is refused unread). The key carries no publisher's identity: anyone who
+        may put it moves the simulated person (the real robot's tracker is the bridge's,
+        over ROS)."""
         try:
-            message = self.contract.decode("handle_pose", payload)
+            message = self.contract.decode(
+                "handle_pose", self.contract.take("handle_pose", payload)
+            )
             robot = message["robot"]
             if key != keys.handle(robot):
                 self.contract.rejected["handle_pose"] += 1
@@ -143,7 +146,7 @@ class SimulatorService:
         self._entities = [
             session.declare_subscriber(
                 keys.handle("*"),
-                lambda s: self.sim.handle_pose(s.payload.to_bytes(), str(s.key_expr)),
+                lambda s: self.sim.handle_pose(s.payload, str(s.key_expr)),
             ),
             *robot_side.serve(session, self.sim),
         ]

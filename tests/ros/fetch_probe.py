@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 import time
@@ -282,12 +283,15 @@ class Listener:
 
 
 def run_listen(args: argparse.Namespace) -> dict[str, Any]:
-    """Record for ``--duration-s`` after announcing readiness."""
+    """Record for ``--duration-s`` after announcing readiness, or until ``--until-file``
+    exists (the test says when it has seen enough)."""
     listener = Listener()
     listener.wait_connected()
     sys.stdout.write(json.dumps({"ready": True}) + "\n")
     sys.stdout.flush()
-    time.sleep(args.duration_s)
+    end = time.monotonic() + args.duration_s
+    while time.monotonic() < end and not (args.until_file and os.path.exists(args.until_file)):
+        time.sleep(0.01)
     return listener.report()
 
 
@@ -306,6 +310,7 @@ def main(argv: list[str] | None = None) -> None:
     arm.add_argument("--settle-s", type=float, default=0.2)
     listen = commands.add_parser("listen")
     listen.add_argument("--duration-s", type=float, default=2.0)
+    listen.add_argument("--until-file", help="end early once this file exists")
     args = parser.parse_args(argv)
 
     rospy.init_node("fetch_probe", anonymous=True, disable_signals=True)

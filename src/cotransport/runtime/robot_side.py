@@ -52,7 +52,8 @@ from cotransport.runtime.tracking import (
 )
 from cotransport.spec import Clock, HumanSource
 from cotransport.wire import auth, keys
-from cotransport.wire.messages import BadMessage, Contract, now_us
+from cotransport.wire.frames import max_frame_bytes
+from cotransport.wire.messages import BadMessage, Contract, Payload, now_us
 
 log = logging.getLogger("cotransport.robot")
 
@@ -122,6 +123,8 @@ class RobotSide:
         namespace: The one robot namespace served, or None for any.
         tracker: The handle tracker of a tracked human (None: this robot side has none,
             and refuses tracked runs).
+        max_lanes: The most lanes a run here has (None: any): a command frame larger than
+            one of that many lanes is refused unread.
     """
 
     def __init__(
@@ -132,8 +135,12 @@ class RobotSide:
         service: str,
         namespace: str | None = None,
         tracker: HandleTracker | None = None,
+        max_lanes: int | None = None,
     ) -> None:
         self.contract = contract
+        self.max_command_bytes = (
+            None if max_lanes is None else max_frame_bytes("command", max_lanes)
+        )
         self.tracker = tracker
         self.kinematics = kinematics
         self.service = service
@@ -188,15 +195,16 @@ class RobotSide:
 
     # ------------------------------------------------------------------ setup
 
-    def handle_setup(self, payload: bytes, key: str | None = None) -> bytes:
+    def handle_setup(self, payload: Payload, key: str | None = None) -> bytes:
         """Answer a ``run_setup`` (with ``setup_reply``); never raises.
 
         Args:
+            payload: The setup (its size is checked before it is copied or read).
             key: The key the setup was asked on; its robot must be the message's.
         """
         reply: dict[str, Any] = {"ok": False, "service": self.service}
         try:
-            setup = parse_setup(self.contract, payload)
+            setup = parse_setup(self.contract, self.contract.take("run_setup", payload))
             if key is not None and key != keys.robot_setup(setup.robot):
                 raise BadMessage("run_setup", "robot", "does not match the key")
             if self.namespace is not None and setup.robot != self.namespace:
@@ -323,18 +331,20 @@ class RobotSide:
     # ------------------------------------------------------------------ commands
 
     def handle_command(
-        self, payload: bytes, key: str | None = None, tag: bytes | None = None
+        self, payload: Payload, key: str | None = None, tag: bytes | None = None
     ) -> None:
-        """Take a ``command`` frame signed (``tag``) with the run's key; never raises."""
+        """Take a ``command`` frame signed (``tag``) with the run's key; never raises. Its
+        size is checked before it is copied or read (``max_lanes``)."""
         try:
-            frame = self.contract.decode_frame("command", payload)
+            data = self.contract.take("command", payload, self.max_command_bytes)
+            frame = self.contract.decode_frame("command", data)
             robot, run_id = frame.header["robot"], frame.header["run_id"]
             if key is not None and key != keys.command(robot):
                 raise BadMessage("command", "robot", "does not match the key")
             run = self.run_of(robot)
             if run is None or run_id != run.setup.run_id:
                 raise BadMessage("command", "run_id", "no such run on this robot")
-            if not auth.signed_by(run.key, payload, tag):
+            if not auth.signed_by(run.key, data, tag):
                 self.contract.rejected["command"] += 1
                 raise BadMessage("command", "$", "not signed by the run's planner")
             if frame.header["lanes"] != run.lanes:
@@ -467,13 +477,12 @@ def serve(
 
     def on_setup(query: zenoh.Query) -> None:
         with query:  # always finalized: the planner must not wait for its timeout
-            payload = query.payload.to_bytes() if query.payload is not None else b""
+            payload = query.payload if query.payload is not None else b""
             query.reply(query.key_expr, side.handle_setup(payload, str(query.key_expr)))
 
     def on_command(sample: zenoh.Sample) -> None:
-        side.handle_command(
-            sample.payload.to_bytes(), str(sample.key_expr), auth.attachment_of(sample)
-        )
+        # The payload as Zenoh holds it: copied only once its size is known to be right.
+        side.handle_command(sample.payload, str(sample.key_expr), auth.attachment_of(sample))
 
     return [
         session.declare_queryable(keys.robot_setup(robot), on_setup),

@@ -163,6 +163,16 @@ def arrays_of(kind: str, header: dict[str, Any], payload: bytes, offset: int) ->
 
 #: Per-lane kinds: every array's first axis is the lanes (the robot keys' frames).
 PER_LANE = ("robot_state", "human_observation", "reference_horizon", "command")
+#: Largest header of a per-lane frame a receiver that knows its lanes takes (bytes): every
+#: field at its longest, escaped (a halt's 500 characters are 6 KB at most).
+MAX_CONTROL_HEADER_BYTES = 8192
+
+
+def max_frame_bytes(kind: str, lanes: int, horizon: int = 0) -> int:
+    """The largest frame of a per-lane kind with ``lanes`` lanes (bytes): the prefix, a
+    header of :data:`MAX_CONTROL_HEADER_BYTES`, its padding and the arrays."""
+    shapes = LAYOUTS[kind]({"lanes": lanes, "horizon": horizon})
+    return PREFIX.size + MAX_CONTROL_HEADER_BYTES + 7 + 8 * sum(math.prod(s) for _, s in shapes)
 
 
 def json_form_schema(kind: str, header_schema: dict[str, Any]) -> dict[str, Any]:

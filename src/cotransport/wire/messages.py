@@ -22,18 +22,31 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from importlib.resources import files
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import fastjsonschema
 import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.errors import CotransportError
+from cotransport.numerics.trajectories import MAX_PATH_POINTS
 from cotransport.wire import frames
 from cotransport.wire.frames import Frame
 
 #: Largest payload accepted on any key (bytes); bulk candidate batches are the big ones.
 MAX_PAYLOAD_BYTES = 4_000_000
+#: Largest payload of the kinds that are small whatever they hold (bytes): every field at
+#: its longest, each character escaped (``\\ud83d\\ude00``), fits in it. A receiver checks
+#: the size before it copies or reads a byte (:meth:`Contract.take`).
+MAX_BYTES_OF = {"estop": 8192, "handle_pose": 8192}
+#: Most strings, arrays and objects a message larger than :data:`SMALL_JSON_BYTES` may hold:
+#: ``json.loads`` builds them in C without letting another thread run (4 MB of ``[],`` hold
+#: the interpreter for 0.7 s), while numbers go through this module's hooks, which do. The
+#: largest legal message, a setup with a path and a human recording, has 2 rows of each
+#: per pose, and a few dozen more.
+MAX_JSON_NODES = 2 * MAX_PATH_POINTS + 1024
+#: Below this size a message is read whatever it holds (at most ~10 ms of C).
+SMALL_JSON_BYTES = 65_536
 
 KINDS = (
     "robot_state",
@@ -117,12 +130,22 @@ def _depth_within(value: Any, limit: int) -> bool:
     return True
 
 
+def json_nodes(payload: bytes) -> int:
+    """An upper bound on the strings, arrays and objects of a JSON text (bytes scanned, not
+    parsed: a few ms for 4 MB)."""
+    return payload.count(b'"') // 2 + payload.count(b"[") + payload.count(b"{")
+
+
 def parse_json(payload: bytes) -> Any:
     """UTF-8 JSON (no byte-order mark, not UTF-16 or UTF-32, which ``json.loads`` would
-    guess) with NaN, Infinity, overflowing numbers, integers outside ±(2**53 - 1) and
-    nesting deeper than :data:`MAX_JSON_DEPTH` refused: ValueError."""
+    guess) with NaN, Infinity, overflowing numbers, integers outside ±(2**53 - 1),
+    nesting deeper than :data:`MAX_JSON_DEPTH` and, in a text above
+    :data:`SMALL_JSON_BYTES`, more than :data:`MAX_JSON_NODES` strings, arrays and objects
+    refused: ValueError."""
     if payload.startswith(b"\xef\xbb\xbf"):
         raise ValueError("a byte-order mark: messages are UTF-8 without one")
+    if len(payload) > SMALL_JSON_BYTES and (nodes := json_nodes(payload)) > MAX_JSON_NODES:
+        raise ValueError(f"{nodes} strings, arrays and objects, over {MAX_JSON_NODES}")
     text = payload.decode("utf-8")  # UnicodeDecodeError is a ValueError
     try:
         value = json.loads(
@@ -188,6 +211,19 @@ def load_schemas(directory: Path | None = None) -> dict[str, dict[str, Any]]:
 REJECTIONS_LOGGED_PER_S = 10
 
 
+class Payload(Protocol):
+    """What carries a message: ``bytes``, or a Zenoh ``ZBytes`` (sized, copied on demand)."""
+
+    def __len__(self) -> int: ...
+
+    def __bytes__(self) -> bytes: ...
+
+
+def max_bytes(kind: str) -> int:
+    """The largest payload of ``kind`` (bytes)."""
+    return MAX_BYTES_OF.get(kind, MAX_PAYLOAD_BYTES)
+
+
 class Contract:
     """Compiled validators of every message kind, and counts of what was rejected."""
 
@@ -197,17 +233,22 @@ class Contract:
             kind: fastjsonschema.compile(schema) for kind, schema in self.schemas.items()
         }
         self.rejected: Counter[str] = Counter()
-        self._logged: dict[str, tuple[int, int]] = {}  # kind -> (second, lines in it)
+        self._logged: dict[str, tuple[int, int]] = {}  # topic -> (second, lines in it)
 
     def report(self, log: logging.Logger, exc: BadMessage) -> None:
         """Log a rejection, at most :data:`REJECTIONS_LOGGED_PER_S` a second per kind."""
+        if self.may_log(exc.kind):
+            log.warning("%s (rejected so far: %d)", exc, self.rejected[exc.kind])
+
+    def may_log(self, topic: str) -> bool:
+        """Whether a line about ``topic`` may be logged now: at most
+        :data:`REJECTIONS_LOGGED_PER_S` a second each (a flood must not flood the log)."""
         second = int(time.monotonic())
-        start, lines = self._logged.get(exc.kind, (second, 0))
+        start, lines = self._logged.get(topic, (second, 0))
         if start != second:
             start, lines = second, 0
-        if lines < REJECTIONS_LOGGED_PER_S:
-            log.warning("%s (rejected so far: %d)", exc, self.rejected[exc.kind])
-        self._logged[exc.kind] = (start, lines + 1)
+        self._logged[topic] = (start, lines + 1)
+        return lines < REJECTIONS_LOGGED_PER_S
 
     def summary(self) -> str:
         """Every kind's rejections so far, for a service's last log line."""
@@ -223,11 +264,20 @@ class Contract:
             raise BadMessage(kind, field, exc.message) from None
         return message
 
+    def take(self, kind: str, payload: Payload, limit: int | None = None) -> bytes:
+        """The bytes of a payload no larger than ``kind`` allows (and ``limit``, if given),
+        checked before anything is copied or read. Raises BadMessage (and counts it)."""
+        most = max_bytes(kind) if limit is None else min(limit, max_bytes(kind))
+        if len(payload) > most:
+            self.rejected[kind] += 1
+            raise BadMessage(kind, "$", f"{len(payload)} bytes, over {most}")
+        return payload if isinstance(payload, bytes) else bytes(payload)
+
     def decode(self, kind: str, payload: bytes) -> dict[str, Any]:
         """Size, JSON, finiteness, schema. Raises BadMessage (and counts it)."""
         try:
-            if len(payload) > MAX_PAYLOAD_BYTES:
-                raise BadMessage(kind, "$", f"{len(payload)} bytes, over {MAX_PAYLOAD_BYTES}")
+            if len(payload) > max_bytes(kind):
+                raise BadMessage(kind, "$", f"{len(payload)} bytes, over {max_bytes(kind)}")
             try:
                 message = parse_json(payload)
             except (ValueError, UnicodeDecodeError) as exc:
