@@ -204,14 +204,19 @@ class RobotSide:
         """
         reply: dict[str, Any] = {"ok": False, "service": self.service}
         try:
-            setup = parse_setup(self.contract, self.contract.take("run_setup", payload))
-            if key is not None and key != keys.robot_setup(setup.robot):
-                raise BadMessage("run_setup", "robot", "does not match the key")
-            if self.namespace is not None and setup.robot != self.namespace:
-                raise BadMessage("run_setup", "robot", f"this service drives {self.namespace}")
-            busy = self._busy_with(setup.robot)
+            # One robot, in a live run: busy, whatever the setup says, and before reading it
+            # (a setup is the largest message; a flood of them must not cost the run).
+            busy = None if self.namespace is None else self._busy_with(self.namespace)
+            if busy is None:
+                setup = parse_setup(self.contract, self.contract.take("run_setup", payload))
+                if key is not None and key != keys.robot_setup(setup.robot):
+                    raise BadMessage("run_setup", "robot", "does not match the key")
+                if self.namespace is not None and setup.robot != self.namespace:
+                    raise BadMessage("run_setup", "robot", f"this service drives {self.namespace}")
+                busy = self._busy_with(setup.robot)
             if busy is not None:
-                log.warning("setup of %s refused: %s", setup.run_id, busy)
+                if self.contract.may_log("busy setup"):
+                    log.warning("setup refused: %s", busy)
                 reply |= {"busy": True, "error": busy}
                 return self.contract.encode("setup_reply", reply)
             run = self._start(setup)
