@@ -71,8 +71,9 @@ def rounds_of(
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--kinds", nargs="+", choices=KINDS, default=KINDS, help="floods")
     args = parser.parse_args()
-    conditions: list[str | None] = [None, *KINDS]
+    conditions: list[str | None] = [None, *args.kinds]
     if not 0 < args.rounds * len(conditions) < 50:
         parser.error(f"--rounds: 1 to {49 // len(conditions)} (one run of 50 steps)")
     require_ros()

@@ -24,6 +24,8 @@ MOVE = [0.3, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 #: How long the flood goes on after the command's state came back (s): well past the
 #: watchdog, and past a stop a frozen watchdog would make late.
 FLOOD_AFTER_S = 1.5
+#: How long the command's state may take under a flood (s).
+STATE_WITHIN_S = 30.0
 
 
 class Flooder:
@@ -76,6 +78,7 @@ class Stop(NamedTuple):
 
     stop_s: float | None  # None: no zero Twist came after the command's
     sent: int  # messages of the flood
+    answered: bool  # the state after the command came (within STATE_WITHIN_S)
 
 
 @contextlib.contextmanager
@@ -104,7 +107,7 @@ def timed_stop(
         if flooder is not None:
             flooder.go()
         wire.command(run_id, step, MOVE)
-        assert wire.wait_state(run_id, step + 1, timeout_s=30.0) is not None
+        answered = wire.wait_state(run_id, step + 1, timeout_s=STATE_WITHIN_S) is not None
         time.sleep(FLOOD_AFTER_S)  # the attack goes on: the stop is due meanwhile
         sent = flooder.stop() if flooder is not None else 0
         enough.touch()
@@ -113,4 +116,4 @@ def timed_stop(
     moved = next((t for t in twists if t[1] == MOVE[0]), None)
     assert moved is not None, f"the command never reached the robot: {twists}"
     zero = next((t for t in twists if t[0] > moved[0] and t[1:] == [0.0, 0.0]), None)
-    return Stop(None if zero is None else zero[0] - moved[0], sent)
+    return Stop(None if zero is None else zero[0] - moved[0], sent, answered)

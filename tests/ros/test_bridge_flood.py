@@ -60,6 +60,7 @@ def test_a_flood_does_not_delay_the_watchdog(
     stop = timed_stop(bridge.graph, bridge.endpoint, wire, run_id, 0, kind)
 
     assert stop.sent > 0
+    assert stop.answered, "the command's state never came"
     assert stop.stop_s is not None, "the robot was never stopped"
     print(f"{kind}: {stop.sent} messages; zero Twist {stop.stop_s:.3f} s after the command's")
     assert stop.stop_s >= WATCHDOG_S - 0.05  # the watchdog's, not anything earlier
