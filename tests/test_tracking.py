@@ -167,9 +167,11 @@ def test_one_source_speaks_for_the_handle() -> None:
     )
     with pytest.raises(HandleLostError, match="two sources publish the handle"):
         tracker.handle()
+    stamped_at = clock.now  # the mocap's clock: 1.01 then
     for _ in range(40):  # the person goes on; the conflict ends 0.3 s after the intruder
         clock.now += 0.01
-        assert tracker.offer("mocap", here, IDENTITY, "/mocap", clock.now) == ""
+        stamp = 1.01 + clock.now - stamped_at
+        assert tracker.offer("mocap", here, IDENTITY, "/mocap", stamp) == ""
     np.testing.assert_allclose(tracker.handle()[:3, 3], here)
     clock.now += 0.31  # the mocap is gone: a new node (a restart) binds
     assert tracker.offer("mocap", here, IDENTITY, "/mocap_restarted", 0.5) == ""
@@ -214,3 +216,68 @@ def test_a_recorded_person_may_move_faster_than_the_robot() -> None:
     assert spec.human_recording == rows
     with pytest.raises(ValueError, match="a person's 3 m/s"):
         RunSpec(human="recorded", human_recording=[[0.4 * i, 0, 0, 0, 0, 0] for i in range(10)])
+
+
+def test_poses_each_a_little_too_fast_cannot_add_up_to_a_sprint() -> None:
+    """1,001 poses 1 ms apart, each 2.1 cm on (21 m/s): the noise allowance is granted once
+    over the window, not per pose, and poses come at most every 2 ms."""
+    clock = Clock()
+    limits = TrackerLimits(stale_s=0.3)
+    tracker = HandleTracker(Calibration("mocap"), limits, clock)
+    x0, started = 1.0, clock.now
+    assert tracker.offer("mocap", [x0, 0.0, 0.9], IDENTITY, "", clock.now) == ""
+    for i in range(1, 1001):
+        clock.now += 0.001
+        tracker.offer("mocap", [x0 + 0.021 * i, 0.0, 0.9], IDENTITY, "", clock.now)
+        if tracker.lost():  # stale: its last pose was long ago, nothing is handed out
+            continue
+        reached = tracker.handle()[:3, 3][0] - x0
+        assert reached <= limits.max_speed_mps * (clock.now - started) + limits.noise_m + 1e-9
+    assert tracker.counts["jump"] >= 900
+    # standing still, 1 ms apart: one pose in two is taken
+    still = HandleTracker(Calibration("mocap"), limits, clock)
+    for _ in range(1000):
+        clock.now += 0.001
+        still.offer("mocap", [x0, 0.0, 0.9], IDENTITY, "", clock.now)
+    assert still.counts["accepted"] <= 1 + 1.0 / limits.min_interval_s
+    assert still.counts["too_fast"] >= 400
+    # an honest move at 2 m/s, with 5 mm of noise each way, passes throughout
+    honest = HandleTracker(Calibration("mocap"), limits, clock)
+    rng = np.random.default_rng(1)
+    for i in range(200):
+        clock.now += 0.01
+        x = 2.0 * 0.01 * i + rng.uniform(-0.005, 0.005)
+        assert honest.offer("mocap", [x, 0.0, 0.9], IDENTITY, "", clock.now) == "", i
+
+
+def test_a_stamp_far_ahead_locks_nobody_out() -> None:
+    """A pose stamped 2**53 - 1 µs is refused while the source is bound, and its next poses
+    are taken; one taken as the first pose heard holds the source's own poses back for
+    stale_s at most. A frozen tracker (the same stamp again) still goes stale."""
+    clock = Clock()
+    tracker = HandleTracker(Calibration("mocap"), TrackerLimits(stale_s=0.3), clock)
+    here, far_s = [1.0, 0.0, 0.9], (2**53 - 1) / 1e6
+    for i in range(10):
+        clock.now += 0.01
+        assert tracker.offer("mocap", here, IDENTITY, "/mocap", 50.0 + 0.01 * i) == ""
+    clock.now += 0.005
+    assert tracker.offer("mocap", here, IDENTITY, "/mocap", far_s).startswith("far stamp")
+    for i in range(10, 100):  # a second of the person's poses: all taken, never lost
+        clock.now += 0.01
+        assert tracker.offer("mocap", here, IDENTITY, "/mocap", 50.0 + 0.01 * i) == ""
+        tracker.handle()
+    late = HandleTracker(Calibration("mocap"), TrackerLimits(stale_s=0.3), clock)
+    assert late.offer("mocap", here, IDENTITY, "/mocap", far_s) == ""  # the first heard
+    taken = []
+    for i in range(100):
+        clock.now += 0.01
+        taken.append(late.offer("mocap", here, IDENTITY, "/mocap", 50.0 + 0.01 * i) == "")
+    assert taken.index(True) <= 31  # bound again after 0.3 s
+    assert all(taken[taken.index(True) :])
+    frozen = HandleTracker(Calibration("mocap"), TrackerLimits(stale_s=0.3), clock)
+    assert frozen.offer("mocap", here, IDENTITY, "/mocap", 7.0) == ""
+    for _ in range(50):
+        clock.now += 0.01
+        assert frozen.offer("mocap", here, IDENTITY, "/mocap", 7.0).startswith("old stamp")
+    with pytest.raises(HandleLostError, match="no handle pose for"):
+        frozen.handle()

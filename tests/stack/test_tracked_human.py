@@ -8,6 +8,7 @@ of the walk, with tracker noise, poses in another frame, outliers and a NaN amon
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import pty
@@ -350,3 +351,82 @@ def test_a_flood_of_robot_names_does_not_lock_a_person_out(stack: Stack, planner
     finally:
         walker.close()
     assert result.steps == 9
+
+
+class Intruder(threading.Thread):
+    """Another session on the handle key, one second into the walk: ``count`` poses
+    ``every_s`` apart, each ``step_m`` further along x from the person's latest pose,
+    stamped ``stamp_us`` (None: now)."""
+
+    def __init__(
+        self,
+        endpoint: str,
+        walker: Walker,
+        count: int,
+        every_s: float,
+        step_m: float,
+        stamp_us: int | None,
+    ) -> None:
+        super().__init__(daemon=True)
+        self.walker, self.count, self.every_s = walker, count, every_s
+        self.step_m, self.stamp_us = step_m, stamp_us
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self.sent = 0
+
+    def run(self) -> None:
+        publisher = zenoh_config.control_publisher(self.session, keys.handle(self.walker.robot))
+        self.walker.going.wait(60.0)
+        time.sleep(1.0)  # the run is live, the person walking
+        start = np.array(self.walker.good[-1])
+        for i in range(1, self.count + 1):
+            message = json.loads(self.walker.message(start + np.r_[self.step_m * i, 0, 0, 0, 0, 0]))
+            if self.stamp_us is not None:
+                message["stamp_us"] = self.stamp_us
+            publisher.put(json.dumps(message).encode())
+            self.sent += 1
+            time.sleep(self.every_s)
+        publisher.undeclare()
+
+    def close(self) -> None:
+        self.join(10.0)
+        self.session.close()
+
+
+def step_speeds(path: Path) -> np.ndarray:
+    """How fast the recorded human moved from each step to the next (m/s)."""
+    observed = np.array(recorded_human(path))
+    return np.linalg.norm(np.diff(observed[:, :3], axis=0), axis=1) / 0.1
+
+
+@pytest.mark.parametrize(
+    "attack",
+    [
+        {"count": 1001, "every_s": 0.001, "step_m": 0.021, "stamp_us": None},
+        {"count": 1, "every_s": 0.0, "step_m": 0.0, "stamp_us": 2**53 - 1},
+    ],
+    ids=["1001 poses of +2.1 cm 1 ms apart", "a pose stamped 2**53 - 1"],
+)
+def test_an_intruder_neither_drags_the_person_nor_locks_them_out(
+    stack: Stack, planner: Planner, tmp_path: Path, attack: dict[str, Any]
+) -> None:
+    """Whoever may put the handle key moves the simulated person within a person's speed
+    at most: poses each a little too fast do not add up to a sprint, and one stamped in
+    2255 does not lock the person's own poses out (the run goes on to its end)."""
+    walker = Walker(stack.endpoint, walk())
+    intruder = Intruder(stack.endpoint, walker, **attack)
+    recording = tmp_path / "run.mcap"
+    recorder = SessionRecorder(planner.session, f"cotransport/{ROBOT}/**", recording)
+    walker.start()
+    intruder.start()
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        result = planner.run(robot=ROBOT, n_points=N_POINTS, clock="realtime", **TRACKED)
+    finally:
+        intruder.close()
+        walker.close()
+        recorder.close()
+    assert intruder.sent == attack["count"]
+    assert result.steps == N_POINTS - 1
+    speeds = step_speeds(recording)
+    print(f"the simulated person's fastest step: {speeds.max():.2f} m/s")
+    assert speeds.max() <= 3.0 + 0.02 / 0.1  # a person's speed, and the noise once

@@ -4,10 +4,11 @@ A motion-capture or marker tracker publishes the handle's pose in its own frame 
 ``geometry_msgs/PoseStamped`` on the robot, the ``handle_pose`` message on Zenoh in the
 sim). :class:`HandleTracker` takes each pose as it arrives, refuses and counts what a person
 cannot have done (a pose from another frame, a non-finite one or one whose quaternion is not
-a unit one, one stamped no later than the last, a jump faster than a person moves the
-handle) and what another publisher says, and gives the robot side the latest accepted pose
-when a step is published, or :class:`HandleLostError` when none came for ``stale_s`` or a
-second publisher spoke.
+a unit one, one stamped no later than the last or far ahead of the tracker's clock, one
+sooner than a tracker sends them, a move faster than a person moves the handle over any
+time in the last second) and what another publisher says, and gives the robot side the
+latest accepted pose when a step is published, or :class:`HandleLostError` when none came
+for ``stale_s`` or a second publisher spoke.
 
 Frames: the tracker's poses ``h`` are mapped into the robot's fixed frame (its odometry
 frame on the Fetch, the world in the sim) by the calibration, ``r = T · h · O``:
@@ -25,7 +26,7 @@ import logging
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,12 @@ STALE_S = 0.3
 #: Refusals are logged at most this often (s): a tracker at 100 Hz in the wrong frame
 #: must not flood the log.
 REPORT_EVERY_S = 1.0
+#: A pose's move is judged against every pose accepted this long before it (s): the noise
+#: allowance is granted once over the window, so that poses each a little beyond a
+#: person's speed cannot add up to a walk faster than one (1,000 poses of +2.1 cm 1 ms apart).
+WINDOW_S = 1.0
+#: Poses are taken at most this often (s): 500 Hz, above any motion capture's rate here.
+MIN_INTERVAL_S = 0.002
 
 
 class HandleLostError(CotransportError):
@@ -198,12 +205,22 @@ class TrackerLimits:
     max_turn_radps: float = MAX_TURN_RADPS
     noise_m: float = NOISE_M
     noise_rad: float = NOISE_RAD
+    window_s: float = WINDOW_S
+    min_interval_s: float = MIN_INTERVAL_S
 
     def __post_init__(self) -> None:
-        for name in ("stale_s", "max_speed_mps", "max_turn_radps", "noise_m", "noise_rad"):
+        names = ("stale_s", "max_speed_mps", "max_turn_radps", "noise_m", "noise_rad")
+        for name in (*names, "window_s", "min_interval_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ParameterError(name, "a positive number", value)
+
+    @property
+    def stamp_slack_s(self) -> float:
+        """How much further a source's stamps may advance than the time between their
+        arrivals (s; delivery jitter): a third of ``stale_s``, so that no single pose stamped
+        ahead holds the source's next poses back until the handle goes stale."""
+        return self.stale_s / 3.0
 
 
 class HandleTracker:
@@ -214,9 +231,19 @@ class HandleTracker:
     ``stale_s`` of the first is a conflict, and :meth:`handle` raises until it has been
     quiet for ``stale_s``: with two publishers nobody knows which is the person, and one
     that moves slower than a person could otherwise take the handle over. After the bound
-    source has been quiet for ``stale_s`` (the robot has stopped), a new one may bind. A
-    pose must be stamped later than the last accepted one of its source (a replayed or
-    frozen message is refused).
+    source has been quiet for ``stale_s`` (the robot has stopped), a new one may bind.
+
+    Stamps: a pose must be stamped later than the last accepted one of its source (a
+    replayed or frozen message is refused, and keeps the source bound: the handle goes
+    stale), and not further ahead of it than the time between their arrivals and
+    ``stamp_slack_s`` (a pose stamped in 2255 is refused, and the source's next poses are
+    taken). A pose stamped more than ``stale_s`` behind the last accepted one does not keep
+    the source bound either, so one stamp far ahead that was taken (the first pose heard)
+    locks the source's own poses out for ``stale_s`` at most.
+
+    Motion: a pose is taken at most every ``min_interval_s``, and only if it is within a
+    person's speed and the noise allowance of every pose accepted in the last
+    ``window_s`` (the allowance is granted once over the window, not per pose).
 
     Args:
         calibration: the tracker's frame and the handle's offset.
@@ -237,9 +264,11 @@ class HandleTracker:
         self._clock = clock
         self._lock = threading.Lock()
         self._latest: tuple[FloatArray, float] | None = None  # r in odom (4, 4), received_s
+        self._recent: deque[tuple[FloatArray, float]] = deque()  # accepted in the window
         self._source = ""  # the publisher bound to
         self._heard_s = -math.inf  # when the bound source last spoke (accepted or not)
         self._stamp = -math.inf  # the bound source's last accepted stamp (s)
+        self._stamped_s = -math.inf  # when that pose was received
         self._conflict: tuple[str, float] | None = None  # another source, when last heard
         self._reported_s = -math.inf
 
@@ -269,31 +298,66 @@ class HandleTracker:
                 self._conflict = (source, now)
                 refusal = ("other_source", f"{source[:64]!r}, bound to {self._source[:64]!r}")
             else:
-                self._heard_s = now
-                if not refusal[0] and stamp_s is not None and not stamp_s > self._stamp:
-                    refusal = ("old_stamp", f"stamped {stamp_s:.6f}, not after {self._stamp:.6f}")
-            if not refusal[0] and self._latest is not None:
+                stamped = self._stamp_refusal(stamp_s, now)
+                behind_s = -math.inf if stamp_s is None else self._stamp - stamp_s
+                # It speaks, so it stays bound; not by a pose stamped far ahead, nor by its
+                # own poses far behind one that was taken (then they bind it again).
+                if stamped[0] != "far_stamp" and behind_s <= self.limits.stale_s:
+                    self._heard_s = now
+                refusal = refusal if refusal[0] else stamped
+            if not refusal[0] and now - self._accepted_s() < self.limits.min_interval_s:
+                refusal = ("too_fast", f"{now - self._accepted_s():.4f} s after the last pose")
+            if not refusal[0]:
                 refusal = self._implausible(r, now)
             if refusal[0]:
                 self.counts[refusal[0]] += 1
                 return f"{refusal[0].replace('_', ' ')}: {refusal[1]}"
             self._latest = (r, now)
+            self._recent.append((r, now))
             if stamp_s is not None:
-                self._stamp = stamp_s
+                self._stamp, self._stamped_s = stamp_s, now
             self.counts["accepted"] += 1
         return ""
 
+    def _accepted_s(self) -> float:
+        """(holds _lock) When the last pose was accepted (-inf before the first)."""
+        return -math.inf if self._latest is None else self._latest[1]
+
+    def _stamp_refusal(self, stamp_s: float | None, now: float) -> tuple[str, str]:
+        """(holds _lock) Why the bound source's pose stamped ``stamp_s`` is refused for its
+        stamp (None: the tracker does not stamp)."""
+        if stamp_s is None or self._stamp == -math.inf:
+            return ("", "")
+        if not stamp_s > self._stamp:
+            return ("old_stamp", f"stamped {stamp_s:.6f}, not after {self._stamp:.6f}")
+        ahead_s = (stamp_s - self._stamp) - (now - self._stamped_s)
+        if ahead_s > self.limits.stamp_slack_s:
+            return ("far_stamp", f"stamped {ahead_s:.3f} s ahead of its clock")
+        return ("", "")
+
     def _implausible(self, r: FloatArray, now: float) -> tuple[str, str]:
-        """(holds _lock) Why ``r`` is not a move a person makes from the last pose."""
-        assert self._latest is not None
-        last, received_s = self._latest
-        dt = max(now - received_s, 0.0)
-        moved = float(np.linalg.norm(r[:3, 3] - last[:3, 3]))
-        turned = rotation_angle(last, r)
-        if moved > self.limits.max_speed_mps * dt + self.limits.noise_m:
-            return ("jump", f"moved {moved:.3f} m in {dt:.3f} s")
-        if turned > self.limits.max_turn_radps * dt + self.limits.noise_rad:
-            return ("jump", f"turned {turned:.3f} rad in {dt:.3f} s")
+        """(holds _lock) Why ``r`` is not a move a person makes from each pose accepted in
+        the window (and from the last one, however old)."""
+        if self._latest is None:
+            return ("", "")
+        while self._recent and now - self._recent[0][1] > self.limits.window_s:
+            self._recent.popleft()
+        before = [*self._recent] if self._recent else [self._latest]
+        poses = np.stack([m for m, _ in before])  # (k, 4, 4)
+        dt = np.maximum(now - np.array([t for _, t in before]), 0.0)  # (k,)
+        moved = np.linalg.norm(poses[:, :3, 3] - r[:3, 3], axis=1)  # (k,)
+        # the angle between each rotation and r's: acos((trace(Rᵢᵀ R) - 1) / 2)
+        cos = (np.einsum("kij,ij->k", poses[:, :3, :3], r[:3, :3]) - 1.0) / 2.0
+        turned = np.arccos(np.clip(cos, -1.0, 1.0))
+        limits = self.limits
+        over_m = moved - (limits.max_speed_mps * dt + limits.noise_m)
+        over_rad = turned - (limits.max_turn_radps * dt + limits.noise_rad)
+        if over_m.max() > 0.0:
+            i = int(np.argmax(over_m))
+            return ("jump", f"moved {moved[i]:.3f} m in {dt[i]:.3f} s")
+        if over_rad.max() > 0.0:
+            i = int(np.argmax(over_rad))
+            return ("jump", f"turned {turned[i]:.3f} rad in {dt[i]:.3f} s")
         return ("", "")
 
     def report(self, log: logging.Logger, robot: str, refused: str) -> None:
