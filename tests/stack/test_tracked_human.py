@@ -398,35 +398,53 @@ def step_speeds(path: Path) -> np.ndarray:
     return np.linalg.norm(np.diff(observed[:, :3], axis=0), axis=1) / 0.1
 
 
-@pytest.mark.parametrize(
-    "attack",
-    [
-        {"count": 1001, "every_s": 0.001, "step_m": 0.021, "stamp_us": None},
-        {"count": 1, "every_s": 0.0, "step_m": 0.0, "stamp_us": 2**53 - 1},
-    ],
-    ids=["1001 poses of +2.1 cm 1 ms apart", "a pose stamped 2**53 - 1"],
-)
-def test_an_intruder_neither_drags_the_person_nor_locks_them_out(
-    stack: Stack, planner: Planner, tmp_path: Path, attack: dict[str, Any]
-) -> None:
-    """Whoever may put the handle key moves the simulated person within a person's speed
-    at most: poses each a little too fast do not add up to a sprint, and one stamped in
-    2255 does not lock the person's own poses out (the run goes on to its end)."""
+def intruded_run(
+    stack: Stack, planner: Planner, recording: Path, **attack: Any
+) -> tuple[Intruder, str]:
+    """A tracked realtime run while an :class:`Intruder` puts poses; how it ended ("": at its
+    last step, or the halt's reason)."""
     walker = Walker(stack.endpoint, walk())
     intruder = Intruder(stack.endpoint, walker, **attack)
-    recording = tmp_path / "run.mcap"
     recorder = SessionRecorder(planner.session, f"cotransport/{ROBOT}/**", recording)
     walker.start()
     intruder.start()
+    ended = ""
     try:
         assert wait_until(lambda: len(walker.good) > 5)
         result = planner.run(robot=ROBOT, n_points=N_POINTS, clock="realtime", **TRACKED)
+        assert result.steps == N_POINTS - 1
+    except RunError as exc:
+        ended = str(exc)
     finally:
         intruder.close()
         walker.close()
         recorder.close()
     assert intruder.sent == attack["count"]
-    assert result.steps == N_POINTS - 1
-    speeds = step_speeds(recording)
-    print(f"the simulated person's fastest step: {speeds.max():.2f} m/s")
+    return intruder, ended
+
+
+def test_poses_within_the_noise_do_not_add_up_to_a_sprint(
+    stack: Stack, planner: Planner, tmp_path: Path
+) -> None:
+    """1,001 poses 1 ms apart, each 1.9 cm on (inside the 2 cm noise allowance of a pose:
+    19 m/s): the allowance is granted once over the tracker's window, so the simulated
+    person moves at a person's speed at most; their own poses may then be too far from
+    where they were dragged, and the run halts (the robot stops), never faster."""
+    attack = {"count": 1001, "every_s": 0.001, "step_m": 0.019, "stamp_us": None}
+    _, ended = intruded_run(stack, planner, tmp_path / "run.mcap", **attack)
+    speeds = step_speeds(tmp_path / "run.mcap")
+    print(f"the simulated person's fastest step: {speeds.max():.2f} m/s; {ended or 'finished'}")
+    assert len(speeds) >= 10  # the attack came while the run was live
     assert speeds.max() <= 3.0 + 0.02 / 0.1  # a person's speed, and the noise once
+    assert not ended or "halted the run: tracker" in ended
+
+
+def test_a_pose_stamped_in_2255_does_not_lock_the_person_out(
+    stack: Stack, planner: Planner, tmp_path: Path
+) -> None:
+    """One pose at the person's place stamped 2**53 - 1 µs is refused (far ahead of their
+    tracker's clock), and the person's own poses go on being taken: the run ends at its
+    last step."""
+    attack = {"count": 1, "every_s": 0.0, "step_m": 0.0, "stamp_us": 2**53 - 1}
+    _, ended = intruded_run(stack, planner, tmp_path / "run.mcap", **attack)
+    assert ended == ""
