@@ -399,19 +399,19 @@ def step_speeds(path: Path) -> np.ndarray:
 
 
 def intruded_run(
-    stack: Stack, planner: Planner, recording: Path, **attack: Any
+    stack: Stack, planner: Planner, robot: str, recording: Path, **attack: Any
 ) -> tuple[Intruder, str]:
-    """A tracked realtime run while an :class:`Intruder` puts poses; how it ended ("": at its
-    last step, or the halt's reason)."""
-    walker = Walker(stack.endpoint, walk())
+    """A tracked realtime run on ``robot`` while an :class:`Intruder` puts poses; how it
+    ended ("": at its last step, or the halt's reason)."""
+    walker = Walker(stack.endpoint, walk(), robot=robot)
     intruder = Intruder(stack.endpoint, walker, **attack)
-    recorder = SessionRecorder(planner.session, f"cotransport/{ROBOT}/**", recording)
+    recorder = SessionRecorder(planner.session, f"cotransport/{robot}/**", recording)
     walker.start()
     intruder.start()
     ended = ""
     try:
         assert wait_until(lambda: len(walker.good) > 5)
-        result = planner.run(robot=ROBOT, n_points=N_POINTS, clock="realtime", **TRACKED)
+        result = planner.run(robot=robot, n_points=N_POINTS, clock="realtime", **TRACKED)
         assert result.steps == N_POINTS - 1
     except RunError as exc:
         ended = str(exc)
@@ -431,7 +431,7 @@ def test_poses_within_the_noise_do_not_add_up_to_a_sprint(
     person moves at a person's speed at most; their own poses may then be too far from
     where they were dragged, and the run halts (the robot stops), never faster."""
     attack = {"count": 1001, "every_s": 0.001, "step_m": 0.019, "stamp_us": None}
-    _, ended = intruded_run(stack, planner, tmp_path / "run.mcap", **attack)
+    _, ended = intruded_run(stack, planner, "sprint0", tmp_path / "run.mcap", **attack)
     speeds = step_speeds(tmp_path / "run.mcap")
     print(f"the simulated person's fastest step: {speeds.max():.2f} m/s; {ended or 'finished'}")
     assert len(speeds) >= 10  # the attack came while the run was live
@@ -446,5 +446,5 @@ def test_a_pose_stamped_in_2255_does_not_lock_the_person_out(
     tracker's clock), and the person's own poses go on being taken: the run ends at its
     last step."""
     attack = {"count": 1, "every_s": 0.0, "step_m": 0.0, "stamp_us": 2**53 - 1}
-    _, ended = intruded_run(stack, planner, tmp_path / "run.mcap", **attack)
+    _, ended = intruded_run(stack, planner, "stamp0", tmp_path / "run.mcap", **attack)
     assert ended == ""
