@@ -7,9 +7,10 @@ It publishes the handle's pose at ``--rate-hz`` (100 Hz, as ``vrpn_client_ros`` 
 positions interpolated between them). The person holds the first pose until the robot first
 moves (a non-zero Twist on /cmd_vel), then walks. Like a real tracker it gets things wrong,
 on request: Gaussian noise on the position, dropouts, poses in another frame, outliers half
-a metre off, NaNs; and with ``--quiet-after-s`` it goes silent for good that long after the
-walk began. It prints ``{"ready": true}`` once publishing, and at the end one JSON line: what
-it sent, and the Unix time of the last pose a tracker should accept.
+a metre off, NaNs, a pose stamped in 2106; and with ``--quiet-after-s`` it goes silent for
+good that long after the walk began. It prints ``{"ready": true}`` once publishing, and at
+the end one JSON line: what it sent, and the Unix time of the last pose a tracker should
+accept.
 
     PYTHONPATH=services/fetch_bridge/ros_gen /usr/bin/python3 tests/ros/fake_tracker.py \\
         --walk walk.json --duration-s 20
@@ -43,6 +44,9 @@ def main() -> int:
     parser.add_argument("--outlier-every", type=int, default=0)
     parser.add_argument("--nan-every", type=int, default=0)
     parser.add_argument("--quiet-after-s", type=float, default=math.inf)
+    parser.add_argument(
+        "--far-stamp-at-s", type=float, default=math.inf, help="one pose stamped in 2106, then"
+    )
     parser.add_argument("--walk-now", action="store_true", help="walk without waiting")
     args = parser.parse_args(rospy.myargv()[1:])
     with open(args.walk) as f:
@@ -61,7 +65,7 @@ def main() -> int:
 
     rospy.Subscriber("/cmd_vel", Twist, on_twist, queue_size=10)
     rng = random.Random(5)
-    sent = {"good": 0, "wrong_frame": 0, "outlier": 0, "nan": 0, "dropped": 0}
+    sent = {"good": 0, "wrong_frame": 0, "outlier": 0, "nan": 0, "dropped": 0, "far_stamp": 0}
     last_good_unix = 0.0
     walked_from = math.inf
     started = time.monotonic()
@@ -94,6 +98,9 @@ def main() -> int:
             elif args.nan_every and n % args.nan_every == args.nan_every // 3:
                 position[1] = math.nan
                 kind = "nan"
+            elif walked >= args.far_stamp_at_s and not sent["far_stamp"]:
+                msg.header.stamp = rospy.Time(2**32 - 1)  # a clock glitch: the last ROS second
+                kind = "far_stamp"
             msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = position
             o = msg.pose.orientation
             o.x, o.y, o.z, o.w = a[3:]

@@ -216,3 +216,33 @@ def test_two_publishers_of_the_handle_are_refused(
                      "--calibrate-tracker", str(tmp_path / "calibration.json"))  # fmt: skip
     assert done.returncode == 3, done.stderr
     assert "two sources publish the handle" in done.stderr
+
+
+def test_a_pose_stamped_in_2106_does_not_halt_the_run(
+    start_bridge: BridgeStarter, tmp_path: Path
+) -> None:
+    """One pose of the tracker stamped at ROS time's last second (a clock glitch, or a
+    node speaking with its caller id) is refused, and the person's next poses are taken:
+    the run ends at its last step, not in a halt 0.3 s later."""
+    bridge = start_bridge(
+        "--tracker-topic", "/handle/pose", "--tracker-frame", "mocap",
+        workers=1, services=("predictor",),
+    )  # fmt: skip
+    walk = RunSpec(trajectory="slalom", n_points=80).nominal(KIN)
+    # no calibration: the tracker's frame is the odometry frame, the handle the gripper
+    poses = [[*p[:3], *Rotation.from_matrix(matrix(p)[:3, :3]).as_quat()] for p in walk]
+    tracker = bridge.graph.start_probe(
+        "--walk", str(write_walk(tmp_path / "walk.json", poses)), "--far-stamp-at-s", "0.5",
+        "--duration-s", "120", script=FAKE_TRACKER,
+    )  # fmt: skip
+    tracker.wait_ready()
+    planner = PlannerClient(bridge.endpoint)
+    try:
+        assert planner.pool.wait_for(1, 30.0)
+        _, outcome = planner.run(
+            human="tracked", reference="predicted", trajectory="slalom", n_points=30
+        )
+    finally:
+        planner.close()
+    assert outcome.steps == 29
+    assert "handle pose refused: far stamp" in bridge.log()
