@@ -15,7 +15,7 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -259,3 +259,66 @@ def test_observations_from_elsewhere_do_not_hold_an_abandoned_run(stack: Stack) 
         answer = setup(session, "next")
     print(f"{repeats} observations of steps 0 to {repeats // 2}; then {answer}")
     assert answer["ok"], answer
+
+
+class SetupSpy:
+    """A queryable of its own on the predictor's setup key: it sees each setup of the
+    robot (its run id, answering nothing), and at once puts ``count`` unsigned frames of
+    each of ``names`` for step 0 (from a thread of its own, not Zenoh's callback)."""
+
+    ARRAYS: ClassVar[dict[str, tuple[str, list[tuple[str, int]]]]] = {
+        "state": ("robot_state", [("base_xy", 2), ("theta", 8), ("ee_pose", 6), ("u_executed", 9)]),
+        "human": ("human_observation", [("pose", 6)]),
+    }
+
+    def __init__(self, endpoint: str, names: tuple[str, ...], count: int) -> None:
+        self.contract = Contract()
+        self.names, self.count, self.sent = names, count, 0
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self._setups: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._flood, daemon=True)
+        self._thread.start()
+        self._queryable = self.session.declare_queryable(keys.predictor_setup(ROBOT), self._spy)
+
+    def _spy(self, query: zenoh.Query) -> None:
+        with query:  # finalized, no reply: the planner does not wait for it
+            if query.payload is not None:
+                self._setups.put(self.contract.decode("run_setup", query.payload.to_bytes()))
+
+    def _flood(self) -> None:
+        while (setup := self._setups.get()) is not None:
+            lanes = len(setup["trials"])
+            head = {"robot": ROBOT, "run_id": setup["run_id"], "step": 0, "lanes": lanes}
+            for _ in range(self.count):
+                for name in self.names:
+                    kind, layout = self.ARRAYS[name]
+                    arrays = [(a, np.full((lanes, width), 0.1)) for a, width in layout]
+                    frame = self.contract.encode_frame(kind, {**head, "stamp_us": now_us()}, arrays)
+                    self.session.put(
+                        keys.state(ROBOT) if name == "state" else keys.human(ROBOT), frame
+                    )
+                    self.sent += 1
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+        self._setups.put(None)
+        self._thread.join(10)
+        self.session.close()
+
+
+def test_unsigned_frames_of_step_0_do_not_crowd_out_the_robot_sides(
+    stack: Stack, planner: Planner
+) -> None:
+    """Whoever sees the setup (a queryable on the predictor's key) knows the run id before
+    the robot side answers, and puts unsigned state-0 frames first: the robot side's
+    signed one is kept, or asked for again (a command of step −1), and the run ends as the
+    in-process one does."""
+    spy = SetupSpy(stack.endpoint, ("state",), count=50)
+    try:
+        time.sleep(0.5)  # its queryable reaches the router
+        result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 30})
+    finally:
+        spy.close()
+    assert spy.sent == 50
+    expected = in_process_cost({**SPEC, "n_points": 30})
+    assert abs(result.cost_total - expected) <= 1e-9 * expected

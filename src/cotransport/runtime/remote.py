@@ -8,7 +8,9 @@ draws, so they give the same C_total.
 
 Robustness: a message that does not come within ``nudge_after_s`` makes the planner publish
 its last command again, which the robot side answers by publishing its state again and the
-predictor its horizon. Trust: only frames of this run, from its robot's keys, with its lane
+predictor its horizon; before the first command, a command of step −1 asks for state 0
+again (at once when the setup is answered without it: frames that came before the keys may
+have been crowded out). Trust: only frames of this run, from its robot's keys, with its lane
 count are taken; and the robot must have executed what it was sent, or less of it (a robot
 may slow a command down, never speed it up or turn it): anything else means someone else
 is commanding it, and the run stops.
@@ -19,7 +21,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, NamedTuple
 
@@ -58,10 +60,13 @@ class Mailbox:
 
     Only frames signed with the run's keys count (:mod:`~cotransport.wire.auth`): the robot
     side's for ``state`` and ``human``, the predictor's for ``horizon``. Frames that come
-    before the keys do (the robot side publishes step 0 as it answers the setup) wait, a few
-    per step, until :meth:`trust` gives them; only the next :data:`STEPS_AHEAD` steps are
-    kept, so nothing published far ahead fills memory. A signed state that says the robot
-    side halted the run (``halt``) ends every wait with its reason.
+    before the keys do (the robot side publishes step 0 as it answers the setup) wait, the
+    newest few per step, until :meth:`trust` checks them; from then on each is checked as
+    it comes, so no number of unsigned ones keeps a signed one out (one crowded out before
+    the keys came is asked for again: :meth:`has`). Only the next :data:`STEPS_AHEAD` steps
+    are kept, so nothing published far ahead fills memory. A signed state that says the
+    robot side halted the run (``halt``) ends every wait with its reason. ``rejected``
+    counts what was refused, by kind and reason.
     """
 
     KINDS: ClassVar[dict[str, str]] = {
@@ -82,7 +87,9 @@ class Mailbox:
         self.last_tag: dict[str, bytes] = {}  # the tag of the frame :meth:`wait` returned last
         self.halted = ""  # why the robot side halted the run ("" while it goes on)
         self._frames: dict[tuple[str, int], tuple[Frame, bytes]] = {}  # with their tags
-        self._unverified: dict[tuple[str, int], list[tuple[Frame, bytes, bytes | None]]] = {}
+        self.rejected: Counter[tuple[str, str]] = Counter()  # (kind, reason) -> frames
+        # before the keys: the newest few of each (kind, step), with their payloads and tags
+        self._unverified: dict[tuple[str, int], deque[tuple[Frame, bytes, bytes | None]]] = {}
         self._keys: dict[str, bytes] = {}
         self._consumed: dict[str, int] = dict.fromkeys(self.KINDS, -1)
         self._ready = threading.Condition()
@@ -104,10 +111,16 @@ class Mailbox:
                         self._take(name, step, frame, payload, tag)
             self._ready.notify_all()
 
+    def has(self, name: str, step: int) -> bool:
+        """Whether the signed ``name`` frame of ``step`` is here."""
+        with self._ready:
+            return (name, step) in self._frames
+
     def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> None:
         """(holds _ready) Keep a frame of this run if its signature is the run's."""
         if not auth.signed_by(self._keys[name], payload, tag):
             self.contract.rejected[self.KINDS[name]] += 1
+            self.rejected[(self.KINDS[name], "not signed")] += 1
             why = "not signed by the run's " + ("predictor" if name == "horizon" else "robot")
             self.contract.report(log, BadMessage(self.KINDS[name], "$", why))
         elif name == "state" and "halt" in frame.header:
@@ -131,6 +144,9 @@ class Mailbox:
                     raise BadMessage(kind, "lanes", f"the run has {self.lanes}")
             except BadMessage as exc:
                 self.contract.report(log, exc)
+                with self._ready:
+                    why = exc.field if exc.field in ("robot", "lanes") else "malformed"
+                    self.rejected[(kind, why)] += 1
                 return
             step, tag = head["step"], auth.attachment_of(sample)
             with self._ready:
@@ -143,10 +159,11 @@ class Mailbox:
                 if name in self._keys:
                     self._take(name, step, frame, payload, tag)
                     self._ready.notify_all()
-                else:
-                    waiting = self._unverified.setdefault((name, step), [])
-                    if len(waiting) < self.UNVERIFIED_PER_STEP:
-                        waiting.append((frame, payload, tag))
+                else:  # the newest few: the robot side's comes as its setup is answered
+                    waiting = self._unverified.setdefault(
+                        (name, step), deque(maxlen=self.UNVERIFIED_PER_STEP)
+                    )
+                    waiting.append((frame, payload, tag))
 
         return on_sample
 
@@ -294,6 +311,8 @@ class RemoteWorld:
         self._robot_key = bytes.fromhex(answer["run_key"])
         self._mailbox.trust(["state", "human"], self._robot_key)
         self.n_points = int(answer["n_points"])
+        if not (self._mailbox.has("state", 0) and self._mailbox.has("human", 0)):
+            self._resend()  # crowded out before the keys came, or lost: asked for again
         return self.n_points
 
     def _command(self, payload: bytes) -> None:
@@ -303,9 +322,17 @@ class RemoteWorld:
         self._commands.put(payload, attachment=tags)
 
     def _resend(self) -> None:
-        """The robot side answers a repeated command with its current state again."""
+        """The robot side answers a repeated command with its current state again; before
+        the first command, one of step −1 asks for state 0 again."""
         if self._last is not None:
             self._command(self._last[0])
+            return
+        header = {
+            "robot": self.robot, "run_id": self.run_id, "step": -1,
+            "stamp_us": now_us(), "lanes": len(self.trials),
+        }  # fmt: skip
+        zero = np.zeros((len(self.trials), 9))
+        self._command(self.contract.encode_frame("command", header, [("u", zero)], check=False))
 
     def _observe(self, step: int) -> Observation:
         wait = self._mailbox.wait
