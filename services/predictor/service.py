@@ -55,6 +55,7 @@ class PredictorRun:
     steps: int = 0  # observations received
     key: bytes = field(default_factory=auth.new_key)  # signs its horizons
     tags: dict[int, bytes] = field(default_factory=dict)  # the observations' tags, by step
+    named: dict[int, bytes] = field(default_factory=dict)  # tags its planner named, by step
     heard_at: float = field(default_factory=time.monotonic)  # its planner's last command
 
     def busy(self) -> str | None:
@@ -127,6 +128,10 @@ class Predictor:
             run.heard_at = time.monotonic()
             if head.get("final"):
                 run.steps = run.observed.shape[1]  # at its end: the robot may be set up again
+            elif "observed_tag" in head:  # the robot side's observation of the next step
+                step = head["step"] + 1
+                run.named = {s: t for s, t in run.named.items() if s >= step - 1}
+                run.named[step] = bytes.fromhex(head["observed_tag"])
 
     def _on_human(self, sample: zenoh.Sample) -> None:
         kind = "human_observation"
@@ -141,17 +146,24 @@ class Predictor:
             step, lanes = head["step"], len(run.observed)
             if head["lanes"] != lanes:
                 raise BadMessage(kind, "lanes", f"the run has {lanes}")
-            if step not in (run.steps, run.steps - 1) or step >= run.observed.shape[1]:
+            tag = auth.attachment_of(sample) or b""
+            tag = tag if len(tag) == auth.TAG_BYTES else b""  # one tag, or none
+            wanted = run.named.get(step)
+            named = wanted is not None and tag == wanted
+            if step >= run.observed.shape[1] or not (named or step in (run.steps, run.steps - 1)):
                 raise BadMessage(kind, "step", f"expected {run.steps}")
+            if step == run.steps and wanted is not None and not named:
+                raise BadMessage(kind, "$", "not the observation its planner named")
         except BadMessage as exc:
             self.contract.report(log, exc)
             return
-        if step == run.steps:
+        if (named and run.tags.get(step) != tag) or step == run.steps:
+            # The step's observation: the first one, or the one the planner named (which
+            # replaces whatever came before it, and drops any taken after it).
             run.observed[:, step] = frame.arrays["pose"]
-            tag = auth.attachment_of(sample) or b""
-            run.tags[step] = tag if len(tag) == auth.TAG_BYTES else b""  # one tag, or none
-            run.tags.pop(step - 2, None)
-            run.steps += 1
+            run.tags = {s: t for s, t in run.tags.items() if step - 2 < s < step}
+            run.tags[step] = tag
+            run.steps = step + 1
         # else the sim sent the last observation again: its horizon was lost, send it again
         poses = run.source.horizon(step, run.observed[:, : step + 1])
         header = {**{k: head[k] for k in ("robot", "run_id", "step", "lanes")}}

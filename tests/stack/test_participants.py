@@ -153,10 +153,13 @@ def test_frames_not_signed_by_the_run_change_nothing(
         assert sum(planner.contract.rejected.values()) - refused_before >= sent // 2
 
 
-def test_a_human_observation_from_elsewhere_stops_the_run(stack: Stack, planner: Planner) -> None:
+def test_a_human_observation_from_elsewhere_costs_a_round_trip(
+    stack: Stack, planner: Planner
+) -> None:
     """Someone publishing the human's handle ahead of the robot side feeds the predictor:
     the planner sees that the horizon comes from an observation the robot side did not
-    sign, and stops the run (detected, not prevented: schemas/keys.md)."""
+    sign, drops it, and names the robot side's to the predictor, which computes the
+    horizon from that one (schemas/keys.md): the run ends as the in-process one does."""
 
     def humans_ahead(intruder: Intruder, state: dict[str, Any]) -> None:
         if state["step"] >= 20:
@@ -165,9 +168,10 @@ def test_a_human_observation_from_elsewhere_stops_the_run(stack: Stack, planner:
             intruder.publish("human", "human_observation", header, [("pose", pose)])
 
     result, sent = with_intruder(stack, planner, humans_ahead)
-    assert sent >= 1
-    assert isinstance(result, RunError)
-    assert "someone else publishes on cotransport/fetch0/human" in str(result)
+    assert sent >= 50
+    assert not isinstance(result, Exception), result
+    expected = in_process_cost(SPEC)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
 
 
 def test_setups_from_elsewhere_are_answered_busy(stack: Stack, planner: Planner) -> None:
@@ -310,15 +314,16 @@ def test_unsigned_frames_of_step_0_do_not_crowd_out_the_robot_sides(
     stack: Stack, planner: Planner
 ) -> None:
     """Whoever sees the setup (a queryable on the predictor's key) knows the run id before
-    the robot side answers, and puts unsigned state-0 frames first: the robot side's
-    signed one is kept, or asked for again (a command of step −1), and the run ends as the
-    in-process one does."""
-    spy = SetupSpy(stack.endpoint, ("state",), count=50)
+    the robot side answers, and puts unsigned state-0 and human-0 frames first: the robot
+    side's signed ones are kept, or asked for again (a command of step −1), the predictor
+    is told which observation is the robot side's, and the run ends as the in-process one
+    does."""
+    spy = SetupSpy(stack.endpoint, ("state", "human"), count=50)
     try:
         time.sleep(0.5)  # its queryable reaches the router
         result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 30})
     finally:
         spy.close()
-    assert spy.sent == 50
+    assert spy.sent == 2 * 50
     expected = in_process_cost({**SPEC, "n_points": 30})
     assert abs(result.cost_total - expected) <= 1e-9 * expected

@@ -174,22 +174,35 @@ class Mailbox:
         timeout_s: float,
         nudge: Callable[[], None] | None = None,
         nudge_after_s: float = 0.5,
+        accept: Callable[[Frame], str] | None = None,
     ) -> Frame:
         """The ``name`` frame of ``step``; calls ``nudge`` every ``nudge_after_s`` while it
-        is missing (a message lost to a network fault is asked for again)."""
+        is missing (a message lost to a network fault is asked for again).
+
+        Args:
+            accept: Why a signed frame is not the one waited for ("" if it is); one that is
+                not is dropped, counted, and asked for again at once (``nudge``).
+        """
         end = time.monotonic() + timeout_s
         next_nudge = time.monotonic() + nudge_after_s
         with self._ready:
-            while (name, step) not in self._frames:
-                if self.halted:
-                    raise RunError(f"the robot side halted the run: {self.halted}")
-                now = time.monotonic()
-                if now >= end:
-                    raise RunError(f"no {name} message for step {step} within {timeout_s} s")
-                if nudge is not None and now >= next_nudge:
-                    nudge()
-                    next_nudge = now + nudge_after_s
-                self._ready.wait(min(end, next_nudge) - now)
+            while True:
+                while (name, step) not in self._frames:
+                    if self.halted:
+                        raise RunError(f"the robot side halted the run: {self.halted}")
+                    now = time.monotonic()
+                    if now >= end:
+                        raise RunError(f"no {name} message for step {step} within {timeout_s} s")
+                    if nudge is not None and now >= next_nudge:
+                        nudge()
+                        next_nudge = now + nudge_after_s
+                    self._ready.wait(min(end, next_nudge) - now)
+                why = accept(self._frames[(name, step)][0]) if accept is not None else ""
+                if not why:
+                    break
+                del self._frames[(name, step)]
+                self.rejected[(self.KINDS[name], why)] += 1
+                next_nudge = time.monotonic()
             self._consumed[name] = step
             for key in [k for k in self._frames if k[0] == name and k[1] < step]:
                 del self._frames[key]  # bounded: nothing older than what was consumed
@@ -282,7 +295,7 @@ class RemoteWorld:
         self.n_points = 0
         self._mailbox = Mailbox(session, contract, robot, run_id, len(trials))
         self._commands = control_publisher(session, keys.command(robot))
-        self._last: tuple[bytes, FloatArray] | None = None
+        self._last: tuple[bytes, int, FloatArray] | None = None  # payload, step, u
         self._robot_key = b""  # from the robot side's setup reply
         self._predictor_key = b""  # from the predictor's
         self._human_tags: dict[int, bytes] = {}  # the robot side's human frames' tags
@@ -321,18 +334,23 @@ class RemoteWorld:
         tags = auth.sign(self._robot_key, payload) + auth.sign(self._predictor_key, payload)
         self._commands.put(payload, attachment=tags)
 
-    def _resend(self) -> None:
-        """The robot side answers a repeated command with its current state again; before
-        the first command, one of step −1 asks for state 0 again."""
-        if self._last is not None:
+    def _resend(self, observed_tag: bytes = b"") -> None:
+        """The robot side answers a repeated command with its current state again (before
+        the first command, one of step −1 asks for state 0 again), and the predictor its
+        horizon; with ``observed_tag`` (the robot side's human frame of the step waited
+        for), the predictor computes that horizon from that frame."""
+        if self._last is not None and not observed_tag:
             self._command(self._last[0])
             return
+        step, u = (
+            self._last[1:] if self._last is not None else (-1, np.zeros((len(self.trials), 9)))
+        )
         header = {
-            "robot": self.robot, "run_id": self.run_id, "step": -1,
+            "robot": self.robot, "run_id": self.run_id, "step": step,
             "stamp_us": now_us(), "lanes": len(self.trials),
+            **({"observed_tag": observed_tag.hex()} if observed_tag else {}),
         }  # fmt: skip
-        zero = np.zeros((len(self.trials), 9))
-        self._command(self.contract.encode_frame("command", header, [("u", zero)], check=False))
+        self._command(self.contract.encode_frame("command", header, [("u", u)], check=False))
 
     def _observe(self, step: int) -> Observation:
         wait = self._mailbox.wait
@@ -353,12 +371,17 @@ class RemoteWorld:
         return self._observe(0)
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
-        frame = self._mailbox.wait("horizon", step, self.message_timeout_s, self._resend)
-        if frame.header.get("observed_tag") != self._human_tags[step].hex():
-            raise RunError(
-                f"step {step}: the predictor's horizon comes from a human observation the "
-                f"robot side did not send: someone else publishes on {keys.human(self.robot)}"
-            )
+        tag = self._human_tags[step]
+
+        def from_the_robot_side(frame: Frame) -> str:
+            # Someone else published a human frame of this step first, and the predictor
+            # took it: it is told the robot side's, and computes the horizon again.
+            return "" if frame.header.get("observed_tag") == tag.hex() else "other observation"
+
+        frame = self._mailbox.wait(
+            "horizon", step, self.message_timeout_s, lambda: self._resend(tag),
+            accept=from_the_robot_side,
+        )  # fmt: skip
         self._horizon_at = time.perf_counter()
         self.base_xy = self._observed_xy
         return np.array(frame.arrays["poses"])
@@ -372,7 +395,7 @@ class RemoteWorld:
             "lanes": len(u),
         }
         payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
-        self._last = (payload, u)
+        self._last = (payload, step, u)
         self._command(payload)
         self.plan_s = time.perf_counter() - self._horizon_at
         observed = self._observe(step + 1)
