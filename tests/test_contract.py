@@ -184,7 +184,7 @@ def test_bad_fields_are_named(
     ("kind", "header", "arrays", "field"),
     [
         ("robot_state", {"robot": "a/b"}, {}, "robot"),
-        ("command", {"step": -1}, {}, "step"),
+        ("command", {"step": -2}, {}, "step"),  # -1 asks for state 0 again
         ("command", {"lanes": 3}, {}, "arrays"),  # the arrays say 2
         ("robot_state", {}, {"theta": np.zeros((2, 7))}, "arrays[1][1][1]"),  # 8 joints
         ("reference_horizon", {"horizon": 9}, {}, "arrays"),
@@ -257,12 +257,13 @@ def test_small_kinds_are_refused_by_size_unread(contract: Contract, kind: str) -
         "handle_pose": {**EXAMPLES["handle_pose"], "frame": "\U0001f6d1" * 256},
     }[kind]
     largest = json.dumps({**longest, "robot": "r" * 64}).encode()  # every character escaped
+    before = contract.rejected[kind]
     assert contract.decode(kind, contract.take(kind, largest)) is not None
     with pytest.raises(BadMessage, match=f"over {MAX_BYTES_OF[kind]}"):
         contract.take(kind, Unreadable(MAX_BYTES_OF[kind] + 1))
     with pytest.raises(BadMessage, match="over"):
         contract.take("command", Unreadable(frames.max_frame_bytes("command", 1) + 1), 1000)
-    assert contract.rejected[kind] == 1
+    assert contract.rejected[kind] == before + 1
 
 
 def test_a_message_of_too_many_nodes_is_refused_before_it_is_read() -> None:
