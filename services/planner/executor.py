@@ -48,7 +48,7 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch
+from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch, wire_run_id
 from cotransport.spec import Cell
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
@@ -320,7 +320,7 @@ class RunExecutor:
                     live.trial = one.trial if one else None
                     live.version += 1
                 result = run_batch(
-                    self.session, self.contract, spec, batch, robot, f"{run_id}.{i}",
+                    self.session, self.contract, spec, batch, robot, wire_run_id(run_id, i),
                     self.pool, self.kinematics,
                     message_timeout_s=self.settings.message_timeout_s,
                     setup_timeout_s=self.settings.setup_timeout_s, cancel=live.cancel,
@@ -395,7 +395,7 @@ class RunExecutor:
             try:
                 result = run_batch(
                     self.session, self.contract, batch.cell.spec, batch.lanes(), robot,
-                    f"{run_id}.{batch.cell.key}.{batch.trials.start}", self.pool,
+                    wire_run_id(run_id, batch.cell.key, batch.trials.start), self.pool,
                     self.kinematics, message_timeout_s=settings.message_timeout_s,
                     setup_timeout_s=settings.setup_timeout_s, cancel=live.cancel,
                     on_step=self._progress(live, len(batch.lanes())),

@@ -11,6 +11,7 @@ stops naming it.
 from __future__ import annotations
 
 import queue
+import re
 import secrets
 import threading
 import time
@@ -23,10 +24,10 @@ import zenoh
 
 from cotransport.apps.stack import Stack
 from cotransport.runtime import zenoh_config
-from cotransport.runtime.remote import RunError
+from cotransport.runtime.remote import RunError, wire_run_id
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
-from cotransport.wire.messages import Contract, now_us
+from cotransport.wire.messages import Contract, load_schemas, now_us
 
 from .helpers import Planner, in_process_cost
 
@@ -327,3 +328,15 @@ def test_unsigned_frames_of_step_0_do_not_crowd_out_the_robot_sides(
     assert spy.sent == 2 * 50
     expected = in_process_cost({**SPEC, "n_points": 30})
     assert abs(result.cost_total - expected) <= 1e-9 * expected
+
+
+def test_batch_run_ids_cannot_be_guessed() -> None:
+    """An experiment's batches and a run's trials go on the wire under ids with 64 random
+    bits after their readable parts: knowing the experiment's id (GET /experiments) does
+    not give a batch's before its setup is sent."""
+    pattern = re.compile(load_schemas()["command"]["properties"]["run_id"]["pattern"])
+    ids = {wire_run_id("0123456789abcdef", "slalom_P_Q1000_q0.4", 100) for _ in range(1000)}
+    assert len(ids) == 1000
+    for run_id in ids:
+        assert run_id.startswith("0123456789abcdef.slalom_P_Q1000_q0.4.100.")
+        assert pattern.fullmatch(run_id)

@@ -19,6 +19,7 @@ is commanding it, and the run stops.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from collections import Counter, deque
@@ -420,6 +421,13 @@ class RemoteWorld:
             self._commands.put(payload, attachment=tags)
         self._mailbox.close()
         self._commands.undeclare()
+
+
+def wire_run_id(*parts: object) -> str:
+    """A batch's run id on the wire: its parts (readable in logs) and 64 random bits, so
+    that nobody on the bus can guess it before the setup is sent (a run id known early
+    lets frames wait for the run before its keys exist)."""
+    return ".".join([*map(str, parts), secrets.token_hex(8)])
 
 
 class Lane(NamedTuple):
