@@ -99,6 +99,7 @@ class Services:
     store: RunStore
     executor: RunExecutor
     views: RunViews
+    recording_session: zenoh.Session | None = None  # the recordings' own (closed with it)
 
 
 async def services(request: Request) -> Services:
@@ -622,7 +623,9 @@ def swagger_ui() -> HTMLResponse:
 # ---------------------------------------------------------------------- the app
 
 
-def _open(settings: ApiSettings, session: zenoh.Session) -> Services:
+def _open(
+    settings: ApiSettings, session: zenoh.Session, recording_session: zenoh.Session | None
+) -> Services:
     contract = Contract()
     kinematics = FetchKinematics()
     pool = WorkerPool(
@@ -630,9 +633,9 @@ def _open(settings: ApiSettings, session: zenoh.Session) -> Services:
         deadline_s=settings.worker_deadline_s, local_choice=settings.local_choice,
     )  # fmt: skip
     store = RunStore(settings.db_path)
-    executor = RunExecutor(session, contract, pool, kinematics, store, settings)
+    executor = RunExecutor(session, contract, pool, kinematics, store, settings, recording_session)
     executor.start()
-    return Services(settings, session, pool, store, executor, RunViews())
+    return Services(settings, session, pool, store, executor, RunViews(), recording_session)
 
 
 def _close(held: Services) -> None:
@@ -643,17 +646,28 @@ def _close(held: Services) -> None:
         held.executor.stop(timeout_s=STOP_JOBS_S)
         held.pool.close()
 
-    close_within(STOP_JOBS_S + 2.0, "planner API", stop_jobs, then=held.session.close)
+    def close_sessions() -> None:
+        if held.recording_session is not None:
+            held.recording_session.close()
+        held.session.close()
+
+    close_within(STOP_JOBS_S + 2.0, "planner API", stop_jobs, then=close_sessions)
     held.store.close()
 
 
-def create_app(settings: ApiSettings, session: zenoh.Session) -> FastAPI:
-    """The API app on an open Zenoh session; it opens its database and starts its executor
-    when it starts, and closes the session when it stops."""
+def create_app(
+    settings: ApiSettings,
+    session: zenoh.Session,
+    recording_session: zenoh.Session | None = None,
+) -> FastAPI:
+    """The API app on an open Zenoh session (and one for recordings, so that what is
+    recorded never queues in front of a run's control frames; None: the first); it opens
+    its database and starts its executor when it starts, and closes the sessions when it
+    stops."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        held = await run_in_threadpool(_open, settings, session)
+        held = await run_in_threadpool(_open, settings, session, recording_session)
         app.state.services = held
         try:
             yield

@@ -14,7 +14,9 @@ One job at a time, in submission order:
   (``table1.csv``, ``table1.md``, the figures) is the same code's. An experiment cut off by
   a stop of the API resumes from its units when the API starts again.
 
-A run with ``recording`` writes every key of its robot to MCAP while it executes.
+A run with ``recording`` writes every key of its robot to MCAP while it executes, from a
+Zenoh session of its own (``recording_session``): a burst on a recorded key waits in that
+session's intake, never in front of the run's control frames.
 """
 
 from __future__ import annotations
@@ -136,8 +138,10 @@ class RunExecutor:
         kinematics: FetchKinematics,
         store: RunStore,
         settings: ApiSettings,
+        recording_session: zenoh.Session | None = None,
     ) -> None:
         self.session = session
+        self.recording_session = recording_session or session
         self.contract = contract
         self.pool = pool
         self.kinematics = kinematics
@@ -302,7 +306,7 @@ class RunExecutor:
         recorder = None
         if config.recording:
             recorder = SessionRecorder(
-                self.session,
+                self.recording_session,
                 f"{keys.PREFIX}/{robot}/**",
                 out / ArtifactName.RECORDING.value,
                 self.contract,

@@ -125,7 +125,12 @@ def serve_api(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     session = interruptibly(stop, "planner API", "reaching the Zenoh network",
                             lambda: zenoh.open(conf))  # fmt: skip
-    app = create_app(settings, session)
+    try:  # the recordings' own: a burst on a recorded key never delays a run
+        recording: zenoh.Session | None = zenoh.open(zenoh_config.companion_from_args(args))
+    except zenoh.ZError as exc:
+        recording = None
+        log.warning("recordings share the planner's session (%s)", exc)
+    app = create_app(settings, session, recording)
     if stop.is_set():
         exit_now(0)
     http = _head_timeout_protocol()

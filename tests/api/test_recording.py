@@ -41,7 +41,7 @@ from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import Contract, load_schemas
 from stack.helpers import Planner, chain_to_world
 
-from .helpers import SHORT, ApiServer
+from .helpers import SHORT, TERMINAL, ApiServer
 
 ROBOT = "rec0"
 #: Foxglove's views of a key, one per message of the key.
@@ -518,3 +518,19 @@ def test_recorder_service_killed_mid_run(
     assert repair(out, fixed) == len(recovered.messages)
     assert sorted(read_messages(fixed)) == sorted(recovered.messages)
     same_as_ours(fixed, read_messages(fixed))  # the repaired file opens in Foxglove
+
+
+def test_a_burst_on_a_recorded_key_does_not_starve_the_run(api: ApiServer, stack: Stack) -> None:
+    """30,000 puts of 7 bytes on a made-up key of the recorded robot, during a recorded
+    realtime run: the recording's intake is its own, and the run goes on to its end."""
+    run_id = api.submit(algorithms=["PO-HU"], trials=1, n_points=60, clock="realtime",
+                        recording=True)  # fmt: skip
+    api.wait(run_id, lambda r: r["progress"]["steps_done"] >= 5 or r["state"] in TERMINAL)
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        publisher = session.declare_publisher(f"cotransport/{ROBOT}/q0")
+        for _ in range(30_000):
+            publisher.put(b"garbage")
+        publisher.undeclare()
+    run = api.wait(run_id)
+    assert run["state"] == "finished", run["error"]
+    assert run["progress"]["steps_done"] == 59

@@ -87,6 +87,7 @@ class Mailbox:
         self.lanes = lanes
         self.last_tag: dict[str, bytes] = {}  # the tag of the frame :meth:`wait` returned last
         self.halted = ""  # why the robot side halted the run ("" while it goes on)
+        self.crowded = False  # frames not the run's came before its keys, maybe pushing out its own
         self._frames: dict[tuple[str, int], tuple[Frame, bytes]] = {}  # with their tags
         self.rejected: Counter[tuple[str, str]] = Counter()  # (kind, reason) -> frames
         # before the keys: the newest few of each (kind, step), with their payloads and tags
@@ -108,8 +109,9 @@ class Mailbox:
             for (name, step), waiting in list(self._unverified.items()):
                 if name in names:
                     del self._unverified[(name, step)]
+                    self.crowded |= len(waiting) == waiting.maxlen  # some may be gone
                     for frame, payload, tag in waiting:
-                        self._take(name, step, frame, payload, tag)
+                        self.crowded |= not self._take(name, step, frame, payload, tag)
             self._ready.notify_all()
 
     def has(self, name: str, step: int) -> bool:
@@ -117,17 +119,20 @@ class Mailbox:
         with self._ready:
             return (name, step) in self._frames
 
-    def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> None:
-        """(holds _ready) Keep a frame of this run if its signature is the run's."""
+    def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> bool:
+        """(holds _ready) Keep a frame of this run if its signature is the run's; whether
+        it is the run's."""
         if not auth.signed_by(self._keys[name], payload, tag):
             self.contract.rejected[self.KINDS[name]] += 1
             self.rejected[(self.KINDS[name], "not signed")] += 1
             why = "not signed by the run's " + ("predictor" if name == "horizon" else "robot")
             self.contract.report(log, BadMessage(self.KINDS[name], "$", why))
-        elif name == "state" and "halt" in frame.header:
+            return False
+        if name == "state" and "halt" in frame.header:
             self.halted = self.halted or frame.header["halt"]
         elif (name, step) not in self._frames:
             self._frames[(name, step)] = (frame, tag or b"")  # the first signed one counts
+        return True
 
     def _handler(self, name: str) -> Callable[[zenoh.Sample], None]:
         kind = self.KINDS[name]
@@ -325,8 +330,10 @@ class RemoteWorld:
         self._robot_key = bytes.fromhex(answer["run_key"])
         self._mailbox.trust(["state", "human"], self._robot_key)
         self.n_points = int(answer["n_points"])
-        if not (self._mailbox.has("state", 0) and self._mailbox.has("human", 0)):
-            self._resend()  # crowded out before the keys came, or lost: asked for again
+        if self._mailbox.crowded and not (
+            self._mailbox.has("state", 0) and self._mailbox.has("human", 0)
+        ):
+            self._resend()  # crowded out before the keys came: asked for again at once
         return self.n_points
 
     def _command(self, payload: bytes) -> None:

@@ -63,6 +63,18 @@ def from_args(args: argparse.Namespace) -> zenoh.Config:
     return config(args.mode, args.connect, args.listen, args.zenoh_config)
 
 
+def companion_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """The config of a second session of the process that :func:`from_args` configures: it
+    listens nowhere (the first does), and connects where the first connects, or, when that
+    is nowhere (a peer that only listens), to the first's own listen endpoints."""
+    connect = list(args.connect)
+    if not connect and args.mode != "client":
+        connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in args.listen]
+    conf = config(args.mode, connect, (), args.zenoh_config)
+    conf.insert_json5("listen/endpoints", "[]")
+    return conf
+
+
 def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """A publisher for the control loop's keys (state, human, horizon, command): never
     dropped (lockstep runs depend on every message), top priority, sent without batching."""
