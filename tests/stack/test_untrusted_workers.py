@@ -21,6 +21,7 @@ import zenoh
 
 from cotransport.apps.stack import Stack
 from cotransport.runtime import zenoh_config
+from cotransport.runtime.pool import MAX_LIVE, PROBES_AT_ONCE
 from cotransport.services.pose_worker.service import PoseWorker
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
@@ -232,3 +233,66 @@ def test_an_impostor_that_spoils_the_probe_is_not_pinned(stack: Stack, planner: 
     assert not planner.pool.stats["late"].faulty
     assert late.asked >= 2
     assert planner.pool.impostors >= 1
+
+
+class Peak(threading.Thread):
+    """The largest value ``of()`` took while it watched (every 5 ms)."""
+
+    def __init__(self, of: Callable[[], int]) -> None:
+        super().__init__(daemon=True)
+        self.of = of
+        self.peak = of()
+        self.done = threading.Event()
+        self.start()
+
+    def run(self) -> None:
+        while not self.done.wait(0.005):
+            self.peak = max(self.peak, self.of())
+
+    def stop(self) -> int:
+        self.done.set()
+        self.join()
+        return self.peak
+
+
+def test_phantom_worker_tokens_are_bounded(stack: Stack, planner: Planner) -> None:
+    """Whoever may declare ``workers/*`` tokens declares 2,000 with nothing behind them,
+    then churns 6,000 more: the pool keeps MAX_LIVE of them, probes PROBES_AT_ONCE at a time
+    (no thread per token), keeps what it knows of the MAX_LIVE that left last only, and a
+    worker that joins meanwhile is still found; the run's C_total is the in-process one."""
+    pool = planner.pool
+    baseline = threading.active_count()
+    threads, live = Peak(threading.active_count), Peak(lambda: len(pool.live()))
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as phantoms:
+        liveliness = phantoms.liveliness()
+        tokens = [liveliness.declare_token(keys.worker_token(f"phantom{i}")) for i in range(2000)]
+        assert wait_until(lambda: len(pool.live()) >= MAX_LIVE, 60.0)
+        late = "late0"
+        stack.start("late", "cotransport.services.pose_worker", "--id", late)
+        assert wait_until(lambda: late in pool.usable(), 60.0), pool.live()[:5]
+        result = planner.run(robot=ROBOT, **SPEC)
+        for round_ in range(3):  # churn: tokens that come and go
+            for token in tokens:
+                token.undeclare()
+            assert wait_until(lambda: len(pool.live()) == 3, 60.0), len(pool.live())
+            tokens = [
+                liveliness.declare_token(keys.worker_token(f"churn{round_}-{i}"))
+                for i in range(2000)
+            ]
+            assert wait_until(lambda: len(pool.live()) >= MAX_LIVE, 60.0)
+        most_threads, most_live = threads.stop(), live.stop()
+        for token in tokens:
+            token.undeclare()
+        assert wait_until(lambda: len(pool.live()) == 3, 60.0)
+    print(
+        f"{pool.tokens_refused} tokens refused; threads {baseline} -> at most {most_threads}; "
+        f"{len(pool.stats)} workers' stats kept"
+    )
+    expected = in_process_cost(SPEC)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
+    assert most_threads <= baseline + PROBES_AT_ONCE + 3  # + the samplers, + Zenoh's own
+    assert most_live == MAX_LIVE
+    # the live workers, and what is known of the MAX_LIVE tokens that went last
+    assert {"w0", "w1", late} <= set(pool.stats)
+    assert len(pool.stats) <= 3 + MAX_LIVE
+    assert pool.tokens_refused > 0

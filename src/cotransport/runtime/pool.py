@@ -23,7 +23,13 @@ per worker, one request each, queried concurrently:
   Costs only rank candidates: the planner evaluates each winner itself, and some other
   candidates (:meth:`~cotransport.numerics.planning.Planner.select`), and reports a
   disagreement here as a fault, which excludes the worker for good (counted, shown in
-  ``GET /workers``).
+  ``GET /workers``);
+* **bounds**: whoever may declare a ``workers/*`` token could declare thousands. At most
+  :data:`MAX_LIVE` tokens are kept (a new one takes the place of the oldest that never
+  answered its probe, or is refused and counted), at most :data:`PROBES_AT_ONCE` probes
+  run at once (a small pool of threads, one queued probe per worker), and what is known of
+  a worker whose token went is kept for the :data:`MAX_LIVE` that left last, then dropped
+  but for an exclusion, which is remembered for the :data:`MAX_EXCLUDED` latest.
 """
 
 from __future__ import annotations
@@ -32,8 +38,9 @@ import logging
 import threading
 import time
 import uuid
-from collections import Counter, defaultdict
+from collections import Counter, OrderedDict, defaultdict
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -78,6 +85,13 @@ PROBE = Block(
     0.1, ScoreError.CANDIDATE,
 )  # fmt: skip
 PROBE_TIMEOUT_S = 5.0
+#: Live worker tokens kept at most (a deployment has a few workers a host).
+MAX_LIVE = 128
+#: Probes in flight at most: the threads of the probe pool.
+PROBES_AT_ONCE = 4
+#: Excluded workers remembered after their token went (a restart under the same id stays
+#: excluded), the latest this many.
+MAX_EXCLUDED = 1024
 
 
 def unit_work(block: Block) -> float:
@@ -198,10 +212,15 @@ class WorkerPool:
         self.local_parts = 0  # calls scored here because no worker was usable
         self.kept_local = 0  # calls scored here because that was predicted faster
         self.impostors = 0  # replies from a session other than the worker's, ignored
-        self._live: set[str] = set()
+        self.tokens_refused = 0  # tokens beyond MAX_LIVE, none of them replaceable
+        self._live: dict[str, None] = {}  # in the order they joined
+        self._excluded: OrderedDict[str, str] = OrderedDict()  # gone workers' faults
+        self._waiting: OrderedDict[str, None] = OrderedDict()  # tokens with no room yet
+        self._departed: OrderedDict[str, None] = OrderedDict()  # left, stats still kept
         self._busy: dict[str, float] = defaultdict(float)  # work in flight per worker
         self._turn = 0
         self._lock = threading.Lock()
+        self._probes = ThreadPoolExecutor(PROBES_AT_ONCE, thread_name_prefix="worker-probe")
         self._tokens = session.liveliness().declare_subscriber(
             keys.WORKERS, self._on_token, history=True
         )
@@ -213,16 +232,69 @@ class WorkerPool:
         joined = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             if joined:
-                self._live.add(worker)
-                stats = self.stats.setdefault(worker, WorkerStats())
-                stats.benched_until, stats.backoff_s = 0.0, BACKOFF_S[0]
-                stats.probed = threading.Event()
-                stats.replier, stats.probing = "", True  # a new process: pinned anew
+                admitted = self._admit(worker)
             else:
-                self._live.discard(worker)
+                self._leave(worker)
+                admitted = self._admit_waiting()
         log.info("worker %s %s", worker, "joined" if joined else "left")
-        if joined:
-            threading.Thread(target=self._probe, args=(worker, stats), daemon=True).start()
+        for name, stats in admitted:
+            self._probes.submit(self._probe, name, stats)
+
+    def _admit(self, worker: str, new: bool = True) -> list[tuple[str, WorkerStats]]:
+        """(holds _lock) Keep a worker whose token came, if there is room or the oldest
+        token that never answered its probe (and has none queued) makes room; else it waits
+        (the newest :data:`MAX_LIVE` of those that wait), counted if ``new``. Returns the
+        workers to probe."""
+        if worker not in self._live and len(self._live) >= MAX_LIVE:
+            victim = next((w for w in self._live if self._unanswered(w)), None)
+            if victim is None:
+                self.tokens_refused += new
+                self._waiting.pop(worker, None)
+                self._waiting[worker] = None
+                while len(self._waiting) > MAX_LIVE:
+                    self._waiting.popitem(last=False)
+                if new and (self.tokens_refused in (1, 10, 100) or self.tokens_refused % 1000 == 0):
+                    log.warning("%d worker tokens refused: %d live", self.tokens_refused, MAX_LIVE)
+                return []
+            self._leave(victim)
+        self._waiting.pop(worker, None)
+        self._departed.pop(worker, None)
+        self._live[worker] = None
+        stats = self.stats.setdefault(worker, WorkerStats())
+        stats.faulty = stats.faulty or self._excluded.pop(worker, "")
+        stats.benched_until, stats.backoff_s = 0.0, BACKOFF_S[0]
+        stats.probed = threading.Event()
+        stats.replier, stats.probing = "", True  # a new process: pinned anew
+        return [(worker, stats)]
+
+    def _unanswered(self, worker: str) -> bool:
+        """(holds _lock) Whether a live worker never answered its probe and has none queued."""
+        stats = self.stats[worker]
+        return not (stats.replier or stats.probing)
+
+    def _admit_waiting(self) -> list[tuple[str, WorkerStats]]:
+        """(holds _lock) The newest waiting token, kept if it may be now."""
+        if not self._waiting:
+            return []
+        worker, _ = self._waiting.popitem()
+        return self._admit(worker, new=False)
+
+    def _leave(self, worker: str) -> None:
+        """(holds _lock) A worker whose token went: what is known of it is kept for the
+        :data:`MAX_LIVE` that left last (``GET /workers`` after a restart), then dropped,
+        but for its exclusion (remembered for the :data:`MAX_EXCLUDED` latest)."""
+        self._waiting.pop(worker, None)
+        self._busy.pop(worker, None)
+        if self._live.pop(worker, 0) is None:
+            self._departed[worker] = None
+        while len(self._departed) > MAX_LIVE:
+            gone, _ = self._departed.popitem(last=False)
+            stats = self.stats.pop(gone, None)
+            if stats is not None and stats.faulty:
+                self._excluded[gone] = stats.faulty
+                self._excluded.move_to_end(gone)
+                while len(self._excluded) > MAX_EXCLUDED:
+                    self._excluded.popitem(last=False)
 
     def _probe(self, worker: str, stats: WorkerStats) -> None:
         """A first request of one candidate: it opens the route to the worker (a new
@@ -254,7 +326,8 @@ class WorkerPool:
             if pinned:
                 stats.replier = next(iter(valid))
             else:
-                self._busy[worker] -= work
+                if worker in self._live:  # else gone: nothing is kept of it
+                    self._busy[worker] -= work
                 stats.probe_after = time.monotonic() + stats.backoff_s
                 stats.backoff_s = min(2 * stats.backoff_s, BACKOFF_S[1])
         if pinned:  # its round trip is learnt as any request's
@@ -268,6 +341,11 @@ class WorkerPool:
         elif not stats.replier:
             log.warning("worker %s: no valid answer to its probe; probed again later", worker)
         stats.probed.set()
+        if not pinned:  # it may make room for a token that waits
+            with self._lock:
+                admitted = self._admit_waiting()
+            for name, waiting in admitted:
+                self._probes.submit(self._probe, name, waiting)
 
     def live(self) -> list[str]:
         """Workers with a liveliness token, by id."""
@@ -299,8 +377,9 @@ class WorkerPool:
                 turn = self._turn % len(ok)
                 ok = ok[turn:] + ok[:turn]
             ok.sort(key=lambda w: self._busy[w] / self.stats[w].rate)  # stable: turns stay
-        for w in again:  # not pinned yet: probed again, asked once pinned
-            threading.Thread(target=self._probe, args=(w, self.stats[w]), daemon=True).start()
+            probes = [(w, self.stats[w]) for w in again]
+        for w, stats in probes:  # not pinned yet: probed again, asked once pinned
+            self._probes.submit(self._probe, w, stats)
         return ok[: self.max_workers]
 
     def wait_for(self, n: int, timeout_s: float) -> bool:
@@ -311,11 +390,12 @@ class WorkerPool:
                 return False
             time.sleep(0.01)
         with self._lock:
-            probes = [self.stats[w].probed for w in self._live]
-        return all(p.wait(max(0.0, end - time.monotonic())) for p in probes)
+            probed = [self.stats[w].probed for w in self._live]
+        return all(p.wait(max(0.0, end - time.monotonic())) for p in probed)
 
     def close(self) -> None:
         self._tokens.undeclare()
+        self._probes.shutdown(wait=False, cancel_futures=True)
 
     # ------------------------------------------------------------------ trust
 
@@ -445,7 +525,8 @@ class WorkerPool:
             "candidate_request", header, [*head, *arrays], check=False
         )
         with self._lock:
-            self._busy[worker] += sum(p.work(blocks) for p in pieces)
+            if worker in self._live:  # else gone (a probe queued before it left)
+                self._busy[worker] += sum(p.work(blocks) for p in pieces)
         sent_at = time.monotonic()
         key = keys.worker_evaluate(worker)
         # Every reply, not one per key (Zenoh's default): an impostor's must not hide the
@@ -485,7 +566,7 @@ class WorkerPool:
         its deadline with no reply at all (unconsolidated, Zenoh may say nothing of the
         timeout) was late, not gone."""
         answer, why, elapsed_s, late = None, "gone (no reply)", 0.0, False
-        stats = self.stats.setdefault(worker, WorkerStats())
+        stats = self.stats.get(worker) or WorkerStats()  # gone long ago: nothing kept
         for reply in replies:  # ends at the worker's reply or at the timeout
             replier = _replier(reply)
             if replier and stats.replier and replier != stats.replier:
@@ -526,8 +607,11 @@ class WorkerPool:
         late reply alone (a cold start, a busy moment) is not."""
         done = sum(p.work(blocks) for p in pieces)
         with self._lock:
-            self._busy[worker] -= done
-            stats = self.stats.setdefault(worker, WorkerStats())
+            stats = self.stats.get(worker)
+            if stats is None:  # its token went long ago: nothing is kept of it
+                return
+            if worker in self._live:  # else its work in flight went with its token
+                self._busy[worker] -= done
             if outcome != "ok":
                 stats.fallbacks += 1
                 stats.misses += 1
