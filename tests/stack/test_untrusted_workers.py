@@ -285,7 +285,7 @@ def test_phantom_worker_tokens_are_bounded(stack: Stack, planner: Planner) -> No
             token.undeclare()
         assert wait_until(lambda: len(pool.live()) == 3, 60.0)
     print(
-        f"{pool.tokens_refused} tokens refused; threads {baseline} -> at most {most_threads}; "
+        f"live tokens at most {most_live}; threads {baseline} -> at most {most_threads}; "
         f"{len(pool.stats)} workers' stats kept"
     )
     expected = in_process_cost(SPEC)
