@@ -183,6 +183,7 @@ def run_public(held: Services, row: RunRow) -> RunPublic:
         results=artifacts.algorithm_results(config, trials),
         trials=trials,
         error=row.error,
+        rejected=row.rejected or {},
     )
 
 

@@ -97,7 +97,7 @@ def step_table(result: ClosedLoopResult, lane: int) -> dict[str, np.ndarray]:
         "cost": np.concatenate([[0.0], cost]),
         "accumulated": np.concatenate([[0.0], np.cumsum(cost)]),
         "plan_us": np.concatenate([[np.nan], result.plan_seconds * 1e6]),
-        "deadline_met": np.concatenate([[True], result.plan_seconds <= DT_S]),
+        "deadline_met": np.concatenate([[True], ~result.late(DT_S)]),
     }
 
 

@@ -28,6 +28,7 @@ import queue
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -316,6 +317,7 @@ class RunExecutor:
         batches = [[lane] for lane in lanes] if config.target is Target.FETCH else [lanes]
         finished: list[tuple[list[Lane], ClosedLoopResult]] = []
         failure: CotransportError | None = None
+        rejected: Counter[tuple[str, str]] = Counter()  # of every batch, by kind and why
         try:
             for i, batch in enumerate(batches):
                 with self._lock:
@@ -330,7 +332,8 @@ class RunExecutor:
                     setup_timeout_s=self.settings.setup_timeout_s, cancel=live.cancel,
                     on_step=self._progress(live, len(batch)),
                 )  # fmt: skip
-                misses = int(np.sum(result.plan_seconds > DT_S))
+                count_rejected(rejected, result.rejected or {})
+                misses = result.deadline_misses(DT_S)
                 rows = [
                     TrialPublic(
                         algorithm=lane.variant, trial=lane.trial, **result.totals(j),
@@ -345,6 +348,7 @@ class RunExecutor:
                 finished.append((batch, result))
         except CotransportError as exc:  # RunError, or a setup the planner refused
             failure = exc
+            count_rejected(rejected, getattr(exc, "rejected", {}))
             log.warning("run %s: %s", run_id, exc)
         finally:
             lost = None
@@ -364,7 +368,10 @@ class RunExecutor:
             log.warning("run %s: artifacts not written: %s", run_id, exc)
         state, error = self._ended(live, failure)
         error = error or lost
-        self.store.finish(run_id, state, live.steps_done, error)
+        by_kind: dict[str, dict[str, int]] = {}
+        for (kind, why), count in sorted(rejected.items()):
+            by_kind.setdefault(kind, {})[why] = count
+        self.store.finish(run_id, state, live.steps_done, error, by_kind)
         log.info("run %s %s (%d trials)", run_id, state.value, live.trials_done)
 
     # ------------------------------------------------------------------ experiments
@@ -436,6 +443,13 @@ class RunExecutor:
             state = RunState.QUEUED  # its units are kept: it resumes at the next start
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("experiment %s %s", run_id, state.value)
+
+
+def count_rejected(counts: Counter[tuple[str, str]], rejected: dict[str, dict[str, int]]) -> None:
+    """Add a batch's refused frames (by kind, then why) to ``counts``."""
+    for kind, reasons in rejected.items():
+        for why, count in reasons.items():
+            counts[(kind, why)] += count
 
 
 def experiment_batches(sweep: Sweep, lanes_per_batch: int) -> list[BatchOfCell]:

@@ -199,7 +199,9 @@ class TrialPublic(BaseModel):
     pose: float = Field(description="Σ κ‖θ̄ − θ‖², the pose-change part of C_total.")
     steps: int = Field(ge=0, description="Control steps of the trial (T − 1).")
     deadline_misses: int = Field(
-        ge=0, description="Steps whose planning took longer than τ = 0.1 s."
+        ge=0,
+        description="Steps whose planning took longer than τ = 0.1 s, or (realtime) whose "
+        "period the robot ran with u = 0 because its command came too late.",
     )
 
 
@@ -231,6 +233,12 @@ class RunPublic(BaseModel):
     results: list[AlgorithmResult] = Field(description="Per algorithm, over finished trials.")
     trials: list[TrialPublic] = Field(description="Every finished trial.")
     error: str | None = Field(description="Why it failed, for state 'failed'.")
+    rejected: dict[str, dict[str, int]] = Field(
+        default_factory=dict,
+        description="Frames on the run's keys the planner refused, by kind and why (not "
+        "signed, malformed, robot, lanes, other observation: schemas/run_event.json), all "
+        "its batches together; empty while it runs, or if none was.",
+    )
 
 
 class RunsPublic(BaseModel):

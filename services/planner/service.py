@@ -19,7 +19,6 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
@@ -48,7 +47,7 @@ REQUEST_HEAD_TIMEOUT_S = 10.0
 
 def trial_lines(spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult) -> list[dict[str, Any]]:
     """One summary per lane (trial) of a batch's result."""
-    misses = int(np.sum(result.plan_seconds > spec.planner_config(lanes[0].variant).dt_s))
+    misses = result.deadline_misses(spec.planner_config(lanes[0].variant).dt_s)
     scored = Counter[str]()
     for step in result.sources:
         scored.update(step)

@@ -33,7 +33,8 @@ CREATE TABLE IF NOT EXISTS runs (
     started_ns INTEGER,
     finished_ns INTEGER,
     steps_done INTEGER NOT NULL DEFAULT 0,
-    error TEXT
+    error TEXT,
+    rejected TEXT
 );
 CREATE INDEX IF NOT EXISTS runs_by_seq ON runs (seq);
 CREATE TABLE IF NOT EXISTS trials (
@@ -69,6 +70,7 @@ class RunRow:
     finished_ns: int | None
     steps_done: int
     error: str | None
+    rejected: dict[str, dict[str, int]] | None = None  # refused frames, by kind and why
 
 
 class RunStore:
@@ -86,6 +88,8 @@ class RunStore:
         columns = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
         if "kind" not in columns:  # a database of a release without experiments
             self._db.execute("ALTER TABLE runs ADD COLUMN kind TEXT NOT NULL DEFAULT 'run'")
+        if "rejected" not in columns:  # one of a release that did not count them
+            self._db.execute("ALTER TABLE runs ADD COLUMN rejected TEXT")
         columns = {row[1] for row in self._db.execute("PRAGMA table_info(trials)")}
         if "cost_total_executed" not in columns:  # one of a release with one accounting
             self._db.execute("ALTER TABLE trials ADD COLUMN cost_total_executed REAL")
@@ -143,13 +147,19 @@ class RunStore:
         return bool(changed)
 
     def finish(
-        self, run_id: str, state: RunState, steps_done: int, error: str | None = None
+        self,
+        run_id: str,
+        state: RunState,
+        steps_done: int,
+        error: str | None = None,
+        rejected: dict[str, dict[str, int]] | None = None,
     ) -> None:
+        counted = json.dumps(rejected) if rejected is not None else None
         with self._transaction() as db:
             db.execute(
-                "UPDATE runs SET state = ?, finished_ns = ?, steps_done = ?, error = ? "
-                "WHERE id = ?",
-                (state.value, time.time_ns(), steps_done, error, run_id),
+                "UPDATE runs SET state = ?, finished_ns = ?, steps_done = ?, error = ?, "
+                "rejected = ? WHERE id = ?",
+                (state.value, time.time_ns(), steps_done, error, counted, run_id),
             )
 
     def cancel_queued(self, run_id: str) -> bool:
@@ -200,7 +210,8 @@ class RunStore:
     # ------------------------------------------------------------------ reads
 
     _COLUMNS = (
-        "id, kind, state, robot, config, created_ns, started_ns, finished_ns, steps_done, error"
+        "id, kind, state, robot, config, created_ns, started_ns, finished_ns, steps_done, "
+        "error, rejected"
     )
 
     @staticmethod
@@ -208,7 +219,11 @@ class RunStore:
         kind = JobKind(row[1])
         model = ExperimentCreate if kind is JobKind.EXPERIMENT else RunCreate
         config = model.model_validate(json.loads(row[4]))
-        return RunRow(row[0], kind, RunState(row[2]), row[3], config, *row[5:])
+        created_ns, started_ns, finished_ns, steps_done, error, rejected = row[5:]
+        return RunRow(
+            row[0], kind, RunState(row[2]), row[3], config, created_ns, started_ns,
+            finished_ns, steps_done, error, json.loads(rejected) if rejected else None,
+        )  # fmt: skip
 
     def get(self, run_id: str) -> RunRow | None:
         rows = self._query(f"SELECT {self._COLUMNS} FROM runs WHERE id = ?", (run_id,))

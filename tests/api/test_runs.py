@@ -5,10 +5,19 @@ from __future__ import annotations
 import csv
 import io
 import math
+import queue
+import threading
+import time
+from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
+from cotransport.apps.stack import Stack
+from cotransport.runtime import zenoh_config
+from cotransport.wire import keys
+from cotransport.wire.messages import Contract
 from stack.helpers import in_process_cost
 
 from .helpers import SHORT, ApiServer
@@ -165,3 +174,42 @@ def test_workers_and_health(api: ApiServer) -> None:
     assert workers["deadline_ms"] == pytest.approx(30.0)
     health = api.client.get("/healthz").json()
     assert health["status"] == "ok"
+
+
+def test_a_runs_record_counts_the_frames_it_refused(api: ApiServer, stack: Stack) -> None:
+    """Another session puts an unsigned state for the next step after each of the run's:
+    the run goes on with the same numbers, and ``GET /runs/{id}`` counts what its planner
+    refused, by kind and why."""
+    contract, sent = Contract(), []
+    seen: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+    zeros = [("base_xy", 2), ("theta", 8), ("ee_pose", 6), ("u_executed", 9)]
+
+    def forge(session: zenoh.Session) -> None:
+        publisher = session.declare_publisher(keys.state("fetch0"))
+        while (head := seen.get()) is not None:
+            if len(sent) < 20 and head["stamp_us"] != 1:  # not one of its own
+                fake = {**head, "step": head["step"] + 1, "stamp_us": 1}
+                arrays = [(name, np.zeros((head["lanes"], width))) for name, width in zeros]
+                publisher.put(contract.encode_frame("robot_state", fake, arrays))
+                sent.append(fake["step"])
+        publisher.undeclare()
+
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        forger = threading.Thread(target=forge, args=(session,))
+        forger.start()
+        subscriber = session.declare_subscriber(
+            keys.state("fetch0"),
+            lambda s: seen.put(contract.decode_frame("robot_state", s.payload.to_bytes()).header),
+        )
+        time.sleep(0.5)  # its subscription reaches the router
+        config = {"algorithms": ["PO-HU"], "trials": 1, "n_points": SHORT}
+        run = api.wait(api.submit(**config))
+        subscriber.undeclare()
+        seen.put(None)
+        forger.join(10)
+    assert run["state"] == "finished", run["error"]
+    assert len(sent) == 20
+    print(f"refused: {run['rejected']}")
+    assert 1 <= run["rejected"]["robot_state"]["not signed"] <= len(sent)
+    expected = in_process_cost(trial_spec(config, "PO-HU", 0))
+    assert run["trials"][0]["cost_total"] == pytest.approx(expected, rel=1e-9)

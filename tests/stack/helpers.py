@@ -37,7 +37,7 @@ class TrialOutcome(NamedTuple):
 
 
 def outcome(result: ClosedLoopResult, lane: int = 0) -> TrialOutcome:
-    met = result.plan_seconds <= DT_S
+    met = ~result.late(DT_S)
     records = [
         {"sources": sources, "deadline_met": bool(ok), "plan_us": float(s * 1e6), "u": u.tolist()}
         for sources, ok, s, u in zip(

@@ -23,13 +23,15 @@ import pytest
 import zenoh
 
 from cotransport.apps.stack import Stack
+from cotransport.numerics.planning import Plan
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime import zenoh_config
-from cotransport.runtime.remote import RunError, wire_run_id
+from cotransport.runtime.remote import RunError, run_batch, wire_run_id
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract, load_schemas, now_us
 
-from .helpers import Planner, in_process_cost
+from .helpers import KIN, Planner, in_process_cost, trial_spec
 
 ROBOT = "fetch0"
 SPEC: dict[str, Any] = {"trajectory": "B", "variant": "PO-HU", "trial": 2, "n_points": 120}
@@ -340,3 +342,29 @@ def test_batch_run_ids_cannot_be_guessed() -> None:
     for run_id in ids:
         assert run_id.startswith("0123456789abcdef.slalom_P_Q1000_q0.4.100.")
         assert pattern.fullmatch(run_id)
+
+
+def test_a_period_the_robot_ran_without_a_command_is_a_deadline_miss(
+    stack: Stack, planner: Planner
+) -> None:
+    """A realtime run whose planner is held for 0.15 s after step 5 (as a burst on its
+    session would hold it): the robot side runs the next period with u = 0 and says so in
+    its state, and that step is a deadline miss though its planning took no time at all."""
+    spec, lane = trial_spec(**{**SPEC, "n_points": 30, "clock": "realtime"})
+
+    def hold(step: int, plans: list[Plan]) -> None:
+        if step == 5:
+            time.sleep(0.15)  # longer than a period: the robot's next one has no command
+
+    result = run_batch(
+        planner.session, planner.contract, spec, [lane], ROBOT, wire_run_id("held"),
+        planner.pool, KIN, message_timeout_s=30.0, on_step=hold,
+    )  # fmt: skip
+    assert result.periods_missed is not None
+    print(
+        f"periods missed: {np.flatnonzero(result.periods_missed).tolist()}; step 6 planned in "
+        f"{result.plan_seconds[6] * 1e3:.1f} ms (the old count, planning over τ, missed it)"
+    )
+    assert result.periods_missed[6]  # the period after the held step
+    assert result.late(DT_S)[6]
+    assert result.deadline_misses(DT_S) >= int(result.periods_missed.sum()) >= 1

@@ -88,6 +88,20 @@ class ClosedLoopResult(NamedTuple):
     commands: FloatArray  # (trials, T−1, 9) the commands u(t) the planner sent
     plan_seconds: FloatArray  # (T−1,) wall time of each step's planning, scoring included
     sources: list[dict[str, int]]  # (T−1,) who scored how many candidates at each step
+    # (T−1,) realtime, through the services: the periods that ran with u = 0, their
+    # command too late for the robot (None: not known, as in process)
+    periods_missed: NDArray[np.bool_] | None = None
+    rejected: dict[str, dict[str, int]] | None = None  # frames refused, by kind and why
+
+    def late(self, dt_s: float) -> NDArray[np.bool_]:
+        """(T−1,) the steps that missed their deadline: planning took longer than ``dt_s``
+        (s), or the robot ran the period without a fresh command."""
+        late = self.plan_seconds > dt_s
+        return late if self.periods_missed is None else late | self.periods_missed
+
+    def deadline_misses(self, dt_s: float) -> int:
+        """How many steps missed their deadline (:meth:`late`)."""
+        return int(np.sum(self.late(dt_s)))
 
     def totals(self, lane: int) -> dict[str, float]:
         """Lane ``lane``'s C_total in both accountings and its terms, by the names the

@@ -53,7 +53,15 @@ COST_IN_EVENT_MAX, ANGLE_IN_EVENT_MAX = 1e15, 1e9
 
 
 class RunError(CotransportError):
-    """A run could not go on (a service did not answer, a message never came)."""
+    """A run could not go on (a service did not answer, a message never came).
+
+    Attributes:
+        rejected: What the planner refused of the run's frames until then, by kind and why.
+    """
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)
+        self.rejected: dict[str, dict[str, int]] = {}
 
 
 class Mailbox:
@@ -215,6 +223,14 @@ class Mailbox:
             frame, self.last_tag[name] = self._frames.pop((name, step))
             return frame
 
+    def rejections(self) -> dict[str, dict[str, int]]:
+        """What was refused so far, by kind and why (``run_event.json``'s ``rejected``)."""
+        with self._ready:
+            out: dict[str, dict[str, int]] = {}
+            for (kind, why), count in sorted(self.rejected.items()):
+                out.setdefault(kind, {})[why] = count
+            return out
+
     def close(self) -> None:
         for subscriber in self._subscribers:
             subscriber.undeclare()
@@ -308,6 +324,8 @@ class RemoteWorld:
         self._horizon_at = 0.0  # perf_counter() when the step's horizon came
         self._observed_xy = np.zeros(2)
         self.plan_s = 0.0  # the last step's planning time: horizon in to command out (s)
+        self.periods_missed: list[bool] = []  # (steps so far,) u = 0 at the robot: too late
+        self._missed = 0  # the robot side's count of such periods
         self.base_xy = np.zeros(2)  # the first lane's base at the last step planned (m)
 
     def setup(self) -> int:
@@ -362,7 +380,11 @@ class RemoteWorld:
 
     def _observe(self, step: int) -> Observation:
         wait = self._mailbox.wait
-        state = wait("state", step, self.message_timeout_s, self._resend).arrays
+        frame = wait("state", step, self.message_timeout_s, self._resend)
+        state, missed = frame.arrays, frame.header.get("missed", 0)
+        if step > 0:  # the period before it ran with u = 0: its command came too late
+            self.periods_missed.append(missed > self._missed)
+        self._missed = max(self._missed, missed)
         human = wait("human", step, self.message_timeout_s, self._resend).arrays
         self._human_tags[step] = self._mailbox.last_tag["human"]
         self._human_tags.pop(step - 2, None)
@@ -413,6 +435,10 @@ class RemoteWorld:
                 "what it was sent or less: another participant is commanding it"
             )
         return observed
+
+    def rejections(self) -> dict[str, dict[str, int]]:
+        """The frames of the run's keys refused so far, by kind and why."""
+        return self._mailbox.rejections()
 
     def close(self) -> None:
         """End the run on the robot side (it stops the robot) and on the predictor, freeing
@@ -544,11 +570,16 @@ def run_batch(
             groups, world, spec.weights(), noise, scorer, step_done,
             actuators=spec.actuator_model(), compensate=spec.compensation,
         )  # fmt: skip
-        event("finished", lanes=len(lanes), steps=n_points - 1)
-        return result
+        rejected = world.rejections()
+        event("finished", lanes=len(lanes), steps=n_points - 1, rejected=rejected)
+        missed = np.array(world.periods_missed, dtype=bool)
+        return result._replace(periods_missed=missed, rejected=rejected)
     except CotransportError as exc:
+        rejected = world.rejections()
+        if isinstance(exc, RunError):
+            exc.rejected = rejected
         if str(exc) != "cancelled":
-            event("failed", error=str(exc)[:2000])
+            event("failed", error=str(exc)[:2000], rejected=rejected)
         raise
     finally:
         world.close()

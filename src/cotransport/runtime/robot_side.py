@@ -326,7 +326,9 @@ class RobotSide:
         log.error("robot %s: run %s halted: %s", run.setup.robot, run.setup.run_id, why)
         self._halted(run, why)
         head = self._head(run, run.step + 1, halt=why[:MAX_HALT_CHARS])
-        state = self.contract.encode_frame("robot_state", head, self._state(run), check=False)
+        state = self.contract.encode_frame(
+            "robot_state", self._state_head(run, head), self._state(run), check=False
+        )
         self._publish_raw(keys.state(run.setup.robot), state, auth.sign(run.key, state))
 
     def run_of(self, robot: str) -> RobotRun | None:
@@ -428,7 +430,9 @@ class RobotSide:
         human = self.contract.encode_frame(
             "human_observation", head, [("pose", run.human[:, run.step])], check=False
         )
-        state = self.contract.encode_frame("robot_state", head, arrays, check=False)
+        state = self.contract.encode_frame(
+            "robot_state", self._state_head(run, head), arrays, check=False
+        )
         run.published = [
             (keys.human(setup.robot), human, auth.sign(run.key, human)),
             (keys.state(setup.robot), state, auth.sign(run.key, state)),
@@ -447,6 +451,11 @@ class RobotSide:
             "lanes": run.lanes,
             **extra,
         }
+
+    @staticmethod
+    def _state_head(run: RobotRun, head: dict[str, Any]) -> dict[str, Any]:
+        """A state frame's header: in realtime, with the periods run without a command."""
+        return {**head, "missed": run.missed} if run.realtime else head
 
     def _state(self, run: RobotRun) -> list[tuple[str, FloatArray]]:
         """The arrays of ``run``'s state now, in the robot_state frame's order."""
