@@ -30,7 +30,7 @@ SEEN = {
     "command-legal": "not signed by the run's planner",
     "command-huge": "bad command message",
     "setup-legal": "refused: robot fetch0 is in run",
-    "setup-huge": "bad run_setup message",
+    "setup-huge": "refused: robot fetch0 is in run",  # busy: answered before it is read
 }
 
 
