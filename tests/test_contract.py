@@ -11,10 +11,10 @@ import jsonschema
 import numpy as np
 import pytest
 
+from cotransport.numerics.trajectories import MAX_PATH_POINTS
 from cotransport.spec import RunSpec
 from cotransport.wire import frames
 from cotransport.wire.frames import LAYOUTS
-from cotransport.numerics.trajectories import MAX_PATH_POINTS
 from cotransport.wire.messages import (
     KINDS,
     MAX_BYTES_OF,

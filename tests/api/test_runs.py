@@ -180,7 +180,7 @@ def test_a_runs_record_counts_the_frames_it_refused(api: ApiServer, stack: Stack
     """Another session puts an unsigned state for the next step after each of the run's:
     the run goes on with the same numbers, and ``GET /runs/{id}`` counts what its planner
     refused, by kind and why."""
-    contract, sent = Contract(), []
+    contract, sent = Contract(), list[int]()
     seen: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
     zeros = [("base_xy", 2), ("theta", 8), ("ee_pose", 6), ("u_executed", 9)]
 
