@@ -15,7 +15,9 @@ One job at a time, in submission order:
   (``table1.csv``, ``table1.md``, the figures) is the same code's. An experiment cut off by
   a stop of the API resumes from its units when the API starts again.
 
-A run with ``recording`` writes every key of its robot to MCAP while it executes.
+A run with ``recording`` writes every key of its robot to MCAP while it executes, from a
+Zenoh session of its own (``recording_session``): a burst on a recorded key waits in that
+session's intake, never in front of the run's control frames.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import queue
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,7 +52,7 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.runtime.remote import Cancel, Lane, RunError, lanes_of, run_batch
+from cotransport.runtime.remote import Cancel, Lane, RunError, lanes_of, run_batch, wire_run_id
 from cotransport.spec import Cell, Clock, RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
@@ -138,8 +141,10 @@ class RunExecutor:
         store: RunStore,
         settings: ApiSettings,
         fleet: SimFleet,
+        recording_session: zenoh.Session | None = None,
     ) -> None:
         self.session = session
+        self.recording_session = recording_session or session
         self.contract = contract
         self.pool = pool
         self.fleet = fleet
@@ -310,7 +315,7 @@ class RunExecutor:
         recorder = None
         if config.recording:
             recorder = SessionRecorder(
-                self.session,
+                self.recording_session,
                 f"{keys.PREFIX}/{robot}/**",
                 out / ArtifactName.RECORDING.value,
                 self.contract,
@@ -320,6 +325,7 @@ class RunExecutor:
         batches = [[lane] for lane in lanes] if config.target is Target.FETCH else [lanes]
         finished: list[tuple[list[Lane], ClosedLoopResult]] = []
         failure: CotransportError | None = None
+        rejected: Counter[tuple[str, str]] = Counter()  # of every batch, by kind and why
         try:
             for i, batch in enumerate(batches):
                 with self._lock:
@@ -328,13 +334,14 @@ class RunExecutor:
                     live.trial = one.trial if one else None
                     live.version += 1
                 result = run_batch(
-                    self.session, self.contract, spec, batch, robot, f"{run_id}.{i}",
+                    self.session, self.contract, spec, batch, robot, wire_run_id(run_id, i),
                     self.scorer_for(spec), self.kinematics,
                     message_timeout_s=self.settings.message_timeout_s,
                     setup_timeout_s=self.settings.setup_timeout_s, cancel=live.cancel,
                     on_step=self._progress(live, len(batch)),
                 )  # fmt: skip
-                misses = int(np.sum(result.plan_seconds > DT_S))
+                count_rejected(rejected, result.rejected or {})
+                misses = result.deadline_misses(DT_S)
                 rows = [
                     TrialPublic(
                         algorithm=lane.variant, trial=lane.trial, **result.totals(j),
@@ -349,6 +356,7 @@ class RunExecutor:
                 finished.append((batch, result))
         except CotransportError as exc:  # RunError, or a setup the planner refused
             failure = exc
+            count_rejected(rejected, getattr(exc, "rejected", {}))
             log.warning("run %s: %s", run_id, exc)
         finally:
             lost = None
@@ -368,7 +376,10 @@ class RunExecutor:
             log.warning("run %s: artifacts not written: %s", run_id, exc)
         state, error = self._ended(live, failure)
         error = error or lost
-        self.store.finish(run_id, state, live.steps_done, error)
+        by_kind: dict[str, dict[str, int]] = {}
+        for (kind, why), count in sorted(rejected.items()):
+            by_kind.setdefault(kind, {})[why] = count
+        self.store.finish(run_id, state, live.steps_done, error, by_kind)
         log.info("run %s %s (%d trials)", run_id, state.value, live.trials_done)
 
     # ------------------------------------------------------------------ experiments
@@ -406,7 +417,7 @@ class RunExecutor:
             try:
                 result = run_batch(
                     self.session, self.contract, batch.cell.spec, batch.lanes(), robot,
-                    f"{run_id}.{batch.cell.key}.{batch.trials.start}",
+                    wire_run_id(run_id, batch.cell.key, batch.trials.start),
                     self.scorer_for(batch.cell.spec), self.kinematics,
                     message_timeout_s=settings.message_timeout_s,
                     setup_timeout_s=settings.setup_timeout_s, cancel=stop, on_step=step_done,
@@ -444,6 +455,13 @@ class RunExecutor:
             state = RunState.QUEUED  # its units are kept: it resumes at the next start
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("experiment %s %s", run_id, state.value)
+
+
+def count_rejected(counts: Counter[tuple[str, str]], rejected: dict[str, dict[str, int]]) -> None:
+    """Add a batch's refused frames (by kind, then why) to ``counts``."""
+    for kind, reasons in rejected.items():
+        for why, count in reasons.items():
+            counts[(kind, why)] += count
 
 
 def experiment_batches(sweep: Sweep, lanes_per_batch: int) -> list[BatchOfCell]:

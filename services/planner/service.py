@@ -21,7 +21,6 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
@@ -53,7 +52,7 @@ def trial_lines(
 ) -> list[dict[str, Any]]:
     """One summary per lane (trial) of a batch's result: its costs, and the batch's steps,
     misses, wall time and who scored what share of its candidates."""
-    misses = int(np.sum(result.plan_seconds > spec.planner_config(lanes[0].variant).dt_s))
+    misses = result.deadline_misses(spec.planner_config(lanes[0].variant).dt_s)
     scored = Counter[str]()
     for step in result.sources:
         scored.update(step)
@@ -148,7 +147,12 @@ def serve_api(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     session = interruptibly(stop, "planner API", "reaching the Zenoh network",
                             lambda: zenoh.open(conf))  # fmt: skip
-    app = create_app(settings, session)
+    try:  # the recordings' own: a burst on a recorded key never delays a run
+        recording: zenoh.Session | None = zenoh.open(zenoh_config.companion_from_args(args))
+    except zenoh.ZError as exc:
+        recording = None
+        log.warning("recordings share the planner's session (%s)", exc)
+    app = create_app(settings, session, recording)
     if stop.is_set():
         exit_now(0)
     http = _head_timeout_protocol()

@@ -11,11 +11,12 @@ stops naming it.
 from __future__ import annotations
 
 import queue
+import re
 import secrets
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -23,13 +24,14 @@ import zenoh
 
 from cotransport.apps.stack import Stack
 from cotransport.numerics.planning import Plan
+from cotransport.numerics.trajectories import DT_S
 from cotransport.runtime import zenoh_config
-from cotransport.runtime.remote import RunError
+from cotransport.runtime.remote import RunError, run_batch, wire_run_id
 from cotransport.spec import RunSpec
 from cotransport.wire import keys
-from cotransport.wire.messages import Contract, now_us
+from cotransport.wire.messages import Contract, load_schemas, now_us
 
-from .helpers import Hold, Planner, in_process_cost
+from .helpers import KIN, Hold, Planner, in_process_cost, trial_spec
 
 ROBOT = "fetch0"
 SPEC: dict[str, Any] = {"trajectory": "B", "variant": "PO-HU", "trial": 2, "n_points": 120}
@@ -154,10 +156,13 @@ def test_frames_not_signed_by_the_run_change_nothing(
         assert sum(planner.contract.rejected.values()) - refused_before >= sent // 2
 
 
-def test_a_human_observation_from_elsewhere_stops_the_run(stack: Stack, planner: Planner) -> None:
+def test_a_human_observation_from_elsewhere_costs_a_round_trip(
+    stack: Stack, planner: Planner
+) -> None:
     """Someone publishing the human's handle ahead of the robot side feeds the predictor:
     the planner sees that the horizon comes from an observation the robot side did not
-    sign, and stops the run (detected, not prevented: schemas/keys.md)."""
+    sign, drops it, and names the robot side's to the predictor, which computes the
+    horizon from that one (schemas/keys.md): the run ends as the in-process one does."""
 
     def humans_ahead(intruder: Intruder, state: dict[str, Any]) -> None:
         if state["step"] >= 20:
@@ -166,9 +171,10 @@ def test_a_human_observation_from_elsewhere_stops_the_run(stack: Stack, planner:
             intruder.publish("human", "human_observation", header, [("pose", pose)])
 
     result, sent = with_intruder(stack, planner, humans_ahead)
-    assert sent >= 1
-    assert isinstance(result, RunError)
-    assert "someone else publishes on cotransport/fetch0/human" in str(result)
+    assert sent >= 50
+    assert not isinstance(result, Exception), result
+    expected = in_process_cost(SPEC)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
 
 
 def test_setups_from_elsewhere_are_answered_busy(stack: Stack, planner: Planner) -> None:
@@ -264,3 +270,105 @@ def test_observations_from_elsewhere_do_not_hold_an_abandoned_run(stack: Stack) 
         answer = setup(session, "next")
     print(f"{repeats} observations of steps 0 to {repeats // 2}; then {answer}")
     assert answer["ok"], answer
+
+
+class SetupSpy:
+    """A queryable of its own on the predictor's setup key: it sees each setup of the
+    robot (its run id, answering nothing), and at once puts ``count`` unsigned frames of
+    each of ``names`` for step 0 (from a thread of its own, not Zenoh's callback)."""
+
+    ARRAYS: ClassVar[dict[str, tuple[str, list[tuple[str, int]]]]] = {
+        "state": ("robot_state", [("base_xy", 2), ("theta", 8), ("ee_pose", 6), ("u_executed", 9)]),
+        "human": ("human_observation", [("pose", 6)]),
+    }
+
+    def __init__(self, endpoint: str, names: tuple[str, ...], count: int) -> None:
+        self.contract = Contract()
+        self.names, self.count, self.sent = names, count, 0
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self._setups: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._flood, daemon=True)
+        self._thread.start()
+        self._queryable = self.session.declare_queryable(keys.predictor_setup(ROBOT), self._spy)
+
+    def _spy(self, query: zenoh.Query) -> None:
+        with query:  # finalized, no reply: the planner does not wait for it
+            if query.payload is not None:
+                self._setups.put(self.contract.decode("run_setup", query.payload.to_bytes()))
+
+    def _flood(self) -> None:
+        while (setup := self._setups.get()) is not None:
+            lanes = len(setup["trials"])
+            head = {"robot": ROBOT, "run_id": setup["run_id"], "step": 0, "lanes": lanes}
+            for _ in range(self.count):
+                for name in self.names:
+                    kind, layout = self.ARRAYS[name]
+                    arrays = [(a, np.full((lanes, width), 0.1)) for a, width in layout]
+                    frame = self.contract.encode_frame(kind, {**head, "stamp_us": now_us()}, arrays)
+                    self.session.put(
+                        keys.state(ROBOT) if name == "state" else keys.human(ROBOT), frame
+                    )
+                    self.sent += 1
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+        self._setups.put(None)
+        self._thread.join(10)
+        self.session.close()
+
+
+def test_unsigned_frames_of_step_0_do_not_crowd_out_the_robot_sides(
+    stack: Stack, planner: Planner
+) -> None:
+    """Whoever sees the setup (a queryable on the predictor's key) knows the run id before
+    the robot side answers, and puts unsigned state-0 and human-0 frames first: the robot
+    side's signed ones are kept, or asked for again (a command of step −1), the predictor
+    is told which observation is the robot side's, and the run ends as the in-process one
+    does."""
+    spy = SetupSpy(stack.endpoint, ("state", "human"), count=50)
+    try:
+        time.sleep(0.5)  # its queryable reaches the router
+        result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 30})
+    finally:
+        spy.close()
+    assert spy.sent == 2 * 50
+    expected = in_process_cost({**SPEC, "n_points": 30})
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
+
+
+def test_batch_run_ids_cannot_be_guessed() -> None:
+    """An experiment's batches and a run's trials go on the wire under ids with 64 random
+    bits after their readable parts: knowing the experiment's id (GET /experiments) does
+    not give a batch's before its setup is sent."""
+    pattern = re.compile(load_schemas()["command"]["properties"]["run_id"]["pattern"])
+    ids = {wire_run_id("0123456789abcdef", "slalom_P_Q1000_q0.4", 100) for _ in range(1000)}
+    assert len(ids) == 1000
+    for run_id in ids:
+        assert run_id.startswith("0123456789abcdef.slalom_P_Q1000_q0.4.100.")
+        assert pattern.fullmatch(run_id)
+
+
+def test_a_period_the_robot_ran_without_a_command_is_a_deadline_miss(
+    stack: Stack, planner: Planner
+) -> None:
+    """A realtime run whose planner is held for 0.15 s after step 5 (as a burst on its
+    session would hold it): the robot side runs the next period with u = 0 and says so in
+    its state, and that step is a deadline miss though its planning took no time at all."""
+    spec, lane = trial_spec(**{**SPEC, "n_points": 30, "clock": "realtime"})
+
+    def hold(step: int, plans: list[Plan]) -> None:
+        if step == 5:
+            time.sleep(0.15)  # longer than a period: the robot's next one has no command
+
+    result = run_batch(
+        planner.session, planner.contract, spec, [lane], ROBOT, wire_run_id("held"),
+        planner.pool, KIN, message_timeout_s=30.0, on_step=hold,
+    )  # fmt: skip
+    assert result.periods_missed is not None
+    print(
+        f"periods missed: {np.flatnonzero(result.periods_missed).tolist()}; step 6 planned in "
+        f"{result.plan_seconds[6] * 1e3:.1f} ms (the old count, planning over τ, missed it)"
+    )
+    assert result.periods_missed[6]  # the period after the held step
+    assert result.late(DT_S)[6]
+    assert result.deadline_misses(DT_S) >= int(result.periods_missed.sum()) >= 1

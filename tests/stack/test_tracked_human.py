@@ -8,6 +8,7 @@ of the walk, with tracker noise, poses in another frame, outliers and a NaN amon
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import pty
@@ -360,3 +361,100 @@ def test_a_flood_of_robot_names_does_not_lock_a_person_out(stack: Stack, planner
     finally:
         walker.close()
     assert result.steps == 9
+
+
+class Intruder(threading.Thread):
+    """Another session on the handle key, one second into the walk: ``count`` poses
+    ``every_s`` apart, each ``step_m`` further along x from the person's latest pose,
+    stamped ``stamp_us`` (None: now)."""
+
+    def __init__(
+        self,
+        endpoint: str,
+        walker: Walker,
+        count: int,
+        every_s: float,
+        step_m: float,
+        stamp_us: int | None,
+    ) -> None:
+        super().__init__(daemon=True)
+        self.walker, self.count, self.every_s = walker, count, every_s
+        self.step_m, self.stamp_us = step_m, stamp_us
+        self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
+        self.sent = 0
+
+    def run(self) -> None:
+        publisher = zenoh_config.control_publisher(self.session, keys.handle(self.walker.robot))
+        self.walker.going.wait(60.0)
+        time.sleep(1.0)  # the run is live, the person walking
+        start = np.array(self.walker.good[-1])
+        for i in range(1, self.count + 1):
+            message = json.loads(self.walker.message(start + np.r_[self.step_m * i, 0, 0, 0, 0, 0]))
+            if self.stamp_us is not None:
+                message["stamp_us"] = self.stamp_us
+            publisher.put(json.dumps(message).encode())
+            self.sent += 1
+            time.sleep(self.every_s)
+        publisher.undeclare()
+
+    def close(self) -> None:
+        self.join(10.0)
+        self.session.close()
+
+
+def step_speeds(path: Path) -> np.ndarray:
+    """How fast the recorded human moved from each step to the next (m/s)."""
+    observed = np.array(recorded_human(path))
+    return np.linalg.norm(np.diff(observed[:, :3], axis=0), axis=1) / 0.1
+
+
+def intruded_run(
+    stack: Stack, planner: Planner, robot: str, recording: Path, **attack: Any
+) -> tuple[Intruder, str]:
+    """A tracked realtime run on ``robot`` while an :class:`Intruder` puts poses; how it
+    ended ("": at its last step, or the halt's reason)."""
+    walker = Walker(stack.endpoint, walk(), robot=robot)
+    intruder = Intruder(stack.endpoint, walker, **attack)
+    recorder = SessionRecorder(planner.session, f"cotransport/{robot}/**", recording)
+    walker.start()
+    intruder.start()
+    ended = ""
+    try:
+        assert wait_until(lambda: len(walker.good) > 5)
+        result = planner.run(robot=robot, n_points=N_POINTS, clock="realtime", **TRACKED)
+        assert result.steps == N_POINTS - 1
+    except RunError as exc:
+        ended = str(exc)
+    finally:
+        intruder.close()
+        walker.close()
+        recorder.close()
+    assert intruder.sent == attack["count"]
+    return intruder, ended
+
+
+def test_poses_within_the_noise_do_not_add_up_to_a_sprint(
+    stack: Stack, planner: Planner, tmp_path: Path
+) -> None:
+    """1,001 poses 1 ms apart, each 1.9 cm on (inside the 2 cm noise allowance of a pose:
+    19 m/s): the allowance is granted once over the tracker's window, so the simulated
+    person moves at a person's speed at most; their own poses may then be too far from
+    where they were dragged, and the run halts (the robot stops), never faster."""
+    attack = {"count": 1001, "every_s": 0.001, "step_m": 0.019, "stamp_us": None}
+    _, ended = intruded_run(stack, planner, "sprint0", tmp_path / "run.mcap", **attack)
+    speeds = step_speeds(tmp_path / "run.mcap")
+    print(f"the simulated person's fastest step: {speeds.max():.2f} m/s; {ended or 'finished'}")
+    assert len(speeds) >= 10  # the attack came while the run was live
+    assert speeds.max() <= 3.0 + 0.02 / 0.1  # a person's speed, and the noise once
+    assert not ended or "halted the run: tracker" in ended
+
+
+def test_a_pose_stamped_in_2255_does_not_lock_the_person_out(
+    stack: Stack, planner: Planner, tmp_path: Path
+) -> None:
+    """One pose at the person's place stamped 2**53 - 1 µs is refused (far ahead of their
+    tracker's clock), and the person's own poses go on being taken: the run ends at its
+    last step."""
+    attack = {"count": 1, "every_s": 0.0, "step_m": 0.0, "stamp_us": 2**53 - 1}
+    _, ended = intruded_run(stack, planner, "stamp0", tmp_path / "run.mcap", **attack)
+    assert ended == ""

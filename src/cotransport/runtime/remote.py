@@ -8,7 +8,9 @@ draws, so they give the same C_total.
 
 Robustness: a message that does not come within ``nudge_after_s`` makes the planner publish
 its last command again, which the robot side answers by publishing its state again and the
-predictor its horizon. Trust: only frames of this run, from its robot's keys, with its lane
+predictor its horizon; before the first command, a command of step −1 asks for state 0
+again (at once when the setup is answered without it: frames that came before the keys may
+have been crowded out). Trust: only frames of this run, from its robot's keys, with its lane
 count are taken; and the robot must have executed what it was sent, or less of it (a robot
 may slow a command down, never speed it up or turn it): anything else means someone else
 is commanding it, and the run stops.
@@ -17,9 +19,10 @@ is commanding it, and the run stops.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, NamedTuple, Protocol
 
@@ -50,7 +53,15 @@ COST_IN_EVENT_MAX, ANGLE_IN_EVENT_MAX = 1e15, 1e9
 
 
 class RunError(CotransportError):
-    """A run could not go on (a service did not answer, a message never came)."""
+    """A run could not go on (a service did not answer, a message never came).
+
+    Attributes:
+        rejected: What the planner refused of the run's frames until then, by kind and why.
+    """
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)
+        self.rejected: dict[str, dict[str, int]] = {}
 
 
 class Cancel(Protocol):
@@ -64,10 +75,13 @@ class Mailbox:
 
     Only frames signed with the run's keys count (:mod:`~cotransport.wire.auth`): the robot
     side's for ``state`` and ``human``, the predictor's for ``horizon``. Frames that come
-    before the keys do (the robot side publishes step 0 as it answers the setup) wait, a few
-    per step, until :meth:`trust` gives them; only the next :data:`STEPS_AHEAD` steps are
-    kept, so nothing published far ahead fills memory. A signed state that says the robot
-    side halted the run (``halt``) ends every wait with its reason.
+    before the keys do (the robot side publishes step 0 as it answers the setup) wait, the
+    newest few per step, until :meth:`trust` checks them; from then on each is checked as
+    it comes, so no number of unsigned ones keeps a signed one out (one crowded out before
+    the keys came is asked for again: :meth:`has`). Only the next :data:`STEPS_AHEAD` steps
+    are kept, so nothing published far ahead fills memory. A signed state that says the
+    robot side halted the run (``halt``) ends every wait with its reason. ``rejected``
+    counts what was refused, by kind and reason.
     """
 
     KINDS: ClassVar[dict[str, str]] = {
@@ -87,8 +101,11 @@ class Mailbox:
         self.lanes = lanes
         self.last_tag: dict[str, bytes] = {}  # the tag of the frame :meth:`wait` returned last
         self.halted = ""  # why the robot side halted the run ("" while it goes on)
+        self.crowded = False  # frames not the run's came before its keys, maybe pushing out its own
         self._frames: dict[tuple[str, int], tuple[Frame, bytes]] = {}  # with their tags
-        self._unverified: dict[tuple[str, int], list[tuple[Frame, bytes, bytes | None]]] = {}
+        self.rejected: Counter[tuple[str, str]] = Counter()  # (kind, reason) -> frames
+        # before the keys: the newest few of each (kind, step), with their payloads and tags
+        self._unverified: dict[tuple[str, int], deque[tuple[Frame, bytes, bytes | None]]] = {}
         self._keys: dict[str, bytes] = {}
         self._consumed: dict[str, int] = dict.fromkeys(self.KINDS, -1)
         self._ready = threading.Condition()
@@ -106,20 +123,30 @@ class Mailbox:
             for (name, step), waiting in list(self._unverified.items()):
                 if name in names:
                     del self._unverified[(name, step)]
+                    self.crowded |= len(waiting) == waiting.maxlen  # some may be gone
                     for frame, payload, tag in waiting:
-                        self._take(name, step, frame, payload, tag)
+                        self.crowded |= not self._take(name, step, frame, payload, tag)
             self._ready.notify_all()
 
-    def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> None:
-        """(holds _ready) Keep a frame of this run if its signature is the run's."""
+    def has(self, name: str, step: int) -> bool:
+        """Whether the signed ``name`` frame of ``step`` is here."""
+        with self._ready:
+            return (name, step) in self._frames
+
+    def _take(self, name: str, step: int, frame: Frame, payload: bytes, tag: bytes | None) -> bool:
+        """(holds _ready) Keep a frame of this run if its signature is the run's; whether
+        it is the run's."""
         if not auth.signed_by(self._keys[name], payload, tag):
             self.contract.rejected[self.KINDS[name]] += 1
+            self.rejected[(self.KINDS[name], "not signed")] += 1
             why = "not signed by the run's " + ("predictor" if name == "horizon" else "robot")
             self.contract.report(log, BadMessage(self.KINDS[name], "$", why))
-        elif name == "state" and "halt" in frame.header:
+            return False
+        if name == "state" and "halt" in frame.header:
             self.halted = self.halted or frame.header["halt"]
         elif (name, step) not in self._frames:
             self._frames[(name, step)] = (frame, tag or b"")  # the first signed one counts
+        return True
 
     def _handler(self, name: str) -> Callable[[zenoh.Sample], None]:
         kind = self.KINDS[name]
@@ -137,6 +164,9 @@ class Mailbox:
                     raise BadMessage(kind, "lanes", f"the run has {self.lanes}")
             except BadMessage as exc:
                 self.contract.report(log, exc)
+                with self._ready:
+                    why = exc.field if exc.field in ("robot", "lanes") else "malformed"
+                    self.rejected[(kind, why)] += 1
                 return
             step, tag = head["step"], auth.attachment_of(sample)
             with self._ready:
@@ -149,10 +179,11 @@ class Mailbox:
                 if name in self._keys:
                     self._take(name, step, frame, payload, tag)
                     self._ready.notify_all()
-                else:
-                    waiting = self._unverified.setdefault((name, step), [])
-                    if len(waiting) < self.UNVERIFIED_PER_STEP:
-                        waiting.append((frame, payload, tag))
+                else:  # the newest few: the robot side's comes as its setup is answered
+                    waiting = self._unverified.setdefault(
+                        (name, step), deque(maxlen=self.UNVERIFIED_PER_STEP)
+                    )
+                    waiting.append((frame, payload, tag))
 
         return on_sample
 
@@ -164,30 +195,51 @@ class Mailbox:
         nudge: Callable[[], None] | None = None,
         nudge_after_s: float = 0.5,
         cancel: Cancel | None = None,
+        accept: Callable[[Frame], str] | None = None,
     ) -> Frame:
         """The ``name`` frame of ``step``; calls ``nudge`` every ``nudge_after_s`` while it
         is missing (a message lost to a network fault is asked for again), and gives up
-        then if ``cancel`` is set (a robot side gone need not be waited for)."""
+        then if ``cancel`` is set (a robot side gone need not be waited for).
+
+        Args:
+            accept: Why a signed frame is not the one waited for ("" if it is); one that is
+                not is dropped, counted, and asked for again at once (``nudge``).
+        """
         end = time.monotonic() + timeout_s
         next_nudge = time.monotonic() + nudge_after_s
         with self._ready:
-            while (name, step) not in self._frames:
-                if self.halted:
-                    raise RunError(f"the robot side halted the run: {self.halted}")
-                if cancel is not None and cancel.is_set():
-                    raise RunError("cancelled")
-                now = time.monotonic()
-                if now >= end:
-                    raise RunError(f"no {name} message for step {step} within {timeout_s} s")
-                if nudge is not None and now >= next_nudge:
-                    nudge()
-                    next_nudge = now + nudge_after_s
-                self._ready.wait(min(end, next_nudge) - now)
+            while True:
+                while (name, step) not in self._frames:
+                    if self.halted:
+                        raise RunError(f"the robot side halted the run: {self.halted}")
+                    if cancel is not None and cancel.is_set():
+                        raise RunError("cancelled")
+                    now = time.monotonic()
+                    if now >= end:
+                        raise RunError(f"no {name} message for step {step} within {timeout_s} s")
+                    if nudge is not None and now >= next_nudge:
+                        nudge()
+                        next_nudge = now + nudge_after_s
+                    self._ready.wait(min(end, next_nudge) - now)
+                why = accept(self._frames[(name, step)][0]) if accept is not None else ""
+                if not why:
+                    break
+                del self._frames[(name, step)]
+                self.rejected[(self.KINDS[name], why)] += 1
+                next_nudge = time.monotonic()
             self._consumed[name] = step
             for key in [k for k in self._frames if k[0] == name and k[1] < step]:
                 del self._frames[key]  # bounded: nothing older than what was consumed
             frame, self.last_tag[name] = self._frames.pop((name, step))
             return frame
+
+    def rejections(self) -> dict[str, dict[str, int]]:
+        """What was refused so far, by kind and why (``run_event.json``'s ``rejected``)."""
+        with self._ready:
+            out: dict[str, dict[str, int]] = {}
+            for (kind, why), count in sorted(self.rejected.items()):
+                out.setdefault(kind, {})[why] = count
+            return out
 
     def close(self) -> None:
         for subscriber in self._subscribers:
@@ -278,13 +330,15 @@ class RemoteWorld:
         self.n_points = 0
         self._mailbox = Mailbox(session, contract, robot, run_id, len(trials))
         self._commands = control_publisher(session, keys.command(robot))
-        self._last: tuple[bytes, FloatArray] | None = None
+        self._last: tuple[bytes, int, FloatArray] | None = None  # payload, step, u
         self._robot_key = b""  # from the robot side's setup reply
         self._predictor_key = b""  # from the predictor's
         self._human_tags: dict[int, bytes] = {}  # the robot side's human frames' tags
         self._horizon_at = 0.0  # perf_counter() when the step's horizon came
         self._observed_xy = np.zeros(2)
         self.plan_s = 0.0  # the last step's planning time: horizon in to command out (s)
+        self.periods_missed: list[bool] = []  # (steps so far,) u = 0 at the robot: too late
+        self._missed = 0  # the robot side's count of such periods
         self.base_xy = np.zeros(2)  # the first lane's base at the last step planned (m)
 
     def setup(self) -> int:
@@ -307,6 +361,10 @@ class RemoteWorld:
         self._robot_key = bytes.fromhex(answer["run_key"])
         self._mailbox.trust(["state", "human"], self._robot_key)
         self.n_points = int(answer["n_points"])
+        if self._mailbox.crowded and not (
+            self._mailbox.has("state", 0) and self._mailbox.has("human", 0)
+        ):
+            self._resend()  # crowded out before the keys came: asked for again at once
         return self.n_points
 
     def _command(self, payload: bytes) -> None:
@@ -315,10 +373,23 @@ class RemoteWorld:
         tags = auth.sign(self._robot_key, payload) + auth.sign(self._predictor_key, payload)
         self._commands.put(payload, attachment=tags)
 
-    def _resend(self) -> None:
-        """The robot side answers a repeated command with its current state again."""
-        if self._last is not None:
+    def _resend(self, observed_tag: bytes = b"") -> None:
+        """The robot side answers a repeated command with its current state again (before
+        the first command, one of step −1 asks for state 0 again), and the predictor its
+        horizon; with ``observed_tag`` (the robot side's human frame of the step waited
+        for), the predictor computes that horizon from that frame."""
+        if self._last is not None and not observed_tag:
             self._command(self._last[0])
+            return
+        step, u = (
+            self._last[1:] if self._last is not None else (-1, np.zeros((len(self.trials), 9)))
+        )
+        header = {
+            "robot": self.robot, "run_id": self.run_id, "step": step,
+            "stamp_us": now_us(), "lanes": len(self.trials),
+            **({"observed_tag": observed_tag.hex()} if observed_tag else {}),
+        }  # fmt: skip
+        self._command(self.contract.encode_frame("command", header, [("u", u)], check=False))
 
     def _wait(self, name: str, step: int) -> Frame:
         return self._mailbox.wait(
@@ -326,7 +397,11 @@ class RemoteWorld:
         )
 
     def _observe(self, step: int) -> Observation:
-        state = self._wait("state", step).arrays
+        frame = self._wait("state", step)
+        state, missed = frame.arrays, frame.header.get("missed", 0)
+        if step > 0:  # the period before it ran with u = 0: its command came too late
+            self.periods_missed.append(missed > self._missed)
+        self._missed = max(self._missed, missed)
         human = self._wait("human", step).arrays
         self._human_tags[step] = self._mailbox.last_tag["human"]
         self._human_tags.pop(step - 2, None)
@@ -343,12 +418,17 @@ class RemoteWorld:
         return self._observe(0)
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
-        frame = self._wait("horizon", step)
-        if frame.header.get("observed_tag") != self._human_tags[step].hex():
-            raise RunError(
-                f"step {step}: the predictor's horizon comes from a human observation the "
-                f"robot side did not send: someone else publishes on {keys.human(self.robot)}"
-            )
+        tag = self._human_tags[step]
+
+        def from_the_robot_side(frame: Frame) -> str:
+            # Someone else published a human frame of this step first, and the predictor
+            # took it: it is told the robot side's, and computes the horizon again.
+            return "" if frame.header.get("observed_tag") == tag.hex() else "other observation"
+
+        frame = self._mailbox.wait(
+            "horizon", step, self.message_timeout_s, lambda: self._resend(tag),
+            cancel=self.cancel, accept=from_the_robot_side,
+        )  # fmt: skip
         self._horizon_at = time.perf_counter()
         self.base_xy = self._observed_xy
         return np.array(frame.arrays["poses"])
@@ -362,7 +442,7 @@ class RemoteWorld:
             "lanes": len(u),
         }
         payload = self.contract.encode_frame("command", header, [("u", u)], check=False)
-        self._last = (payload, u)
+        self._last = (payload, step, u)
         self._command(payload)
         self.plan_s = time.perf_counter() - self._horizon_at
         observed = self._observe(step + 1)
@@ -372,6 +452,10 @@ class RemoteWorld:
                 "what it was sent or less: another participant is commanding it"
             )
         return observed
+
+    def rejections(self) -> dict[str, dict[str, int]]:
+        """The frames of the run's keys refused so far, by kind and why."""
+        return self._mailbox.rejections()
 
     def close(self) -> None:
         """End the run on the robot side (it stops the robot) and on the predictor, freeing
@@ -387,6 +471,13 @@ class RemoteWorld:
             self._commands.put(payload, attachment=tags)
         self._mailbox.close()
         self._commands.undeclare()
+
+
+def wire_run_id(*parts: object) -> str:
+    """A batch's run id on the wire: its parts (readable in logs) and 64 random bits, so
+    that nobody on the bus can guess it before the setup is sent (a run id known early
+    lets frames wait for the run before its keys exist)."""
+    return ".".join([*map(str, parts), secrets.token_hex(8)])
 
 
 class Lane(NamedTuple):
@@ -496,11 +587,16 @@ def run_batch(
             groups, world, spec.weights(), noise, scorer, step_done,
             actuators=spec.actuator_model(), compensate=spec.compensation,
         )  # fmt: skip
-        event("finished", lanes=len(lanes), steps=n_points - 1)
-        return result
+        rejected = world.rejections()
+        event("finished", lanes=len(lanes), steps=n_points - 1, rejected=rejected)
+        missed = np.array(world.periods_missed, dtype=bool)
+        return result._replace(periods_missed=missed, rejected=rejected)
     except CotransportError as exc:
+        rejected = world.rejections()
+        if isinstance(exc, RunError):
+            exc.rejected = rejected
         if str(exc) != "cancelled":
-            event("failed", error=str(exc)[:2000])
+            event("failed", error=str(exc)[:2000], rejected=rejected)
         raise
     finally:
         world.close()

@@ -52,7 +52,8 @@ from cotransport.runtime.tracking import (
 )
 from cotransport.spec import Clock, HumanSource
 from cotransport.wire import auth, keys
-from cotransport.wire.messages import BadMessage, Contract, now_us
+from cotransport.wire.frames import max_frame_bytes
+from cotransport.wire.messages import BadMessage, Contract, Payload, now_us
 
 log = logging.getLogger("cotransport.robot")
 
@@ -122,6 +123,8 @@ class RobotSide:
         namespace: The one robot namespace served, or None for any.
         tracker: The handle tracker of a tracked human (None: this robot side has none,
             and refuses tracked runs).
+        max_lanes: The most lanes a run here has (None: any): a command frame larger than
+            one of that many lanes is refused unread.
     """
 
     def __init__(
@@ -132,8 +135,12 @@ class RobotSide:
         service: str,
         namespace: str | None = None,
         tracker: HandleTracker | None = None,
+        max_lanes: int | None = None,
     ) -> None:
         self.contract = contract
+        self.max_command_bytes = (
+            None if max_lanes is None else max_frame_bytes("command", max_lanes)
+        )
         self.tracker = tracker
         self.kinematics = kinematics
         self.service = service
@@ -188,22 +195,28 @@ class RobotSide:
 
     # ------------------------------------------------------------------ setup
 
-    def handle_setup(self, payload: bytes, key: str | None = None) -> bytes:
+    def handle_setup(self, payload: Payload, key: str | None = None) -> bytes:
         """Answer a ``run_setup`` (with ``setup_reply``); never raises.
 
         Args:
+            payload: The setup (its size is checked before it is copied or read).
             key: The key the setup was asked on; its robot must be the message's.
         """
         reply: dict[str, Any] = {"ok": False, "service": self.service}
         try:
-            setup = parse_setup(self.contract, payload)
-            if key is not None and key != keys.robot_setup(setup.robot):
-                raise BadMessage("run_setup", "robot", "does not match the key")
-            if self.namespace is not None and setup.robot != self.namespace:
-                raise BadMessage("run_setup", "robot", f"this service drives {self.namespace}")
-            busy = self._busy_with(setup.robot)
+            # One robot, in a live run: busy, whatever the setup says, and before reading it
+            # (a setup is the largest message; a flood of them must not cost the run).
+            busy = None if self.namespace is None else self._busy_with(self.namespace)
+            if busy is None:
+                setup = parse_setup(self.contract, self.contract.take("run_setup", payload))
+                if key is not None and key != keys.robot_setup(setup.robot):
+                    raise BadMessage("run_setup", "robot", "does not match the key")
+                if self.namespace is not None and setup.robot != self.namespace:
+                    raise BadMessage("run_setup", "robot", f"this service drives {self.namespace}")
+                busy = self._busy_with(setup.robot)
             if busy is not None:
-                log.warning("setup of %s refused: %s", setup.run_id, busy)
+                if self.contract.may_log("busy setup"):
+                    log.warning("setup refused: %s", busy)
                 reply |= {"busy": True, "error": busy}
                 return self.contract.encode("setup_reply", reply)
             run = self._start(setup)
@@ -313,7 +326,9 @@ class RobotSide:
         log.error("robot %s: run %s halted: %s", run.setup.robot, run.setup.run_id, why)
         self._halted(run, why)
         head = self._head(run, run.step + 1, halt=why[:MAX_HALT_CHARS])
-        state = self.contract.encode_frame("robot_state", head, self._state(run), check=False)
+        state = self.contract.encode_frame(
+            "robot_state", self._state_head(run, head), self._state(run), check=False
+        )
         self._publish_raw(keys.state(run.setup.robot), state, auth.sign(run.key, state))
 
     def run_of(self, robot: str) -> RobotRun | None:
@@ -323,18 +338,20 @@ class RobotSide:
     # ------------------------------------------------------------------ commands
 
     def handle_command(
-        self, payload: bytes, key: str | None = None, tag: bytes | None = None
+        self, payload: Payload, key: str | None = None, tag: bytes | None = None
     ) -> None:
-        """Take a ``command`` frame signed (``tag``) with the run's key; never raises."""
+        """Take a ``command`` frame signed (``tag``) with the run's key; never raises. Its
+        size is checked before it is copied or read (``max_lanes``)."""
         try:
-            frame = self.contract.decode_frame("command", payload)
+            data = self.contract.take("command", payload, self.max_command_bytes)
+            frame = self.contract.decode_frame("command", data)
             robot, run_id = frame.header["robot"], frame.header["run_id"]
             if key is not None and key != keys.command(robot):
                 raise BadMessage("command", "robot", "does not match the key")
             run = self.run_of(robot)
             if run is None or run_id != run.setup.run_id:
                 raise BadMessage("command", "run_id", "no such run on this robot")
-            if not auth.signed_by(run.key, payload, tag):
+            if not auth.signed_by(run.key, data, tag):
                 self.contract.rejected["command"] += 1
                 raise BadMessage("command", "$", "not signed by the run's planner")
             if frame.header["lanes"] != run.lanes:
@@ -413,7 +430,9 @@ class RobotSide:
         human = self.contract.encode_frame(
             "human_observation", head, [("pose", run.human[:, run.step])], check=False
         )
-        state = self.contract.encode_frame("robot_state", head, arrays, check=False)
+        state = self.contract.encode_frame(
+            "robot_state", self._state_head(run, head), arrays, check=False
+        )
         run.published = [
             (keys.human(setup.robot), human, auth.sign(run.key, human)),
             (keys.state(setup.robot), state, auth.sign(run.key, state)),
@@ -432,6 +451,11 @@ class RobotSide:
             "lanes": run.lanes,
             **extra,
         }
+
+    @staticmethod
+    def _state_head(run: RobotRun, head: dict[str, Any]) -> dict[str, Any]:
+        """A state frame's header: in realtime, with the periods run without a command."""
+        return {**head, "missed": run.missed} if run.realtime else head
 
     def _state(self, run: RobotRun) -> list[tuple[str, FloatArray]]:
         """The arrays of ``run``'s state now, in the robot_state frame's order."""
@@ -475,13 +499,14 @@ def serve(
             key = str(query.key_expr)
             if serves is not None and not serves(keys.robot_of(key)):
                 return
-            payload = query.payload.to_bytes() if query.payload is not None else b""
+            payload = query.payload if query.payload is not None else b""
             query.reply(query.key_expr, side.handle_setup(payload, key))
 
     def on_command(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
+        # The payload as Zenoh holds it: copied only once its size is known to be right.
         if serves is None or serves(keys.robot_of(key)):
-            side.handle_command(sample.payload.to_bytes(), key, auth.attachment_of(sample))
+            side.handle_command(sample.payload, key, auth.attachment_of(sample))
 
     return [
         session.declare_queryable(keys.robot_setup(robot), on_setup),
