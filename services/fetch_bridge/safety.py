@@ -169,6 +169,9 @@ class Watchdog:
 #: E-stop stamps are read within this much of the receiver's clock (ns): operator consoles
 #: and the robot are expected to agree to well within it (NTP).
 ESTOP_WINDOW_NS = 30_000_000_000
+#: A release may be stamped at most this far ahead of the receiver's clock (ns): a console a
+#: few seconds fast is served, a stamp further ahead is refused (and sets no mark).
+ESTOP_AHEAD_NS = 5_000_000_000
 
 
 @dataclass
@@ -179,10 +182,13 @@ class EStopLatch:
     An engagement always engages (stopping is never refused) and is dated by this
     machine's clock when it arrives (``now_ns``), whatever its stamp says: a stamp far
     ahead would make it impossible to release, one far behind easy to release with an old
-    message. A release must be stamped within ``window_ns`` of this clock (one stamped far
-    ahead would clear every engagement to come), no earlier than the newest engagement, and
-    later than every release taken before from the same authority: a release recorded off
-    the bus and sent again is refused.
+    message. A release must be stamped at most ``window_ns`` behind this clock and
+    ``ahead_ns`` ahead of it (one stamped far ahead would clear every engagement to come),
+    no earlier than the newest engagement, and later than every release taken before from
+    the same authority: a release recorded off the bus and sent again is refused. An
+    anonymous release's mark is its stamp capped at this clock: anyone may send one, so one
+    stamped ahead must not refuse the honest ones that follow it (and a replay of it is no
+    more than anyone can send).
 
     Authorities are operators whose signature was verified (``wire.operators``); "" is
     anyone. Each verified engagement holds the latch until its authority releases it; an
@@ -194,13 +200,15 @@ class EStopLatch:
         stamp_ns: when the newest engagement arrived: a release must be stamped later.
         reason: what the engaging message said.
         holders: the authorities whose engagements are not yet released.
-        released_ns: per authority, the stamp of the last release taken.
+        released_ns: per authority, the stamp of the last release taken (anonymous: capped
+            at this clock).
     """
 
     engaged: bool = False
     stamp_ns: int = 0
     reason: str = ""
     window_ns: int = ESTOP_WINDOW_NS
+    ahead_ns: int = ESTOP_AHEAD_NS
     signed_only: bool = False
     holders: set[str] = field(default_factory=set)
     released_ns: dict[str, int] = field(default_factory=dict)
@@ -215,8 +223,10 @@ class EStopLatch:
 
     def refusal(self, stamp_ns: int, now_ns: int, authority: str = "") -> str:
         """Why a release would be ignored, in words; "" if it would be taken."""
-        if abs(stamp_ns - now_ns) > self.window_ns:
-            return f"stamped more than {self.window_ns // 1_000_000_000} s from this clock"
+        if now_ns - stamp_ns > self.window_ns:
+            return f"stamped more than {self.window_ns / 1e9:g} s before this clock"
+        if stamp_ns - now_ns > self.ahead_ns:
+            return f"stamped more than {self.ahead_ns / 1e9:g} s ahead of this clock"
         if stamp_ns < self.stamp_ns:
             return f"stamped before the engagement arrived ({self.stamp_ns})"
         if stamp_ns <= self.released_ns.get(authority, -1):
@@ -232,7 +242,7 @@ class EStopLatch:
         now released (it is not while another authority's engagement still holds)."""
         if self.refusal(stamp_ns, now_ns, authority):
             return False
-        self.released_ns[authority] = stamp_ns
+        self.released_ns[authority] = stamp_ns if authority else min(stamp_ns, now_ns)
         self.holders.discard(authority)
         self.engaged = bool(self.holders)
         return not self.engaged

@@ -6,8 +6,10 @@ the page's name), or cross-site (the ``Origin`` header is the page's). So:
 
 * ``Host`` must name an allowed host (loopback names by default, ``COTRANSPORT_ALLOWED_HOSTS``
   otherwise): else 400;
-* a state-changing request (POST) with an ``Origin`` must come from an allowed host: else
-  403 (browsers send ``Origin`` on every cross-site POST; curl and the test clients none);
+* a state-changing request (POST) with an ``Origin`` must come from the API's own origin,
+  the scheme, host and port it was reached by: else 403 (browsers send ``Origin`` on every
+  cross-site POST; curl and the test clients none). A page on another port of loopback is
+  another site, and may not cancel runs;
 * a request body must be ``application/json``: else 415 (an HTML form can send only other
   types without asking the API first).
 """
@@ -28,6 +30,8 @@ App = Callable[[Scope, Receive, Send], Awaitable[None]]
 #: The names loopback goes by; the default allow-list.
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: The port an origin without one has.
+DEFAULT_PORTS = {"http": 80, "https": 443}
 
 
 def host_of(value: str) -> str:
@@ -36,6 +40,19 @@ def host_of(value: str) -> str:
     if value.startswith("["):
         return value[1 : value.find("]")] if "]" in value else ""
     return value.rsplit(":", 1)[0] if value.count(":") == 1 else value
+
+
+def origin_of(url: str) -> tuple[str, str, int] | None:
+    """(scheme, host, port) of a URL or ``Origin`` header, the default port made explicit;
+    None if it has none (``null``) or a malformed port."""
+    try:
+        parts = urlsplit(url.strip())
+        port = parts.port or DEFAULT_PORTS.get(parts.scheme)
+    except ValueError:
+        return None
+    if not parts.hostname or port is None:
+        return None
+    return parts.scheme, parts.hostname, port
 
 
 class RequestGuard:
@@ -54,7 +71,7 @@ class RequestGuard:
             await self.app(scope, receive, send)
             return
         headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
-        refusal = self._refusal(scope["method"], headers)
+        refusal = self._refusal(scope["method"], headers, scope.get("scheme", "http"))
         if refusal is None:
             await self.app(scope, receive, send)
             return
@@ -72,13 +89,14 @@ class RequestGuard:
         )
         await send({"type": "http.response.body", "body": body})
 
-    def _refusal(self, method: str, headers: dict[str, str]) -> tuple[int, str] | None:
+    def _refusal(self, method: str, headers: dict[str, str], scheme: str) -> tuple[int, str] | None:
         host = host_of(headers.get("host", ""))
         if not self._allowed(host):
             return 400, f"host {host!r} is not served here (COTRANSPORT_ALLOWED_HOSTS)"
         if method in STATE_CHANGING and "origin" in headers:
             origin = headers["origin"]
-            if origin == "null" or not self._allowed(host_of(urlsplit(origin).netloc)):
+            own = origin_of(f"{scheme}://{headers.get('host', '')}")
+            if own is None or origin_of(origin) != own:
                 return 403, f"cross-origin request from {origin!r} refused"
         has_body = headers.get("content-length", "0") not in ("", "0") or (
             "transfer-encoding" in headers

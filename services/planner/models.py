@@ -9,7 +9,7 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationInfo, field_validator
 
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Clock, Experiment, Grid, RunSpec
@@ -97,10 +97,11 @@ class RunCreate(RunSpec):
         description="'sim' (the simulator) or 'fetch' (the real robot through the Fetch "
         "bridge, which serves the same keys); 'fetch' needs confirm_real_robot = true.",
     )
-    confirm_real_robot: bool = Field(
+    confirm_real_robot: StrictBool = Field(
         False,
         validate_default=True,
-        description="Must be true for target = fetch: the robot will move.",
+        description="Must be true for target = fetch: the robot will move. JSON true only "
+        '(not "true" or 1: a robot moves on an explicit yes).',
     )
     recording: bool = Field(
         False, description="Record every key of the run to an MCAP file (an artifact)."

@@ -57,6 +57,14 @@ SINGULAR_R = np.diag([1.0] * 8 + [0.0]).tolist()
             "real robot",
         ),
         ({"target": "fetch", "confirm_real_robot": True}, "target", "realtime"),
+        *(
+            (
+                {"target": "fetch", "clock": "realtime", "confirm_real_robot": loose},
+                "confirm_real_robot",
+                "valid boolean",
+            )
+            for loose in ("true", 1, "yes", 1.0)
+        ),
     ],
 )
 def test_invalid_configuration_names_the_field(

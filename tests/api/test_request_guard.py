@@ -12,7 +12,7 @@ import pytest
 from pydantic import ValidationError
 
 from cotransport.apps.stack import Stack
-from cotransport.services.planner.guard import host_of
+from cotransport.services.planner.guard import host_of, origin_of
 from cotransport.services.planner.settings import ApiSettings
 
 from .helpers import ApiServer
@@ -49,6 +49,29 @@ def test_a_cross_site_post_is_refused(api: ApiServer, origin: str) -> None:
     # reading is not state-changing: the same origin may GET (the browser keeps the answer
     # from the page unless CORS allows it, and the API sends no CORS headers)
     assert api.client.get("/workers", headers={"Origin": origin}).status_code == 200
+
+
+def test_another_origin_on_loopback_is_refused(api: ApiServer) -> None:
+    """A page on another port of loopback, or reached by another name or scheme, is another
+    site: a simple form POST from it cannot cancel runs."""
+    before = runs_count(api)
+    others = (
+        "http://127.0.0.1:9999",
+        f"https://127.0.0.1:{api.port}",
+        f"http://localhost:{api.port}",
+        "http://127.0.0.1",
+        f"http://127.0.0.1:{api.port}x",
+    )
+    for origin in others:
+        for path, body in (("/runs", {"n_points": 20}), ("/runs/0123456789abcdef/cancel", None)):
+            response = api.client.post(path, json=body, headers={"Origin": origin})
+            assert response.status_code == 403, (origin, path, response.text)
+    assert runs_count(api) == before
+    own = api.client.post(
+        "/runs/0123456789abcdef/cancel",
+        headers={"Origin": f"http://localhost:{api.port}", "Host": f"localhost:{api.port}"},
+    )
+    assert own.status_code == 404  # the name it was reached by is its own origin
 
 
 def test_a_same_origin_post_is_served(api: ApiServer) -> None:
@@ -91,6 +114,10 @@ def test_host_names_are_read_as_browsers_write_them() -> None:
     assert host_of("Example.COM") == "example.com"
     assert host_of("::1") == "::1"  # bare IPv6 (no port can follow it)
     assert host_of("[::1") == ""
+    assert origin_of("http://127.0.0.1") == ("http", "127.0.0.1", 80)
+    assert origin_of("HTTPS://[::1]:8443") == ("https", "::1", 8443)
+    assert origin_of("null") is None
+    assert origin_of("http://127.0.0.1:99999") is None
 
 
 @pytest.mark.parametrize(

@@ -631,6 +631,29 @@ def test_an_engagement_that_breaks_the_contract_still_stops(
     assert h.bridge.estop.engaged
 
 
+def test_a_release_stamped_ahead_locks_no_one_out(make: Any) -> None:
+    """Without operator keys: a release stamped 29 s ahead of the robot's clock is refused
+    and leaves no mark; one 4 s ahead (a fast console) is taken; and the honest release
+    after each next engagement is taken too, not refused as older than the forged stamp."""
+    s = 1_000_000_000
+    h = make()
+    assert h.setup()["ok"]
+    h.estop(True)
+    h.estop(False, stamp_ns=time.time_ns() + 29 * s)
+    assert h.bridge.estop.engaged  # too far ahead
+    assert not moves(h, 0)
+    h.estop(False)  # the operator's, stamped now
+    assert moves(h, 0)
+    h.estop(True)
+    h.estop(False, stamp_ns=time.time_ns() + 4 * s)
+    assert not h.bridge.estop.engaged  # anyone may release without keys
+    h.estop(True)
+    h.estop(False)  # stamped before the 4 s stamp: taken all the same
+    assert not h.bridge.estop.engaged
+    assert moves(h, 1)
+    assert h.bridge.counts["release_refused"] == 1
+
+
 def test_without_operator_keys_anyone_releases(make: Any) -> None:
     h = make()
     assert h.setup()["ok"]
