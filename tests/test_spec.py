@@ -16,7 +16,7 @@ from cotransport.errors import ParameterError
 from cotransport.numerics.actuators import FETCH, IDEAL
 from cotransport.services.planner.models import RunCreate
 from cotransport.services.planner.service import build_parser as planner_parser
-from cotransport.spec import Experiment, Reference, RunSpec
+from cotransport.spec import MAX_GRID_CELLS, Experiment, Grid, Reference, RunSpec
 from cotransport.wire.messages import GENERATED, generated_schema, schema_dir
 
 #: Every field away from its default: what the entry-point tests send (tests/api).
@@ -210,3 +210,21 @@ def test_table1_grid_is_the_papers() -> None:
     assert {c.spec.horizon_steps for c in cells if c.name.endswith("_N")} == {8}
     with pytest.raises(ValueError, match="horizon"):  # a cell that could not run
         Experiment(run=RunSpec(horizon=20))
+
+
+def test_cell_keys_are_exact_and_a_grid_is_bounded() -> None:
+    """Keys tell apart what ``:g`` prints alike (they name unit files), the paper's values
+    keep their short names, a value listed twice or a grid past the limit is refused."""
+    grid = Grid(trajectory=["A"], reference=["nominal"], Q=[1000, 1000.5], q=[0.4, 0.4000001])
+    keys = [c.key for c in Experiment(grid=grid).cells()]
+    assert keys == [
+        "A_N_Q1000_q0.4",
+        "A_N_Q1000_q0.4000001",
+        "A_N_Q1000.5_q0.4",
+        "A_N_Q1000.5_q0.4000001",
+    ]
+    with pytest.raises(ValueError, match="listed twice"):
+        Grid(Q=[1000, 1000.0])
+    with pytest.raises(ValueError, match=f"at most {MAX_GRID_CELLS}"):
+        Grid(Q=[float(c) for c in range(1, 100)])  # 2 x 2 x 99 x 2 cells
+    assert Grid(Q=[float(c) for c in range(1, 33)]).cell_count() == MAX_GRID_CELLS

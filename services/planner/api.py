@@ -22,7 +22,7 @@ from datetime import UTC, datetime
 from typing import Annotated, Any
 
 import zenoh
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError, WithJsonSchema
 
 from cotransport import __version__ as cotransport_version
 from cotransport.apps.experiments import Sweep
@@ -66,7 +66,17 @@ from .settings import ApiSettings
 from .store import RunRow, RunStore
 
 with requires_extra("api", "HTTP API"):
-    from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, status
+    from fastapi import (
+        APIRouter,
+        Body,
+        Depends,
+        FastAPI,
+        HTTPException,
+        Path,
+        Query,
+        Request,
+        status,
+    )
     from fastapi.concurrency import run_in_threadpool
     from fastapi.exceptions import RequestValidationError
     from fastapi.openapi.docs import get_swagger_ui_html
@@ -225,9 +235,9 @@ def experiment_public(held: Services, row: RunRow) -> ExperimentPublic:
     assert isinstance(config, ExperimentCreate)  # _row() checked the kind
     live = held.executor.live(row.id) if not row.state.terminal else None
     running = live is not None and row.state is RunState.RUNNING
-    lanes = len(config.cells()) * len(config.run.algorithms) * config.run.trials
+    lanes = config.cell_count() * len(config.run.algorithms) * config.run.trials
     out = held.executor.run_dir(row.id)
-    units_total = len(list(Sweep(config, chunk=artifacts.EXPERIMENT_CHUNK).units()))
+    units_total = Sweep(config, chunk=artifacts.EXPERIMENT_CHUNK).unit_count()
     table = out / TABLE_JSON
     rows = json.loads(table.read_text()) if row.state is RunState.FINISHED else []
     return ExperimentPublic(
@@ -467,6 +477,14 @@ NO_EXPERIMENT: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorPublic, "description": "No experiment with this id."}
 }
 
+#: The body of ``POST /experiments``: an ExperimentCreate, parsed as JSON on the event loop
+#: and validated in the thread pool (:func:`_experiment_of`).
+ExperimentBody = Annotated[
+    dict[str, Any],
+    Body(),
+    WithJsonSchema({"$ref": "#/components/schemas/ExperimentCreate"}),
+]
+
 experiments_router = APIRouter(
     prefix="/experiments",
     tags=["experiments"],
@@ -486,11 +504,22 @@ experiments_router = APIRouter(
     },
 )
 async def create_experiment(
-    config: ExperimentCreate, held: Held, response: Response
+    body: ExperimentBody, held: Held, response: Response
 ) -> ExperimentPublic:
-    run_id = held.executor.submit(config)
+    # validated in the thread pool: making a grid's cells (each one validated as a run)
+    # takes long enough to hold up every other request on the event loop
+    run_id = await run_in_threadpool(lambda: held.executor.submit(_experiment_of(body)))
     response.headers["Location"] = f"/experiments/{run_id}"
     return experiment_public(held, _row(held, run_id, JobKind.EXPERIMENT))
+
+
+def _experiment_of(body: dict[str, Any]) -> ExperimentCreate:
+    """The experiment of a request body; a bad one raises what FastAPI raises for a body."""
+    try:
+        return ExperimentCreate.model_validate(body)
+    except ValidationError as exc:
+        errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]
+        raise RequestValidationError(errors) from None
 
 
 @experiments_router.get("", summary="List experiments, newest first")

@@ -166,7 +166,7 @@ class ExperimentCreate(Experiment):
         return value
 
     def steps_total(self) -> int:
-        return len(self.cells()) * self.run.steps_total()
+        return self.cell_count() * self.run.steps_total()
 
 
 class Progress(BaseModel):

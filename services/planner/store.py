@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cotransport.spec import VALIDATED
+
 from .models import ExperimentCreate, JobKind, RunCreate, RunState, TrialPublic
 
 SCHEMA = """
@@ -207,7 +209,8 @@ class RunStore:
     def _run(row: tuple[Any, ...]) -> RunRow:
         kind = JobKind(row[1])
         model = ExperimentCreate if kind is JobKind.EXPERIMENT else RunCreate
-        config = model.model_validate(json.loads(row[4]))
+        # validated when submitted: an experiment's cells are not made again on every read
+        config = model.model_validate(json.loads(row[4]), context={VALIDATED: True})
         return RunRow(row[0], kind, RunState(row[2]), row[3], config, *row[5:])
 
     def get(self, run_id: str) -> RunRow | None:

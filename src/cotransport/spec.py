@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import math
 from enum import StrEnum
 from typing import Annotated, Any, Self
 
@@ -500,11 +501,17 @@ def _checked_matrix(value: Any, name: str, n: int, definite: bool) -> Any:
     return value
 
 
+#: Cells of an experiment's grid at most (Table I has 16): each is validated as a run when
+#: the experiment is, so the grid is bounded before any of them is made.
+MAX_GRID_CELLS = 256
+
+
 class Grid(BaseModel):
     """The values an experiment sweeps; a field left null is not swept (the run's value holds).
 
     The defaults are the paper's Table I: trajectories A and B, the predicted and the nominal
-    reference, Q = 1000·I₆ and 500·I₆, q = 0.4 and 0.7.
+    reference, Q = 1000·I₆ and 500·I₆, q = 0.4 and 0.7. Each value is listed once (a cell
+    is run once), and the product of the lists' lengths is at most :data:`MAX_GRID_CELLS`.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -520,14 +527,40 @@ class Grid(BaseModel):
         description="References (predicted first, as the paper's rows).",
     )
     Q: list[Scale] | None = Field(
-        default_factory=lambda: [1000.0, 500.0], min_length=1, description="Scales c of Q = c·I₆."
+        default_factory=lambda: [1000.0, 500.0],
+        min_length=1,
+        description=f"Scales c of Q = c·I₆ (at most {MAX_GRID_CELLS} cells in all).",
     )
     q: list[Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)]] | None = Field(
         default_factory=lambda: [0.4, 0.7],
         min_length=1,
         title="q",
-        description="Disturbance strengths q.",
+        description=f"Disturbance strengths q (at most {MAX_GRID_CELLS} cells in all).",
     )
+
+    @field_validator("trajectory", "reference", "Q", "q")
+    @classmethod
+    def _each_once(cls, value: list[Any] | None) -> list[Any] | None:
+        if value is not None and len(set(value)) != len(value):
+            raise ValueError("a value is listed twice: each cell is run once")
+        return value
+
+    @model_validator(mode="after")
+    def _bounded(self) -> Self:
+        if self.cell_count() > MAX_GRID_CELLS:
+            sizes = " × ".join(f"{len(values)} {name}" for name, values in self.axes().items())
+            raise ValueError(
+                f"{self.cell_count()} cells ({sizes}): at most {MAX_GRID_CELLS}; sweep fewer values"
+            )
+        return self
+
+    def axes(self) -> dict[str, list[Any]]:
+        """The swept fields and their values, in the grid's order."""
+        return {name: values for name, values in self if values is not None}
+
+    def cell_count(self) -> int:
+        """How many cells the grid has, counted without making them."""
+        return math.prod(len(values) for values in self.axes().values())
 
 
 class Cell(BaseModel):
@@ -552,8 +585,22 @@ class Cell(BaseModel):
 
     @property
     def key(self) -> str:
-        Q = f"Q{self.spec.Q:g}" if isinstance(self.spec.Q, float) else "Qmatrix"
-        return f"{self.name}_{Q}_q{self.spec.q:g}"
+        """``A_P_Q1000_q0.4``: the cell's name and weights, exactly (cells of a grid have
+        distinct keys: they name its unit files)."""
+        Q = f"Q{_exact(self.spec.Q)}" if isinstance(self.spec.Q, float) else "Qmatrix"
+        return f"{self.name}_{Q}_q{_exact(self.spec.q)}"
+
+
+def _exact(value: float) -> str:
+    """The shortest text that reads back as ``value`` exactly: ``1000`` for 1000.0, and
+    ``0.4000001`` where ``:g`` would round it to ``0.4``."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
+
+
+#: Validation context (``{VALIDATED: True}``) of an experiment read back from where it was
+#: kept after it was validated: its cells were checked then, and are not made again.
+VALIDATED = "validated"
 
 
 class Experiment(BaseModel):
@@ -578,17 +625,22 @@ class Experiment(BaseModel):
         return {**TABLE1_RUN, **value} if isinstance(value, dict) else value
 
     @model_validator(mode="after")
-    def _cells_valid(self) -> Self:
+    def _cells_valid(self, info: ValidationInfo) -> Self:
         if self.run.path is not None and self.grid.trajectory is not None:
             raise ValueError(
                 "run.path replaces the trajectory: set grid.trajectory to null to sweep it"
             )
-        self.cells()  # every combination must be a valid run (a predicted horizon, say)
+        if not (info.context or {}).get(VALIDATED):
+            self.cells()  # every combination must be a valid run (a predicted horizon, say)
         return self
+
+    def cell_count(self) -> int:
+        """How many cells the experiment has, counted without making them."""
+        return self.grid.cell_count()
 
     def cells(self) -> list[Cell]:
         """The grid's runs, trajectory first, then reference, Q and q (Table I's order)."""
-        axes = {name: values for name, values in self.grid if values is not None}
+        axes = self.grid.axes()
         base = self.run.model_dump()
         return [
             Cell(spec=RunSpec.model_validate({**base, **dict(zip(axes, combo, strict=True))}))

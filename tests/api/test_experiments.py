@@ -3,17 +3,21 @@ files, bad input, a full queue, cancel, and a resume after the API was killed.""
 
 from __future__ import annotations
 
+import json
 import signal
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 from cotransport.apps.experiments import Sweep, run_sweep, summarize
 from cotransport.apps.stack import Stack
 from cotransport.services.planner.models import ExperimentCreate
+from cotransport.spec import MAX_GRID_CELLS
 
 from .helpers import ApiServer
 
@@ -131,6 +135,64 @@ def test_a_grid_too_large_for_the_queue_is_refused(api: ApiServer) -> None:
     assert response.status_code == 429
     assert "trial-steps" in response.json()["detail"]
     assert response.headers["retry-after"]
+
+
+def test_a_grid_beyond_the_cell_limit_is_refused_before_any_work(api: ApiServer) -> None:
+    """300 Q × 300 q (a 5.5 KB body) is refused at once, naming the limit, not built."""
+    grid = {"Q": [float(c) for c in range(1, 301)], "q": [c / 100 for c in range(300)]}
+    response = api.client.post("/experiments", json={"grid": grid})
+    assert response.status_code == 422, response.text
+    (error,) = response.json()["detail"]
+    assert error["loc"] == ["body", "grid"]
+    assert "360000 cells" in error["msg"]
+    assert f"at most {MAX_GRID_CELLS}" in error["msg"]
+    repeated = api.client.post("/experiments", json={"grid": {"Q": [1000, 1000.0]}})
+    assert repeated.status_code == 422
+    assert repeated.json()["detail"][0]["loc"] == ["body", "grid", "Q"]
+    assert api.client.get("/experiments").json()["count"] == 0
+
+
+def test_a_large_grid_is_built_off_the_event_loop(api: ApiServer) -> None:
+    """A grid at the cell limit over a path of 3,000 points takes a while to validate (every
+    cell is checked as a run): /healthz answers, again and again, while it is. (The body is
+    encoded and the client made first, so that the request reaches the API at once.)"""
+    path = [[0.001 * i, 0.0, 0.0, 0.0, 0.0, 0.0] for i in range(3000)]
+    grid = {"trajectory": None, "reference": ["nominal", "predicted"],
+            "Q": [float(c) for c in range(1, 17)], "q": [c / 10 for c in range(8)]}  # fmt: skip
+    body = json.dumps({"grid": grid, "run": {"path": path}}).encode()
+    answered = threading.Event()
+    outcome: dict[str, Any] = {}
+    with httpx.Client(base_url=api.base_url, timeout=120.0) as client:
+        assert client.get("/healthz").status_code == 200  # connected
+
+        def post() -> None:
+            headers = {"content-type": "application/json"}
+            outcome["response"] = client.post("/experiments", content=body, headers=headers)
+            answered.set()
+
+        poster = threading.Thread(target=post)
+        poster.start()
+        health = 0
+        while not answered.is_set() and health < 3:
+            response = api.client.get("/healthz", timeout=120.0)
+            assert response.status_code == 200
+            health += not answered.is_set()
+        poster.join(120)
+    assert health == 3, "the event loop was held while the grid was made"
+    # validated whole (256 cells), then too many trial-steps for the queue
+    assert outcome["response"].status_code == 429, outcome["response"].text
+
+
+def test_cells_apart_by_less_than_a_printed_digit_are_two_cells(api: ApiServer) -> None:
+    """q = 0.4 and 0.4000001 are two cells, each with its own unit files and rows."""
+    body = {
+        "grid": {"trajectory": ["A"], "reference": ["nominal"], "Q": [1000], "q": [0.4, 0.4000001]},
+        "run": {"algorithms": ["PO-HU"], "trials": 2, "seed": 3, "n_points": 20},
+    }
+    done = wait(api, submit(api, body))
+    assert done["state"] == "finished", done
+    assert done["units"] == {"done": 2, "total": 2}
+    assert [row["q"] for row in done["table"] if row["accounting"] == "paper"] == [0.4, 0.4000001]
 
 
 def test_cancel_stops_every_batch_and_keeps_finished_units(api: ApiServer) -> None:

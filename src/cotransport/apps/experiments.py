@@ -95,6 +95,10 @@ class Sweep:
         trials, step = self.run.trials, min(self.chunk, self.run.trials)
         return [range(i, min(i + step, trials)) for i in range(0, trials, step)]
 
+    def unit_count(self) -> int:
+        """How many units the sweep has, counted without making its cells."""
+        return self.experiment.cell_count() * len(self.run.algorithms) * len(self.chunks())
+
     def units(self) -> Iterator[tuple[Cell, Variant, range]]:
         for cell in self.cells:
             for algorithm in self.run.algorithms:
