@@ -87,6 +87,24 @@ def test_resume_redoes_only_missing_units(tmp_path: Path) -> None:
     assert summarize(config, run_sweep(fresh, config, jobs=1, progress=lambda s: None)) == first
 
 
+def test_a_cut_unit_file_and_leftovers_are_computed_again(tmp_path: Path) -> None:
+    """A unit file cut short and a killed writer's leftovers (this release's ``.npz.tmp``,
+    an older one's ``.npz.tmp.npz``) are not results: removed, the cut unit redone."""
+    one_cell = {**SMALL, "reference": ["nominal"], "Q": [1000.0], "q": [0.4], "n_points": 20}
+    config = SweepConfig(**one_cell)
+    first = summarize(config, run_sweep(tmp_path, config, jobs=1, progress=lambda s: None))
+    units = tmp_path / "units"
+    cut = sorted(units.glob("*.npz"))[2]
+    cut.write_bytes(cut.read_bytes()[:-100])
+    (units / f"{cut.name}.tmp.npz").write_bytes(b"PK\x03\x04")
+    (units / f"{cut.name}.tmp").write_bytes(b"PK\x03\x04")
+    messages: list[str] = []
+    again = summarize(config, run_sweep(tmp_path, config, jobs=1, progress=messages.append))
+    assert messages[0] == "resuming: 5 of 6 units already done"
+    assert again == first
+    assert sorted(p.suffix for p in units.iterdir()) == [".npz"] * 6
+
+
 def test_a_resume_with_another_configuration_is_refused(tmp_path: Path) -> None:
     one_cell = {**SMALL, "reference": ["nominal"], "Q": [1000.0], "q": [0.4], "n_points": 20}
     run_sweep(tmp_path, SweepConfig(**one_cell), jobs=1, progress=lambda s: None)

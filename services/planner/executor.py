@@ -22,7 +22,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import queue
+import shutil
 import threading
 import time
 import uuid
@@ -35,7 +37,16 @@ import numpy as np
 import zenoh
 
 from cotransport.apps import report
-from cotransport.apps.experiments import Sweep, prepare, summarize, unit_arrays, unit_name
+from cotransport.apps.experiments import (
+    Sweep,
+    load_units,
+    prepare,
+    summarize,
+    unit_arrays,
+    unit_done,
+    unit_name,
+    write_unit,
+)
 from cotransport.errors import CotransportError
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
@@ -48,7 +59,7 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.runtime.remote import Lane, RunError, lanes_of, run_batch
+from cotransport.runtime.remote import Lane, RunCancelledError, RunError, lanes_of, run_batch
 from cotransport.spec import Cell
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
@@ -287,12 +298,16 @@ class RunExecutor:
 
         return step_done
 
-    def _ended(self, live: LiveRun, exc: CotransportError | None) -> tuple[RunState, str | None]:
+    def _ended(self, exc: CotransportError | None) -> tuple[RunState, str | None]:
+        """The state a job ends in, and why it failed. A job the API's stop cut off is
+        interrupted, whatever broke on the way; one cancelled by its client is cancelled;
+        any other error (a service that died, say) is a failure with its reason."""
         if exc is None:
             return RunState.FINISHED, None
-        if live.cancel.is_set():
-            stopped = self._stopping.is_set()
-            return (RunState.INTERRUPTED if stopped else RunState.CANCELLED), None
+        if self._stopping.is_set():
+            return RunState.INTERRUPTED, None
+        if isinstance(exc, RunCancelledError):
+            return RunState.CANCELLED, None
         return RunState.FAILED, str(exc)
 
     def _execute_run(self, row: RunRow, config: RunCreate, live: LiveRun) -> None:
@@ -358,7 +373,7 @@ class RunExecutor:
             artifacts.write_trial_artifacts(out, config, self.kinematics, finished)
         except (OSError, ValueError) as exc:
             log.warning("run %s: artifacts not written: %s", run_id, exc)
-        state, error = self._ended(live, failure)
+        state, error = self._ended(failure)
         error = error or lost
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("run %s %s (%d trials)", run_id, state.value, live.trials_done)
@@ -371,11 +386,14 @@ class RunExecutor:
         out = self.run_dir(run_id)
         units_dir = prepare(out, sweep)
         batches = experiment_batches(sweep, settings.lanes_per_batch)
+        reused = self._reuse_units(run_id, sweep, units_dir)
+        if reused:
+            log.info("experiment %s: %d units kept from earlier submissions", run_id, reused)
         steps = config.run.points() - 1
         todo = []
         for batch in batches:
             paths = unit_paths(sweep, batch, units_dir)
-            if all(p.exists() for p in paths.values()):
+            if all([unit_done(p) for p in paths.values()]):  # every one checked
                 live.add_steps(self._lock, len(batch.lanes()) * steps)  # done before a restart
             else:
                 todo.append(batch)
@@ -389,7 +407,7 @@ class RunExecutor:
 
         def run_one(batch: BatchOfCell) -> None:
             if live.cancel.is_set():
-                raise RunError("cancelled")
+                raise RunCancelledError()
             robot = slots.get()
             started = time.perf_counter()
             try:
@@ -414,10 +432,11 @@ class RunExecutor:
                     future.result()
                 except CotransportError as exc:
                     live.cancel.set()  # the batches still queued stop too
-                    failure = failure or exc
+                    if failure is None or isinstance(failure, RunCancelledError):
+                        failure = exc  # the reason, not the batches it stopped
         if failure is None:
             try:
-                units = {p.stem: dict(np.load(p)) for p in sorted(units_dir.glob("*.npz"))}
+                units = load_units([units_dir / f"{unit_name(*u)}.npz" for u in sweep.units()])
                 rows = summarize(sweep, units)
                 (out / TABLE_JSON).write_text(json.dumps(rows))
                 report.write_csv(out / "table1.csv", rows)
@@ -425,13 +444,32 @@ class RunExecutor:
                 report.write_markdown(out / "table1.md", sweep, rows, seconds, units)
                 report.figure_paths(out, sweep, units)
                 report.figure_accumulated_cost(out, sweep, units)
-            except (OSError, ValueError, KeyError) as exc:
+            except (OSError, ValueError, KeyError, CotransportError) as exc:
                 failure = RunError(f"report not written: {exc}")
-        state, error = self._ended(live, failure)
+        state, error = self._ended(failure)
         if state is RunState.INTERRUPTED:
             state = RunState.QUEUED  # its units are kept: it resumes at the next start
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("experiment %s %s", run_id, state.value)
+
+    def _reuse_units(self, run_id: str, sweep: Sweep, units_dir: Path) -> int:
+        """Link the finished units of earlier experiments of the same configuration (one
+        cancelled and submitted again, say) into this one's; returns how many."""
+        reused = 0
+        for earlier in self.store.same_config(run_id):
+            theirs = self.run_dir(earlier) / "units"
+            for cell, algorithm, trials in sweep.units():
+                name = f"{unit_name(cell, algorithm, trials)}.npz"
+                if unit_done(units_dir / name) or not unit_done(theirs / name):
+                    continue
+                partial = units_dir / f"{name}.tmp"
+                try:
+                    os.link(theirs / name, partial)  # unit files are never written in place
+                except OSError:
+                    shutil.copyfile(theirs / name, partial)
+                partial.replace(units_dir / name)
+                reused += 1
+        return reused
 
 
 def experiment_batches(sweep: Sweep, lanes_per_batch: int) -> list[BatchOfCell]:
@@ -468,7 +506,4 @@ def write_units(
         rows = np.array(
             [i for i, lane in enumerate(lanes) if lane.variant is algorithm and lane.trial in chunk]
         )
-        arrays = unit_arrays(batch.cell, result, rows, chunk, seconds)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
+        write_unit(path, unit_arrays(batch.cell, result, rows, chunk, seconds))

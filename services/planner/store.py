@@ -241,6 +241,15 @@ class RunStore:
         )
         return [r[0] for r in rows]
 
+    def same_config(self, run_id: str) -> list[str]:
+        """The other jobs submitted with exactly this one's configuration, newest first."""
+        rows = self._query(
+            "SELECT id FROM runs WHERE kind = (SELECT kind FROM runs WHERE id = ?) AND "
+            "config = (SELECT config FROM runs WHERE id = ?) AND id != ? ORDER BY seq DESC",
+            (run_id, run_id, run_id),
+        )
+        return [r[0] for r in rows]
+
     def trials(self, run_id: str) -> list[TrialPublic]:
         rows = self._query(
             f"SELECT {TRIAL_COLUMNS} FROM trials WHERE run_id = ? ORDER BY rowid",

@@ -15,7 +15,7 @@ import httpx
 import pytest
 
 from cotransport.apps.experiments import Sweep, run_sweep, summarize
-from cotransport.apps.stack import Stack
+from cotransport.apps.stack import Stack, local_stack
 from cotransport.services.planner.models import ExperimentCreate
 from cotransport.spec import MAX_GRID_CELLS
 
@@ -228,3 +228,67 @@ def test_killed_api_resumes_the_experiment(stack: Stack, tmp_path: Path) -> None
         assert f"4 batches of at most 4 lanes, {4 - kept // 2} to run" in log  # resumed
     finally:
         second.stop()
+
+
+def test_a_resubmission_reuses_the_units_a_cancel_kept(api: ApiServer) -> None:
+    """Cancelled with some units written, the same experiment submitted again computes only
+    the others; one of another seed reuses none."""
+    body = {**SMALL, "run": {**SMALL["run"], "n_points": 300}}
+    first = submit(api, body)
+    wait(api, first, until=lambda b: b["units"]["done"] >= 2)
+    api.client.post(f"/experiments/{first}/cancel")
+    kept = wait(api, first, timeout_s=60)["units"]["done"]
+    assert 2 <= kept < 8
+    again = submit(api, body)
+    done = wait(api, again)
+    assert done["state"] == "finished", done
+    log = api.log_path.read_text()
+    assert f"experiment {again}: {kept} units kept from earlier submissions" in log
+    assert f"4 batches of at most 4 lanes, {4 - kept // 2} to run" in log
+    other = submit(api, {**body, "run": {**body["run"], "seed": 4, "n_points": 20}})
+    assert wait(api, other)["state"] == "finished"
+    assert f"experiment {other}: 4 batches of at most 4 lanes, 4 to run" in api.log_path.read_text()
+
+
+def test_cut_unit_files_and_leftovers_are_computed_again(stack: Stack, tmp_path: Path) -> None:
+    """After a kill -9: a unit file cut short (a disk that lost its tail), a writer's leftover
+    of this release (``.npz.tmp``) and of an older one (``.npz.tmp.npz``) are not taken for
+    results: the resumed experiment removes them, computes the cut unit again and finishes
+    with the in-process engine's table."""
+    data = tmp_path / "data"
+    body = {**SMALL, "run": {**SMALL["run"], "n_points": 300}}
+    first = server(stack, data, "first")
+    run_id = submit(first, body)
+    wait(first, run_id, until=lambda b: b["units"]["done"] >= 1)
+    assert first.stop(signal.SIGKILL) == -signal.SIGKILL
+    units = data / "runs" / run_id / "units"
+    cut = sorted(units.glob("*.npz"))[0]
+    cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 2])
+    (units / "A_N_Q1000_q0.7_NPO-HU_0000-0004.npz.tmp.npz").write_bytes(b"PK\x03\x04 half")
+    (units / "B_N_Q1000_q0.4_PO-HU_0000-0004.npz.tmp").write_bytes(b"PK\x03\x04 half")
+    second = server(stack, data, "second")
+    try:
+        done = wait(second, run_id)
+        assert done["state"] == "finished", done
+        assert done["units"] == {"done": 8, "total": 8}
+        assert sorted(p.name for p in units.iterdir() if not p.name.endswith(".npz")) == []
+        assert f"{cut} is unreadable" in (data.parent / "second.log").read_text()
+        same_rows(done["table"], in_process_table(body, tmp_path / "inprocess"))
+    finally:
+        second.stop()
+
+
+def test_a_sim_that_dies_fails_the_experiment_with_the_reason(tmp_path: Path) -> None:
+    """A sim killed mid-experiment is a failure that says what was missing, not a cancel."""
+    with local_stack(tmp_path / "logs", workers=1) as own:
+        api = ApiServer(own.endpoint, tmp_path / "data", tmp_path / "api.log", env=ENV)
+        try:
+            api.wait_ready(workers=1)
+            run_id = submit(api, {**SMALL, "run": {**SMALL["run"], "n_points": 300}})
+            wait(api, run_id, until=lambda b: b["progress"]["steps_done"] > 0)
+            own.kill("sim")
+            done = wait(api, run_id)
+            assert done["state"] == "failed", done
+            assert "no state message for step" in done["error"], done["error"]
+        finally:
+            api.stop()

@@ -16,9 +16,12 @@ numbers, and every algorithm meets the same humans.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
+import zipfile
+import zlib
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -37,6 +40,8 @@ from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Cell, Experiment, HumanSource, Reference, RunSpec
+
+log = logging.getLogger("cotransport.experiments")
 
 #: The cell whose tracked paths are kept for Fig. 3 and per-step costs for Fig. 4.
 FIGURE_CELL = {"Q": 1000.0, "q": 0.4}
@@ -166,6 +171,13 @@ def run_trials(
     )
 
 
+#: What :func:`unit_arrays` writes into every unit file (the figures' cell's hold more).
+UNIT_ARRAYS = frozenset(
+    {"trials", "cost_total", "cost_total_executed", "tracking", "input", "input_executed",
+     "pose", "joint_limit_fraction", "seconds"}
+)  # fmt: skip
+
+
 def unit_arrays(
     cell: Cell,
     result: ClosedLoopResult,
@@ -202,11 +214,57 @@ def run_unit(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range) -> dic
 
 
 def _run_and_store(sweep: Sweep, cell: Cell, algorithm: Variant, trials: range, path: Path) -> str:
-    arrays = run_unit(sweep, cell, algorithm, trials)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)  # a unit file exists only when complete
+    write_unit(path, run_unit(sweep, cell, algorithm, trials))
     return path.name
+
+
+# ---------------------------------------------------------------------- unit files
+
+#: The suffix of a unit file being written (np.savez appends ".npz" to a name without it,
+#: so it is given an open file instead).
+PARTIAL = ".tmp"
+
+
+def write_unit(path: Path, arrays: dict[str, Any]) -> None:
+    """Write a unit file that exists only when complete, whenever the writer is killed:
+    into ``<name>.tmp``, flushed to disk, then renamed over ``path``."""
+    partial = path.with_name(path.name + PARTIAL)
+    with partial.open("wb") as stream:
+        np.savez(stream, **arrays)
+        stream.flush()
+        os.fsync(stream.fileno())
+    os.replace(partial, path)
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)  # the rename too
+    finally:
+        os.close(directory)
+
+
+def load_unit(path: Path) -> dict[str, Any] | None:
+    """The arrays of a unit file; None if there is none or it cannot be read whole (cut
+    short, corrupt, or of an older layout): then it is computed again."""
+    try:
+        with np.load(path) as stored:
+            arrays = {name: stored[name] for name in stored.files}
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        log.warning("%s is unreadable (%s): it is computed again", path, exc)
+        return None
+    missing = UNIT_ARRAYS - arrays.keys()
+    if missing:
+        log.warning("%s lacks %s: it is computed again", path, ", ".join(sorted(missing)))
+        return None
+    return arrays
+
+
+def unit_done(path: Path) -> bool:
+    """Whether ``path`` holds a complete unit; an unreadable one is removed."""
+    if load_unit(path) is not None:
+        return True
+    path.unlink(missing_ok=True)
+    return False
 
 
 # ---------------------------------------------------------------------- the sweep
@@ -225,6 +283,8 @@ def prepare(out: Path, sweep: Sweep) -> Path:
         probe.unlink()
     except OSError as exc:
         raise ParameterError("--out", "a directory that can be written", f"{out} ({exc})") from None
+    for partial in [*units.glob(f"*{PARTIAL}"), *units.glob(f"*{PARTIAL}.npz")]:
+        partial.unlink()  # a writer killed mid-file (".tmp.npz": an older release's)
     stored = out / "config.json"
     if stored.exists():
         previous = json.loads(stored.read_text())
@@ -251,7 +311,7 @@ def run_sweep(
         (cell, alg, trials, units_dir / f"{unit_name(cell, alg, trials)}.npz")
         for cell, alg, trials in sweep.units()
     ]
-    pending = [u for u in todo if not u[3].exists()]
+    pending = [u for u in todo if not unit_done(u[3])]
     done = len(todo) - len(pending)
     if done:
         progress(f"resuming: {done} of {len(todo)} units already done")
@@ -273,7 +333,22 @@ def run_sweep(
                     f"{elapsed:.0f} s elapsed, ~{eta:.0f} s left"
                 )
                 futures |= {pool.submit(_run_and_store, sweep, *u) for u in islice(queue, 1)}
-    return {path.stem: dict(np.load(path)) for *_, path in todo}
+    return load_units([path for *_, path in todo])
+
+
+def load_units(paths: Sequence[Path]) -> dict[str, dict[str, Any]]:
+    """The arrays of the given unit files, by name.
+
+    Raises:
+        ParameterError: one of them is missing or unreadable.
+    """
+    units = {}
+    for path in paths:
+        arrays = load_unit(path)
+        if arrays is None:
+            raise ParameterError("units", "every unit file, readable", path)
+        units[path.stem] = arrays
+    return units
 
 
 #: The two accountings of C_total (numerics.closed_loop) and their unit arrays; the paper's

@@ -53,6 +53,13 @@ class RunError(CotransportError):
     """A run could not go on (a service did not answer, a message never came)."""
 
 
+class RunCancelledError(RunError):
+    """The run was cancelled (its ``cancel`` was set): it stopped, nothing failed."""
+
+    def __init__(self) -> None:
+        super().__init__("cancelled")
+
+
 class Mailbox:
     """The frames of one run by (kind, step); the run waits on what it needs next.
 
@@ -467,7 +474,7 @@ def run_batch(
             on_step(step, plans)
         if cancel is not None and cancel.is_set():
             event("cancelled", step=step)
-            raise RunError("cancelled")
+            raise RunCancelledError()
 
     try:
         n_points = world.setup()
@@ -482,7 +489,7 @@ def run_batch(
         event("finished", lanes=len(lanes), steps=n_points - 1)
         return result
     except CotransportError as exc:
-        if str(exc) != "cancelled":
+        if not isinstance(exc, RunCancelledError):
             event("failed", error=str(exc)[:2000])
         raise
     finally:
