@@ -52,7 +52,7 @@ class Recording:
             self.recorder.received,
             sum(inner.counts.values()),
             len(inner.counts),
-            sum(inner.rejected.values()),
+            inner.rejected_total,
             self.recorder.dropped,
             inner.path,
         )

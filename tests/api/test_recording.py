@@ -518,3 +518,91 @@ def test_recorder_service_killed_mid_run(
     assert repair(out, fixed) == len(recovered.messages)
     assert sorted(read_messages(fixed)) == sorted(recovered.messages)
     same_as_ours(fixed, read_messages(fixed))  # the repaired file opens in Foxglove
+
+
+def made_up_channels(path: Path) -> int:
+    """Channels of made-up keys in the file so far (what the recorder has flushed)."""
+    channels = recover_messages(path).channels.values()
+    return sum("/made-up-" in c.topic for c in channels)
+
+
+def test_made_up_keys_do_not_take_the_runs_channels(
+    stack: Stack, planner: Planner, tmp_path: Path
+) -> None:
+    """300 made-up keys first fill the channels of keys of no known kind; the run's own keys
+    (state, command...) have a budget apart and are all recorded."""
+    out = tmp_path / "crowded.mcap"
+    start_recorder(stack, "recorder-crowded", ROBOT, out)
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        for i in range(300):
+            session.put(f"cotransport/{ROBOT}/made-up-{i}", b"{}")
+    end = time.monotonic() + 60
+    while not (out.exists() and made_up_channels(out) >= MAX_CHANNELS):  # all taken
+        assert time.monotonic() < end, recorder_log(stack, "recorder-crowded")
+        time.sleep(0.1)
+    result = planner.run(robot=ROBOT, trajectory="B", variant="PO-HU", n_points=SHORT)
+    assert result.steps == SHORT - 1
+    time.sleep(0.5)  # the run's last messages reach the recorder
+    stack.kill("recorder-crowded", signal.SIGTERM)
+    log = recorder_log(stack, "recorder-crowded")
+    assert stack.processes["recorder-crowded"].returncode == 0, log
+    messages = read_messages(out)
+    topics = by_topic(messages)
+    assert made_up_channels(out) == MAX_CHANNELS
+    assert len(topics[f"cotransport/{ROBOT}/state"]) == SHORT
+    assert len(topics[f"cotransport/{ROBOT}/command"]) >= SHORT - 1
+    assert len(topics[f"cotransport/{ROBOT}/state/ee_pose"]) == SHORT
+    check_typed([m for m in messages if "/made-up-" not in m.topic], ROBOT)
+
+
+def test_a_flood_of_distinct_keys_still_ends_in_a_readable_file(
+    stack: Stack, tmp_path: Path
+) -> None:
+    """200,000 distinct made-up keys, then SIGTERM: every rejection is counted at a constant
+    cost, the recorder closes within its grace period (status 0) and its file opens in our
+    reader and in Foxglove's."""
+    out = tmp_path / "flood.mcap"
+    start_recorder(stack, "recorder-flood", ROBOT, out)
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        for i in range(200_000):
+            session.put(f"cotransport/{ROBOT}/k{i}", b"{}")
+    stack.kill("recorder-flood", signal.SIGTERM)
+    log = recorder_log(stack, "recorder-flood")
+    assert stack.processes["recorder-flood"].returncode == 0, log[-2000:]
+    assert " rejected, " in next(line for line in log.splitlines() if " recorded " in line)
+    messages = read_messages(out)
+    assert len({m.topic for m in messages}) <= MAX_CHANNELS
+    assert foxglove_read(out)["parsed"] == len(messages)
+
+
+def test_tiny_samples_are_bounded_by_count(stack: Stack, tmp_path: Path) -> None:
+    """Empty or two-byte samples do not escape the queue's bound: it counts samples as well
+    as bytes, so a stalled writer holds at most ``max_queued_samples`` of them."""
+    n, bound = 2000, 100
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        recorder = SessionRecorder(
+            session, "cotransport/tiny/**", tmp_path / "tiny.mcap", max_queued_samples=bound
+        )
+        disk = threading.Event()
+        write = recorder.recorder.write
+
+        def stalled(*args: Any) -> bool:  # the recorder's write, after the disk answers
+            disk.wait(60)
+            return write(*args)
+
+        recorder.recorder.write = stalled  # type: ignore[method-assign,assignment]
+        publisher = session.declare_publisher(
+            "cotransport/tiny/x", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        time.sleep(0.5)  # the subscription reaches the router
+        for i in range(n):
+            publisher.put(b"{}" if i % 2 else b"")
+        end = time.monotonic() + 60
+        while recorder.dropped < n - bound - 1 and time.monotonic() < end:
+            time.sleep(0.05)
+        disk.set()
+        publisher.undeclare()
+        recorder.close()
+    print(f"{recorder.received} written or refused, {recorder.dropped} left out of {n}")
+    assert recorder.dropped >= n - bound - 1  # the queue never held more than the bound
+    assert recorder.dropped + recorder.received == n

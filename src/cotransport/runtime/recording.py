@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
 import struct
 import threading
@@ -63,9 +64,23 @@ DEFAULT_CHUNK_BYTES = 64 * 1024
 DEFAULT_FLUSH_INTERVAL_S = 0.5
 #: Samples waiting for the writer, in payload bytes, before new ones are left out.
 MAX_QUEUED_BYTES = 256 * 1024 * 1024
-#: Channels of one recording at most: keys beyond them (a flood of made-up keys) are left
-#: out, counted, rather than making a file no viewer opens.
+#: Samples waiting for the writer, however small, before new ones are left out (empty ones
+#: cost their key and bookkeeping, about 200 bytes each).
+MAX_QUEUED_SAMPLES = 65_536
+#: Channels of keys of no known kind at most: keys beyond them (a flood of made-up keys) are
+#: left out, counted, rather than making a file no viewer opens.
 MAX_CHANNELS = 256
+#: Channels of the known kinds (a robot's state, human, horizon, command, events, e-stop,
+#: handle and their Foxglove views) at most: a budget of their own, so that made-up keys
+#: cannot take the run's.
+MAX_KNOWN_CHANNELS = 1024
+#: Keys whose rejections are counted one by one; those of any further key are counted
+#: together under :data:`OTHER_KEYS` (a flood of distinct keys costs no memory per key).
+MAX_REJECTED_KEYS = 1024
+OTHER_KEYS = "(other keys)"
+#: On close, the samples still queued are written for at most this long (s), the rest left
+#: out and counted: the file is finished whatever came before.
+DRAIN_TIMEOUT_S = 3.0
 
 
 class McapRecorder:
@@ -96,13 +111,15 @@ class McapRecorder:
         self.flush_interval_s = flush_interval_s
         self.foxglove = foxglove
         self.counts: Counter[str] = Counter()  # topic -> messages written
-        self.rejected: Counter[str] = Counter()  # key -> messages left out
+        self.rejected: Counter[str] = Counter()  # key (or OTHER_KEYS) -> messages left out
+        self.rejected_total = 0
         self._lock = threading.Lock()
         self._stream: IO[bytes] = self.path.open("wb")
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="cotransport")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
+        self._other_channels = 0  # of those, schema-less: keys of no known kind
         self._described = not foxglove  # the model file is on /robot_description
         self._last_flush = time.monotonic()
         self._closed = False
@@ -126,6 +143,7 @@ class McapRecorder:
     def _channel(self, topic: str, schema: str | None) -> int:
         if topic not in self._channel_ids:
             schema_id = self._schema(schema) if schema is not None else 0
+            self._other_channels += schema is None
             self._channel_ids[topic] = self._writer.register_channel(
                 topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
             )
@@ -139,8 +157,9 @@ class McapRecorder:
         Known kinds are validated against their schema; other keys (an e-stop, a key of a
         later version) are recorded on a schema-less JSON channel if they are a JSON object.
         Keys below a known kind's (``…/state/ee_pose``: the Foxglove channels) are the
-        recorder's own, and at most :data:`MAX_CHANNELS` channels are made: what else comes
-        is left out and counted in ``rejected``.
+        recorder's own. At most :data:`MAX_CHANNELS` channels are made for keys of no known
+        kind, and apart from them at most :data:`MAX_KNOWN_CHANNELS` for the known kinds:
+        what else comes is left out and counted in ``rejected``.
         """
         log_time_ns = time.time_ns() if log_time_ns is None else log_time_ns
         kind = kind_of_key(key)
@@ -148,8 +167,12 @@ class McapRecorder:
             parent = key.rpartition("/")[0]
             if kind is None and kind_of_key(parent) is not None:
                 raise BadMessage("json", "$", "a key below a known one: the recorder's own")
-            if key not in self._channel_ids and len(self._channel_ids) >= MAX_CHANNELS:
-                raise BadMessage("json", "$", f"over {MAX_CHANNELS} channels")
+            if key not in self._channel_ids:
+                if kind is None and self._other_channels >= MAX_CHANNELS:
+                    raise BadMessage("json", "$", f"over {MAX_CHANNELS} channels of other keys")
+                known = len(self._channel_ids) - self._other_channels
+                if kind is not None and known >= MAX_KNOWN_CHANNELS:
+                    raise BadMessage(kind, "$", f"over {MAX_KNOWN_CHANNELS} channels")
             if kind in PER_LANE:  # a frame: recorded as its JSON form
                 message = self.contract.decode_frame(kind, payload).json_form()
                 payload = json.dumps(message, separators=(",", ":")).encode()
@@ -160,10 +183,7 @@ class McapRecorder:
                 if not isinstance(message, dict):
                     raise BadMessage("json", "$", "not an object")
         except (BadMessage, ValueError, UnicodeDecodeError) as exc:
-            self.rejected[key] += 1
-            count = sum(self.rejected.values())
-            if count <= 10 or count % 1000 == 0:  # a flood is counted, not logged line by line
-                log.warning("%s: left out of the recording (%d so far): %s", key, count, exc)
+            self._reject(key, exc)
             return False
         stamp = message.get("stamp_us")
         publish_ns = 1000 * stamp if isinstance(stamp, int) and stamp >= 0 else log_time_ns
@@ -179,6 +199,15 @@ class McapRecorder:
                 self._add(f"{key}/{suffix}", schema, encoded, log_time_ns, publish_ns)
             self._flush_if_due_locked()
         return True
+
+    def _reject(self, key: str, why: Exception) -> None:
+        """Count a message left out, in constant time and memory whatever the keys."""
+        self.rejected_total += 1
+        known = key in self.rejected or len(self.rejected) < MAX_REJECTED_KEYS
+        self.rejected[key if known else OTHER_KEYS] += 1
+        count = self.rejected_total
+        if count <= 10 or count % 1000 == 0:  # a flood is counted, not logged line by line
+            log.warning("%s: left out of the recording (%d so far): %s", key, count, why)
 
     def _describe(self, log_ns: int, publish_ns: int) -> None:
         """The model file, once: a message for the 3D panel's URDF layer, and attached."""
@@ -244,9 +273,9 @@ class SessionRecorder:
 
     The Zenoh callback only queues the sample with its reception time; a thread of this
     recorder writes, and flushes on time even when nothing arrives. The queue holds at most
-    ``max_queued_bytes``: a writer slower than the bus leaves samples out, counted in
-    ``dropped``, rather than growing without bound. A writer that fails stops writing; the
-    failure is raised by :meth:`close`.
+    ``max_queued_bytes`` of payload and ``max_queued_samples`` samples: a writer slower than
+    the bus leaves samples out, counted in ``dropped``, rather than growing without bound. A
+    writer that fails stops writing; the failure is raised by :meth:`close`.
     """
 
     def __init__(
@@ -259,6 +288,7 @@ class SessionRecorder:
         chunk_size: int = DEFAULT_CHUNK_BYTES,
         flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
         max_queued_bytes: int = MAX_QUEUED_BYTES,
+        max_queued_samples: int = MAX_QUEUED_SAMPLES,
     ) -> None:
         self.key_expr = key_expr
         self.recorder = McapRecorder(
@@ -268,7 +298,10 @@ class SessionRecorder:
         self.dropped = 0
         self.failure: Exception | None = None
         self.max_queued_bytes = max_queued_bytes
+        self.max_queued_samples = max_queued_samples
         self._queued_bytes = 0
+        self._queued_samples = 0
+        self._drain_until = math.inf  # monotonic time after which queued samples are let go
         self._lock = threading.Lock()
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -282,12 +315,16 @@ class SessionRecorder:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
         with self._lock:
-            if self._queued_bytes + len(payload) > self.max_queued_bytes:
+            if (
+                self._queued_bytes + len(payload) > self.max_queued_bytes
+                or self._queued_samples >= self.max_queued_samples
+            ):
                 self.dropped += 1
                 if self.dropped in (1, 10, 100) or self.dropped % 1000 == 0:
                     log.warning("recorder behind: %d samples left out", self.dropped)
                 return
             self._queued_bytes += len(payload)
+            self._queued_samples += 1
         self._queue.put((str(sample.key_expr), payload, time.time_ns()))
 
     def _drain(self) -> None:
@@ -302,6 +339,10 @@ class SessionRecorder:
                 return
             with self._lock:
                 self._queued_bytes -= len(item[1])
+                self._queued_samples -= 1
+                if time.monotonic() > self._drain_until:
+                    self.dropped += 1  # closing, out of time: the file comes first
+                    continue
             self.received += 1
             self._write(self.recorder.write, *item)
 
@@ -314,10 +355,12 @@ class SessionRecorder:
             log.error("recorder cannot write %s: %s", self.path, exc)
             self.failure = exc
 
-    def close(self) -> None:
-        """Stop listening, write what is queued, finish the file; raises
+    def close(self, drain_timeout_s: float = DRAIN_TIMEOUT_S) -> None:
+        """Stop listening, write what is queued (for at most ``drain_timeout_s``: what is
+        left then is counted in ``dropped``), finish the file; raises
         :class:`RecordingError` if any of it could not be written."""
         self._subscriber.undeclare()
+        self._drain_until = time.monotonic() + drain_timeout_s
         self._queue.put(None)
         self._thread.join()
         if self.failure is None:
