@@ -60,7 +60,7 @@ from cotransport.runtime.recording import (
     repair,
 )
 from cotransport.runtime.remote import Lane, RunCancelledError, RunError, lanes_of, run_batch
-from cotransport.spec import Cell
+from cotransport.spec import MAX_LANE_POINTS, Cell
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
 
@@ -385,7 +385,9 @@ class RunExecutor:
         sweep = Sweep(config, chunk=artifacts.EXPERIMENT_CHUNK)
         out = self.run_dir(run_id)
         units_dir = prepare(out, sweep)
-        batches = experiment_batches(sweep, settings.lanes_per_batch)
+        # a batch is one setup: at most MAX_LANE_POINTS lanes × points
+        lanes_per_batch = min(settings.lanes_per_batch, MAX_LANE_POINTS // config.run.points())
+        batches = experiment_batches(sweep, lanes_per_batch)
         reused = self._reuse_units(run_id, sweep, units_dir)
         if reused:
             log.info("experiment %s: %d units kept from earlier submissions", run_id, reused)
@@ -399,7 +401,7 @@ class RunExecutor:
                 todo.append(batch)
         log.info(
             "experiment %s: %d batches of at most %d lanes, %d to run, %d at once",
-            run_id, len(batches), settings.lanes_per_batch, len(todo), settings.batches_in_flight,
+            run_id, len(batches), lanes_per_batch, len(todo), settings.batches_in_flight,
         )  # fmt: skip
         slots: queue.Queue[str] = queue.Queue()
         for slot in range(settings.batches_in_flight):

@@ -7,9 +7,17 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Clock, Experiment, Grid, RunSpec
@@ -120,6 +128,14 @@ class RunCreate(RunSpec):
         if info.data.get("target") is Target.FETCH and not value:
             raise ValueError("target = 'fetch' moves the real robot: set confirm_real_robot = true")
         return value
+
+    @model_validator(mode="after")
+    def _one_setup(self) -> Self:
+        # the simulator runs every lane of a run in one batch: one setup
+        refusal = self.lanes_refusal(len(self.algorithms) * self.trials)
+        if self.target is Target.SIM and refusal is not None:
+            raise ValueError(f"{refusal}: run fewer trials, or an experiment (it batches them)")
+        return self
 
     def spec(self) -> RunSpec:
         """The run specification alone (without where it runs)."""

@@ -54,6 +54,10 @@ PREDICTED_MAX_HORIZON = 10
 PAPER_HORIZON = {"predicted": 3, "nominal": 8}
 #: Largest seed: every integer up to 2⁵³ − 1 is exact in a double (JSON readers' numbers).
 MAX_SEED = 2**53 - 1
+#: Lanes × trajectory points that one setup may ask of a robot side or predictor: each
+#: keeps every lane's path, (lanes, points, 6) doubles, 96 MB here. The API's largest run
+#: (4 algorithms × 1000 trials × 500 points) fits.
+MAX_LANE_POINTS = 2_000_000
 #: The sampling radius of each sampling when none is given (rad): the best of the radii
 #: measured (docs/results.md, "Beyond the paper").
 SAMPLING_RADIUS = {Sampling.RANDOM: 0.05, Sampling.NULLSPACE: 0.02}
@@ -426,6 +430,15 @@ class RunSpec(BaseModel):
         """SHA-256 of the canonical JSON: services echo it, so a planner knows that they act
         on exactly its specification."""
         return hashlib.sha256(self.model_dump_json().encode()).hexdigest()
+
+    def lanes_refusal(self, lanes: int) -> str | None:
+        """Why ``lanes`` lanes of this run cannot be set up at once (None: they can)."""
+        if lanes * self.points() <= MAX_LANE_POINTS:
+            return None
+        return (
+            f"{lanes} lanes × {self.points()} points is more than one setup holds "
+            f"(lanes × points at most {MAX_LANE_POINTS:,})"
+        )
 
     def steps_total(self) -> int:
         """Control steps of the whole run: algorithms × trials × (T − 1)."""

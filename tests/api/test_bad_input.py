@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cotransport.services.planner.models import RunCreate
+
 from .helpers import SHORT, ApiServer
 
 ASYMMETRIC = np.eye(6).tolist()
@@ -77,6 +79,18 @@ def test_invalid_configuration_names_the_field(
     assert any(e["loc"][:2] == ["body", field] for e in errors), errors
     assert any(words in e["msg"] for e in errors if e["loc"][:2] == ["body", field]), errors
     assert api.client.get("/runs").json()["count"] == before  # nothing was queued
+
+
+def test_a_run_larger_than_one_setup_holds_is_refused(api: ApiServer) -> None:
+    """The sim runs a run's lanes in one batch: 4 algorithms × 1000 trials × 600 points is
+    more than a setup may ask of it, refused now rather than at setup."""
+    path = [[0.001 * i, 0.0, 0.0, 0.0, 0.0, 0.0] for i in range(600)]
+    every = ["PO-HU", "pPO-HU", "NPO-HU", "PO-NHU"]
+    response = api.client.post("/runs", json={"algorithms": every, "trials": 1000, "path": path})
+    assert response.status_code == 422, response.text
+    assert "4000 lanes × 600 points" in response.json()["detail"][0]["msg"]
+    fits = {"algorithms": every, "trials": 1000, "n_points": 500}  # the largest at 500 points
+    assert RunCreate.model_validate(fits).steps_total() == 4 * 1000 * 499
 
 
 @pytest.mark.parametrize(

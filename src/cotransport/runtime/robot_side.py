@@ -64,6 +64,8 @@ START_TOLERANCE_M = 0.10
 START_TOLERANCE_RAD = 0.35
 #: Longest halt reason sent (characters).
 MAX_HALT_CHARS = 500
+#: How often runs that ended or were abandoned are looked for, to be forgotten (s).
+FORGET_EVERY_S = 1.0
 
 
 class SetupRefusedError(CotransportError):
@@ -143,6 +145,7 @@ class RobotSide:
         self._runs: dict[str, RobotRun] = {}
         self._runs_lock = threading.Lock()
         self._closing = threading.Event()
+        threading.Thread(target=self._forget_past_runs, name="robot-runs", daemon=True).start()
 
     # ------------------------------------------------------------------ hooks
 
@@ -320,6 +323,34 @@ class RobotSide:
         with self._runs_lock:
             return self._runs.get(robot)
 
+    def _forget(self, run: RobotRun) -> None:
+        """End ``run`` and let go of all it holds, its lanes' paths and state (the caller
+        holds ``run.lock``): a robot name's memory is not kept for a next setup that may
+        never come."""
+        run.ended = True
+        with self._runs_lock:
+            if self._runs.get(run.setup.robot) is run:
+                del self._runs[run.setup.robot]
+                log.info("robot %s: run %s forgotten", run.setup.robot, run.setup.run_id)
+
+    def _forget_past_runs(self) -> None:
+        """Forget runs that ended (halted, say) or whose planner has been silent for
+        ``ABANDONED_AFTER_S`` (a setup that no command followed, a planner that died); an
+        abandoned run's robot is stopped first."""
+        while not self._closing.wait(FORGET_EVERY_S):
+            with self._runs_lock:
+                runs = list(self._runs.values())
+            for run in runs:
+                with run.lock:
+                    abandoned = time.monotonic() - run.heard_at > ABANDONED_AFTER_S
+                    if not (run.ended or abandoned):
+                        continue
+                    if not run.finished:
+                        log.warning("robot %s: run %s abandoned", run.setup.robot, run.setup.run_id)
+                        run.ended = True
+                        self._finished(run)
+                    self._forget(run)
+
     # ------------------------------------------------------------------ commands
 
     def handle_command(
@@ -350,6 +381,7 @@ class RobotSide:
                     log.info("robot %s: run %s ended by its planner", robot, run_id)
                     run.ended = True
                     self._finished(run)
+                self._forget(run)
                 return
             if step == run.step - 1 and not run.ended:  # the planner missed our state
                 self._publish_again(run)

@@ -35,10 +35,11 @@ class RunSetup(NamedTuple):
 
 def parse_setup(contract: Contract, payload: bytes) -> RunSetup:
     """Decode and validate a setup: the schema, then the whole RunSpec (cross-field rules,
-    matrices that must be positive semi-definite).
+    matrices that must be positive semi-definite), then its size: lanes × points at most
+    :data:`~cotransport.spec.MAX_LANE_POINTS`.
 
     Raises:
-        BadMessage: Either check failed; ``field`` is ``spec.<name>`` for the spec's own.
+        BadMessage: A check failed; ``field`` is ``spec.<name>`` for the spec's own.
     """
     message = contract.decode("run_setup", payload)
     try:
@@ -48,6 +49,10 @@ def parse_setup(contract: Contract, payload: bytes) -> RunSetup:
         where = ".".join(str(part) for part in ("spec", *error["loc"]))
         contract.rejected["run_setup"] += 1
         raise BadMessage("run_setup", where, str(error["msg"])) from None
+    too_many = spec.lanes_refusal(len(message["trials"]))
+    if too_many is not None:  # refused before any lane's memory is taken
+        contract.rejected["run_setup"] += 1
+        raise BadMessage("run_setup", "trials", too_many)
     return RunSetup(message["robot"], message["run_id"], list(message["trials"]), spec)
 
 
