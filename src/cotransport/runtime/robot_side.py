@@ -17,6 +17,10 @@ step is published. A robot side that cannot go on (the tracker went quiet) halts
 it stops the robot and publishes a state whose ``halt`` says why, on which the planner's
 run ends with that reason.
 
+A run is forgotten, with every lane's path and state, at its planner's ``final`` command,
+once it has halted, or when its planner has been silent for ``ABANDONED_AFTER_S``: a robot
+name's memory is not kept for a next setup that may never come.
+
 A command for step t − 1 asks for state t again (the planner missed it); a command for any
 other step is dropped. Every message is checked against the contract first; a bad one is
 counted and dropped, never executed. This module holds no Zenoh: payloads come in through
