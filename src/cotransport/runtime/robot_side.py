@@ -255,8 +255,10 @@ class RobotSide:
         lanes = len(setup.trials)
         if tracked:  # measured step by step; the spec allows one lane
             human = np.full((lanes, spec.points(), 6), np.nan)
-        else:
-            human = np.stack([spec.human_path(trial, kin) for trial in setup.trials])
+        else:  # lane by lane: the lanes' paths are not held twice on the way
+            human = np.empty((lanes, spec.points(), 6))
+            for i, trial in enumerate(setup.trials):
+                human[i] = spec.human_path(trial, kin)
         zeros = np.zeros((lanes, N_INPUT))
         run = RobotRun(setup, human, base_xy, theta, u_executed=zeros, body=body)
         if tracked:
@@ -338,22 +340,27 @@ class RobotSide:
                 log.info("robot %s: run %s forgotten", run.setup.robot, run.setup.run_id)
 
     def _forget_past_runs(self) -> None:
+        """Every ``FORGET_EVERY_S``, until closed: :meth:`_forget_ended_runs`."""
+        while not self._closing.wait(FORGET_EVERY_S):
+            self._forget_ended_runs()
+
+    def _forget_ended_runs(self) -> None:
         """Forget runs that ended (halted, say) or whose planner has been silent for
         ``ABANDONED_AFTER_S`` (a setup that no command followed, a planner that died); an
-        abandoned run's robot is stopped first."""
-        while not self._closing.wait(FORGET_EVERY_S):
-            with self._runs_lock:
-                runs = list(self._runs.values())
-            for run in runs:
-                with run.lock:
-                    abandoned = time.monotonic() - run.heard_at > ABANDONED_AFTER_S
-                    if not (run.ended or abandoned):
-                        continue
-                    if not run.finished:
-                        log.warning("robot %s: run %s abandoned", run.setup.robot, run.setup.run_id)
-                        run.ended = True
-                        self._finished(run)
-                    self._forget(run)
+        abandoned run's robot is stopped first. (A method of its own: its references to the
+        runs go when it returns.)"""
+        with self._runs_lock:
+            runs = list(self._runs.values())
+        for run in runs:
+            with run.lock:
+                abandoned = time.monotonic() - run.heard_at > ABANDONED_AFTER_S
+                if not (run.ended or abandoned):
+                    continue
+                if not run.finished:
+                    log.warning("robot %s: run %s abandoned", run.setup.robot, run.setup.run_id)
+                    run.ended = True
+                    self._finished(run)
+                self._forget(run)
 
     # ------------------------------------------------------------------ commands
 
