@@ -3,9 +3,10 @@
 Routers per resource (runs, workers, health); the app holds one Zenoh session, the
 pose-worker pool, the SQLite store and the executor for its lifetime. The JSON handlers run
 on the event loop: what they read is in memory or a SQLite lookup of well under a
-millisecond, cheaper than a hop to the thread pool; downloads run in the pool. Errors of the
-executor are turned into HTTP answers here and nowhere else: unknown run 404, a request
-the run's state forbids 409, a full queue 429; pydantic answers 422 naming the field.
+millisecond, cheaper than a hop to the thread pool; downloads run in the pool, and so does
+the validation of an experiment's body (every cell of its grid is checked as a run). Errors
+of the executor are turned into HTTP answers here and nowhere else: unknown run 404, a
+request the run's state forbids 409, a full queue 429; pydantic answers 422 naming the field.
 """
 
 from __future__ import annotations
