@@ -517,6 +517,10 @@ def _checked_matrix(value: Any, name: str, n: int, definite: bool) -> Any:
 #: Cells of an experiment's grid at most (Table I has 16): each is validated as a run when
 #: the experiment is, so the grid is bounded before any of them is made.
 MAX_GRID_CELLS = 256
+#: Validation context (``{VALIDATED: True}``) of an experiment read back from where it was
+#: kept after it was validated: its grid is not checked, nor its cells made, again (one
+#: kept by an earlier release still reads).
+VALIDATED = "validated"
 
 
 class Grid(BaseModel):
@@ -553,14 +557,16 @@ class Grid(BaseModel):
 
     @field_validator("trajectory", "reference", "Q", "q")
     @classmethod
-    def _each_once(cls, value: list[Any] | None) -> list[Any] | None:
-        if value is not None and len(set(value)) != len(value):
+    def _each_once(cls, value: list[Any] | None, info: ValidationInfo) -> list[Any] | None:
+        checked = (info.context or {}).get(VALIDATED)
+        if not checked and value is not None and len(set(value)) != len(value):
             raise ValueError("a value is listed twice: each cell is run once")
         return value
 
     @model_validator(mode="after")
-    def _bounded(self) -> Self:
-        if self.cell_count() > MAX_GRID_CELLS:
+    def _bounded(self, info: ValidationInfo) -> Self:
+        checked = (info.context or {}).get(VALIDATED)
+        if not checked and self.cell_count() > MAX_GRID_CELLS:
             sizes = " × ".join(f"{len(values)} {name}" for name, values in self.axes().items())
             raise ValueError(
                 f"{self.cell_count()} cells ({sizes}): at most {MAX_GRID_CELLS}; sweep fewer values"
@@ -609,11 +615,6 @@ def _exact(value: float) -> str:
     ``0.4000001`` where ``:g`` would round it to ``0.4``."""
     short = f"{value:g}"
     return short if float(short) == value else repr(value)
-
-
-#: Validation context (``{VALIDATED: True}``) of an experiment read back from where it was
-#: kept after it was validated: its cells were checked then, and are not made again.
-VALIDATED = "validated"
 
 
 class Experiment(BaseModel):

@@ -17,6 +17,7 @@ import pytest
 from cotransport.apps.experiments import Sweep, run_sweep, summarize
 from cotransport.apps.stack import Stack, local_stack
 from cotransport.services.planner.models import ExperimentCreate
+from cotransport.services.planner.store import RunStore
 from cotransport.spec import MAX_GRID_CELLS
 
 from .helpers import ApiServer
@@ -292,3 +293,28 @@ def test_a_sim_that_dies_fails_the_experiment_with_the_reason(tmp_path: Path) ->
             assert "no state message for step" in done["error"], done["error"]
         finally:
             api.stop()
+
+
+def test_an_experiment_kept_by_an_earlier_release_still_reads(stack: Stack, tmp_path: Path) -> None:
+    """A grid kept before each value had to be listed once (Q = [1000, 1000]) is listed
+    and shown as it was, not refused on every read."""
+    data = tmp_path / "data"
+    kept = ExperimentCreate.model_validate(SMALL).model_dump(mode="json")
+    kept["grid"]["Q"] = [1000.0, 1000.0]
+    store = RunStore(data / "runs.sqlite3")
+    store._db.execute(
+        "INSERT INTO runs (id, seq, kind, state, robot, config, created_ns) "
+        "VALUES ('kept', 1, 'experiment', 'cancelled', ?, ?, 1)",
+        (ROBOT, json.dumps(kept)),
+    )
+    store.close()
+    api = server(stack, data, "api")
+    try:
+        listed = api.client.get("/experiments")
+        assert listed.status_code == 200, listed.text
+        assert [e["id"] for e in listed.json()["experiments"]] == ["kept"]
+        shown = api.client.get("/experiments/kept").json()
+        assert shown["config"]["grid"]["Q"] == [1000.0, 1000.0]
+        assert shown["units"]["total"] == 16  # 8 cells as counted then x 2 algorithms
+    finally:
+        api.stop()
