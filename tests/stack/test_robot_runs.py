@@ -1,6 +1,7 @@
 """The sim lets go of a robot name's run when the run ends (its planner's last command, a
-halt, a planner gone silent) and refuses a setup larger than one holds: a robot name's
-memory is never kept for a next setup that may not come."""
+halt, a planner gone silent: at the next setup, or after a minute) and refuses a setup
+larger than one holds: a robot name's memory is never kept for a next setup that may not
+come."""
 
 from __future__ import annotations
 
@@ -66,13 +67,20 @@ def test_a_run_its_planner_ended_is_forgotten(own_sim: OwnSim) -> None:
 
 
 def test_a_setup_no_planner_follows_is_forgotten(own_sim: OwnSim) -> None:
-    """A batch of Table I's size set up and never commanded: forgotten once abandoned."""
+    """A batch of Table I's size set up and never commanded: once abandoned (5 s), the next
+    setup, of any robot name, forgets it before it takes memory of its own."""
     assert setup(own_sim, "mem1", list(range(400)), RunSpec())["ok"]
     run = own_sim.sim.sim.run_of("mem1")
     assert run is not None
     assert run.human.shape == (400, 500, 6)
     del run
-    assert wait_until(lambda: own_sim.sim.sim.run_of("mem1") is None, timeout_s=60.0)
+    probes = iter(range(1000))
+
+    def next_setup_forgot_it() -> bool:
+        assert setup(own_sim, f"probe{next(probes)}", [0], RunSpec(n_points=2))["ok"]
+        return own_sim.sim.sim.run_of("mem1") is None
+
+    assert wait_until(next_setup_forgot_it, timeout_s=60.0)
 
 
 def test_a_setup_larger_than_one_holds_is_refused(own_sim: OwnSim) -> None:

@@ -18,7 +18,8 @@ it stops the robot and publishes a state whose ``halt`` says why, on which the p
 run ends with that reason.
 
 A run is forgotten, with every lane's path and state, at its planner's ``final`` command,
-once it has halted, or when its planner has been silent for ``ABANDONED_AFTER_S``: a robot
+once it has halted, at the next setup (of any robot) once abandoned (its planner silent for
+``ABANDONED_AFTER_S``), and after ``FORGET_AFTER_S`` of silence whatever comes: a robot
 name's memory is not kept for a next setup that may never come.
 
 A command for step t − 1 asks for state t again (the planner missed it); a command for any
@@ -68,8 +69,12 @@ START_TOLERANCE_M = 0.10
 START_TOLERANCE_RAD = 0.35
 #: Longest halt reason sent (characters).
 MAX_HALT_CHARS = 500
-#: How often runs that ended or were abandoned are looked for, to be forgotten (s).
+#: How often runs that ended or were left are looked for, to be forgotten (s).
 FORGET_EVERY_S = 1.0
+#: A run whose planner has been silent this long (s) is forgotten even if no other setup
+#: comes (one that does forgets every run abandoned, silent ABANDONED_AFTER_S): no planner
+#: waits this long for a step (its message timeout is 10 s).
+FORGET_AFTER_S = 60.0
 
 
 class SetupRefusedError(CotransportError):
@@ -243,6 +248,7 @@ class RobotSide:
             return f"robot {robot} is in run {run_id} (its planner heard {silent_s:.1f} s ago)"
 
     def _start(self, setup: RunSetup) -> RobotRun:
+        self._forget_ended_runs(ABANDONED_AFTER_S)  # before this one takes its memory
         spec, kin = setup.spec, self.kinematics
         tracked = spec.human is HumanSource.TRACKED
         if tracked and self._tracker_of(setup.robot) is None:
@@ -340,20 +346,21 @@ class RobotSide:
                 log.info("robot %s: run %s forgotten", run.setup.robot, run.setup.run_id)
 
     def _forget_past_runs(self) -> None:
-        """Every ``FORGET_EVERY_S``, until closed: :meth:`_forget_ended_runs`."""
+        """Every ``FORGET_EVERY_S``, until closed: forget the runs that ended, or that
+        nobody has commanded for ``FORGET_AFTER_S``."""
         while not self._closing.wait(FORGET_EVERY_S):
-            self._forget_ended_runs()
+            self._forget_ended_runs(FORGET_AFTER_S)
 
-    def _forget_ended_runs(self) -> None:
+    def _forget_ended_runs(self, silent_s: float) -> None:
         """Forget runs that ended (halted, say) or whose planner has been silent for
-        ``ABANDONED_AFTER_S`` (a setup that no command followed, a planner that died); an
-        abandoned run's robot is stopped first. (A method of its own: its references to the
-        runs go when it returns.)"""
+        ``silent_s`` (a setup that no command followed, a planner that died); such a run's
+        robot is stopped first. (A method of its own: its references to the runs go when it
+        returns.)"""
         with self._runs_lock:
             runs = list(self._runs.values())
         for run in runs:
             with run.lock:
-                abandoned = time.monotonic() - run.heard_at > ABANDONED_AFTER_S
+                abandoned = time.monotonic() - run.heard_at > silent_s
                 if not (run.ended or abandoned):
                     continue
                 if not run.finished:
