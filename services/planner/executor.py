@@ -25,7 +25,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import queue
+import shutil
 import threading
 import time
 import uuid
@@ -38,7 +40,16 @@ import numpy as np
 import zenoh
 
 from cotransport.apps import report
-from cotransport.apps.experiments import Sweep, prepare, summarize, unit_arrays, unit_name
+from cotransport.apps.experiments import (
+    Sweep,
+    load_units,
+    prepare,
+    summarize,
+    unit_arrays,
+    unit_done,
+    unit_name,
+    write_unit,
+)
 from cotransport.errors import CotransportError
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
@@ -52,8 +63,16 @@ from cotransport.runtime.recording import (
     recover_messages,
     repair,
 )
-from cotransport.runtime.remote import Cancel, Lane, RunError, lanes_of, run_batch, wire_run_id
-from cotransport.spec import Cell, Clock, RunSpec
+from cotransport.runtime.remote import (
+    Cancel,
+    Lane,
+    RunCancelledError,
+    RunError,
+    lanes_of,
+    run_batch,
+    wire_run_id,
+)
+from cotransport.spec import MAX_LANE_POINTS, Cell, Clock, RunSpec
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
 
@@ -300,12 +319,16 @@ class RunExecutor:
 
         return step_done
 
-    def _ended(self, live: LiveRun, exc: CotransportError | None) -> tuple[RunState, str | None]:
+    def _ended(self, exc: CotransportError | None) -> tuple[RunState, str | None]:
+        """The state a job ends in, and why it failed. A job the API's stop cut off is
+        interrupted, whatever broke on the way; one cancelled by its client is cancelled;
+        any other error (a service that died, say) is a failure with its reason."""
         if exc is None:
             return RunState.FINISHED, None
-        if live.cancel.is_set():
-            stopped = self._stopping.is_set()
-            return (RunState.INTERRUPTED if stopped else RunState.CANCELLED), None
+        if self._stopping.is_set():
+            return RunState.INTERRUPTED, None
+        if isinstance(exc, RunCancelledError):
+            return RunState.CANCELLED, None
         return RunState.FAILED, str(exc)
 
     def _execute_run(self, row: RunRow, config: RunCreate, live: LiveRun) -> None:
@@ -374,7 +397,7 @@ class RunExecutor:
             artifacts.write_trial_artifacts(out, config, self.kinematics, finished)
         except (OSError, ValueError) as exc:
             log.warning("run %s: artifacts not written: %s", run_id, exc)
-        state, error = self._ended(live, failure)
+        state, error = self._ended(failure)
         error = error or lost
         by_kind: dict[str, dict[str, int]] = {}
         for (kind, why), count in sorted(rejected.items()):
@@ -389,19 +412,24 @@ class RunExecutor:
         sweep = Sweep(config, chunk=artifacts.EXPERIMENT_CHUNK)
         out = self.run_dir(run_id)
         units_dir = prepare(out, sweep)
-        batches = experiment_batches(sweep, settings.lanes_per_batch)
+        # a batch is one setup: at most MAX_LANE_POINTS lanes × points
+        lanes_per_batch = min(settings.lanes_per_batch, MAX_LANE_POINTS // config.run.points())
+        batches = experiment_batches(sweep, lanes_per_batch)
+        reused = self._reuse_units(run_id, sweep, units_dir)
+        if reused:
+            log.info("experiment %s: %d units kept from earlier submissions", run_id, reused)
         steps = config.run.points() - 1
         todo = []
         for batch in batches:
             paths = unit_paths(sweep, batch, units_dir)
-            if all(p.exists() for p in paths.values()):
+            if all([unit_done(p) for p in paths.values()]):  # every one checked
                 live.add_steps(self._lock, len(batch.lanes()) * steps)  # done before a restart
             else:
                 todo.append(batch)
         log.info(
             "experiment %s: %d batches of at most %d lanes, %d to run, %d at once on each of "
             "the simulators (%s now)",
-            run_id, len(batches), settings.lanes_per_batch, len(todo), settings.batches_in_flight,
+            run_id, len(batches), lanes_per_batch, len(todo), settings.batches_in_flight,
             ", ".join(self.fleet.live()) or "none yet",
         )  # fmt: skip
 
@@ -440,7 +468,7 @@ class RunExecutor:
             failure = exc
         if failure is None:
             try:
-                units = {p.stem: dict(np.load(p)) for p in sorted(units_dir.glob("*.npz"))}
+                units = load_units([units_dir / f"{unit_name(*u)}.npz" for u in sweep.units()])
                 rows = summarize(sweep, units)
                 (out / TABLE_JSON).write_text(json.dumps(rows))
                 report.write_csv(out / "table1.csv", rows)
@@ -448,13 +476,32 @@ class RunExecutor:
                 report.write_markdown(out / "table1.md", sweep, rows, seconds, units)
                 report.figure_paths(out, sweep, units)
                 report.figure_accumulated_cost(out, sweep, units)
-            except (OSError, ValueError, KeyError) as exc:
+            except (OSError, ValueError, KeyError, CotransportError) as exc:
                 failure = RunError(f"report not written: {exc}")
-        state, error = self._ended(live, failure)
+        state, error = self._ended(failure)
         if state is RunState.INTERRUPTED:
             state = RunState.QUEUED  # its units are kept: it resumes at the next start
         self.store.finish(run_id, state, live.steps_done, error)
         log.info("experiment %s %s", run_id, state.value)
+
+    def _reuse_units(self, run_id: str, sweep: Sweep, units_dir: Path) -> int:
+        """Link the finished units of earlier experiments of the same configuration (one
+        cancelled and submitted again, say) into this one's; returns how many."""
+        reused = 0
+        for earlier in self.store.same_config(run_id):
+            theirs = self.run_dir(earlier) / "units"
+            for cell, algorithm, trials in sweep.units():
+                name = f"{unit_name(cell, algorithm, trials)}.npz"
+                if unit_done(units_dir / name) or not unit_done(theirs / name):
+                    continue
+                partial = units_dir / f"{name}.tmp"
+                try:
+                    os.link(theirs / name, partial)  # unit files are never written in place
+                except OSError:
+                    shutil.copyfile(theirs / name, partial)
+                partial.replace(units_dir / name)
+                reused += 1
+        return reused
 
 
 def count_rejected(counts: Counter[tuple[str, str]], rejected: dict[str, dict[str, int]]) -> None:
@@ -498,7 +545,4 @@ def write_units(
         rows = np.array(
             [i for i, lane in enumerate(lanes) if lane.variant is algorithm and lane.trial in chunk]
         )
-        arrays = unit_arrays(batch.cell, result, rows, chunk, seconds)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
+        write_unit(path, unit_arrays(batch.cell, result, rows, chunk, seconds))

@@ -7,9 +7,17 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Clock, Experiment, Grid, RunSpec
@@ -97,10 +105,11 @@ class RunCreate(RunSpec):
         description="'sim' (the simulator) or 'fetch' (the real robot through the Fetch "
         "bridge, which serves the same keys); 'fetch' needs confirm_real_robot = true.",
     )
-    confirm_real_robot: bool = Field(
+    confirm_real_robot: StrictBool = Field(
         False,
         validate_default=True,
-        description="Must be true for target = fetch: the robot will move.",
+        description="Must be true for target = fetch: the robot will move. JSON true only "
+        '(not "true" or 1: a robot moves on an explicit yes).',
     )
     recording: bool = Field(
         False, description="Record every key of the run to an MCAP file (an artifact)."
@@ -119,6 +128,14 @@ class RunCreate(RunSpec):
         if info.data.get("target") is Target.FETCH and not value:
             raise ValueError("target = 'fetch' moves the real robot: set confirm_real_robot = true")
         return value
+
+    @model_validator(mode="after")
+    def _one_setup(self) -> Self:
+        # the simulator runs every lane of a run in one batch: one setup
+        refusal = self.lanes_refusal(len(self.algorithms) * self.trials)
+        if self.target is Target.SIM and refusal is not None:
+            raise ValueError(f"{refusal}: run fewer trials, or an experiment (it batches them)")
+        return self
 
     def spec(self) -> RunSpec:
         """The run specification alone (without where it runs)."""
@@ -165,7 +182,7 @@ class ExperimentCreate(Experiment):
         return value
 
     def steps_total(self) -> int:
-        return len(self.cells()) * self.run.steps_total()
+        return self.cell_count() * self.run.steps_total()
 
 
 class Progress(BaseModel):

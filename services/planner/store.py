@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cotransport.spec import VALIDATED
+
 from .models import ExperimentCreate, JobKind, RunCreate, RunState, TrialPublic
 
 SCHEMA = """
@@ -218,7 +220,8 @@ class RunStore:
     def _run(row: tuple[Any, ...]) -> RunRow:
         kind = JobKind(row[1])
         model = ExperimentCreate if kind is JobKind.EXPERIMENT else RunCreate
-        config = model.model_validate(json.loads(row[4]))
+        # validated when submitted: an experiment's cells are not made again on every read
+        config = model.model_validate(json.loads(row[4]), context={VALIDATED: True})
         created_ns, started_ns, finished_ns, steps_done, error, rejected = row[5:]
         return RunRow(
             row[0], kind, RunState(row[2]), row[3], config, created_ns, started_ns,
@@ -250,6 +253,15 @@ class RunStore:
         """Queued jobs, oldest first."""
         rows = self._query(
             "SELECT id FROM runs WHERE state = ? ORDER BY seq", (RunState.QUEUED.value,)
+        )
+        return [r[0] for r in rows]
+
+    def same_config(self, run_id: str) -> list[str]:
+        """The other jobs submitted with exactly this one's configuration, newest first."""
+        rows = self._query(
+            "SELECT id FROM runs WHERE kind = (SELECT kind FROM runs WHERE id = ?) AND "
+            "config = (SELECT config FROM runs WHERE id = ?) AND id != ? ORDER BY seq DESC",
+            (run_id, run_id, run_id),
         )
         return [r[0] for r in rows]
 

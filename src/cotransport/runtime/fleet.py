@@ -23,7 +23,7 @@ from typing import Generic, TypeVar
 import zenoh
 
 from cotransport.errors import CotransportError
-from cotransport.runtime.remote import RunError
+from cotransport.runtime.remote import RunCancelledError, RunError
 from cotransport.wire import keys
 
 log = logging.getLogger("cotransport.planner.sims")
@@ -111,7 +111,8 @@ class SimFleet:
             wait_s: How long batches wait for a simulator while none is live.
 
         Raises:
-            RunError: ``cancel`` was set ("cancelled"), or no simulator came for ``wait_s``.
+            RunCancelledError: ``cancel`` was set.
+            RunError: No simulator came for ``wait_s``.
             CotransportError: The first failure of a batch whose simulator was still live;
                 the other batches stop.
         """
@@ -167,7 +168,7 @@ class _Spreading(Generic[T]):
         if self.failure is not None:
             raise self.failure
         if self.todo:
-            raise RunError("cancelled")
+            raise RunCancelledError()
 
     def stopped(self) -> bool:
         return self.cancel.is_set() or self.halt.is_set()

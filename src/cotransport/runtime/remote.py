@@ -70,6 +70,13 @@ class Cancel(Protocol):
     def is_set(self) -> bool: ...
 
 
+class RunCancelledError(RunError):
+    """The run was cancelled (its ``cancel`` was set): it stopped, nothing failed."""
+
+    def __init__(self) -> None:
+        super().__init__("cancelled")
+
+
 class Mailbox:
     """The frames of one run by (kind, step); the run waits on what it needs next.
 
@@ -213,7 +220,7 @@ class Mailbox:
                     if self.halted:
                         raise RunError(f"the robot side halted the run: {self.halted}")
                     if cancel is not None and cancel.is_set():
-                        raise RunError("cancelled")
+                        raise RunCancelledError()
                     now = time.monotonic()
                     if now >= end:
                         raise RunError(f"no {name} message for step {step} within {timeout_s} s")
@@ -535,8 +542,8 @@ def run_batch(
 
     Raises:
         RunError: A service refused the setup, a message did not come in time, the robot did
-            something it was not told, or ``cancel`` was set (then the message is
-            "cancelled").
+            something it was not told.
+        RunCancelledError: ``cancel`` was set.
     """
     world = RemoteWorld(
         session, contract, robot, run_id, [lane.trial for lane in lanes], spec,
@@ -575,7 +582,7 @@ def run_batch(
             on_step(step, plans)
         if cancel is not None and cancel.is_set():
             event("cancelled", step=step)
-            raise RunError("cancelled")
+            raise RunCancelledError()
 
     try:
         n_points = world.setup()
@@ -595,7 +602,7 @@ def run_batch(
         rejected = world.rejections()
         if isinstance(exc, RunError):
             exc.rejected = rejected
-        if str(exc) != "cancelled":
+        if not isinstance(exc, RunCancelledError):
             event("failed", error=str(exc)[:2000], rejected=rejected)
         raise
     finally:

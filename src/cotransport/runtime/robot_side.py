@@ -17,6 +17,11 @@ step is published. A robot side that cannot go on (the tracker went quiet) halts
 it stops the robot and publishes a state whose ``halt`` says why, on which the planner's
 run ends with that reason.
 
+A run is forgotten, with every lane's path and state, at its planner's ``final`` command,
+once it has halted, at the next setup (of any robot) once abandoned (its planner silent for
+``ABANDONED_AFTER_S``), and after ``FORGET_AFTER_S`` of silence whatever comes: a robot
+name's memory is not kept for a next setup that may never come.
+
 A command for step t − 1 asks for state t again (the planner missed it); a command for any
 other step is dropped. Every message is checked against the contract first; a bad one is
 counted and dropped, never executed. This module holds no Zenoh: payloads come in through
@@ -65,6 +70,12 @@ START_TOLERANCE_M = 0.10
 START_TOLERANCE_RAD = 0.35
 #: Longest halt reason sent (characters).
 MAX_HALT_CHARS = 500
+#: How often runs that ended or were left are looked for, to be forgotten (s).
+FORGET_EVERY_S = 1.0
+#: A run whose planner has been silent this long (s) is forgotten even if no other setup
+#: comes (one that does forgets every run abandoned, silent ABANDONED_AFTER_S): no planner
+#: waits this long for a step (its message timeout is 10 s).
+FORGET_AFTER_S = 60.0
 
 
 class SetupRefusedError(CotransportError):
@@ -150,6 +161,7 @@ class RobotSide:
         self._runs: dict[str, RobotRun] = {}
         self._runs_lock = threading.Lock()
         self._closing = threading.Event()
+        threading.Thread(target=self._forget_past_runs, name="robot-runs", daemon=True).start()
 
     # ------------------------------------------------------------------ hooks
 
@@ -249,6 +261,7 @@ class RobotSide:
             return f"robot {robot} is in run {run_id} (its planner heard {silent_s:.1f} s ago)"
 
     def _start(self, setup: RunSetup) -> RobotRun:
+        self._forget_ended_runs(ABANDONED_AFTER_S)  # before this one takes its memory
         spec, kin = setup.spec, self.kinematics
         tracked = spec.human is HumanSource.TRACKED
         if tracked and self._tracker_of(setup.robot) is None:
@@ -261,8 +274,10 @@ class RobotSide:
         lanes = len(setup.trials)
         if tracked:  # measured step by step; the spec allows one lane
             human = np.full((lanes, spec.points(), 6), np.nan)
-        else:
-            human = np.stack([spec.human_path(trial, kin) for trial in setup.trials])
+        else:  # lane by lane: the lanes' paths are not held twice on the way
+            human = np.empty((lanes, spec.points(), 6))
+            for i, trial in enumerate(setup.trials):
+                human[i] = spec.human_path(trial, kin)
         zeros = np.zeros((lanes, N_INPUT))
         run = RobotRun(setup, human, base_xy, theta, u_executed=zeros, body=body)
         if tracked:
@@ -335,6 +350,40 @@ class RobotSide:
         with self._runs_lock:
             return self._runs.get(robot)
 
+    def _forget(self, run: RobotRun) -> None:
+        """End ``run`` and let go of all it holds, its lanes' paths and state (the caller
+        holds ``run.lock``): a robot name's memory is not kept for a next setup that may
+        never come."""
+        run.ended = True
+        with self._runs_lock:
+            if self._runs.get(run.setup.robot) is run:
+                del self._runs[run.setup.robot]
+                log.info("robot %s: run %s forgotten", run.setup.robot, run.setup.run_id)
+
+    def _forget_past_runs(self) -> None:
+        """Every ``FORGET_EVERY_S``, until closed: forget the runs that ended, or that
+        nobody has commanded for ``FORGET_AFTER_S``."""
+        while not self._closing.wait(FORGET_EVERY_S):
+            self._forget_ended_runs(FORGET_AFTER_S)
+
+    def _forget_ended_runs(self, silent_s: float) -> None:
+        """Forget runs that ended (halted, say) or whose planner has been silent for
+        ``silent_s`` (a setup that no command followed, a planner that died); such a run's
+        robot is stopped first. (A method of its own: its references to the runs go when it
+        returns.)"""
+        with self._runs_lock:
+            runs = list(self._runs.values())
+        for run in runs:
+            with run.lock:
+                abandoned = time.monotonic() - run.heard_at > silent_s
+                if not (run.ended or abandoned):
+                    continue
+                if not run.finished:
+                    log.warning("robot %s: run %s abandoned", run.setup.robot, run.setup.run_id)
+                    run.ended = True
+                    self._finished(run)
+                self._forget(run)
+
     # ------------------------------------------------------------------ commands
 
     def handle_command(
@@ -367,6 +416,7 @@ class RobotSide:
                     log.info("robot %s: run %s ended by its planner", robot, run_id)
                     run.ended = True
                     self._finished(run)
+                self._forget(run)
                 return
             if step == run.step - 1 and not run.ended:  # the planner missed our state
                 self._publish_again(run)
