@@ -276,6 +276,37 @@ def test_a_message_of_too_many_nodes_is_refused_before_it_is_read() -> None:
     assert len(parse_json(small)) == 20_001
 
 
+def with_member_twice(text: bytes) -> bytes:
+    """A JSON object's text with its first member given again, last (another value)."""
+    first = next(iter(json.loads(text)))
+    return text[:-1] + b"," + json.dumps({first: None})[1:].encode()
+
+
+@pytest.mark.parametrize("kind", sorted(FRAMED))
+def test_a_member_given_twice_is_refused_in_every_header(contract: Contract, kind: str) -> None:
+    """``json.loads`` alone keeps the second of two equal names, other parsers the first or
+    neither: a header that names ``request_id`` (or any member) twice is refused, so every
+    reader of a frame reads the same one."""
+    head, layout = FRAMED[kind]
+    payload = contract.encode_frame(kind, head, layout)
+    text, offset = frames.split(payload)
+    twice = with_member_twice(text)
+    pad = b"\0" * (-(8 + len(twice)) % 8)
+    forged = frames.PREFIX.pack(frames.MAGIC, len(twice)) + twice + pad + payload[offset:]
+    assert contract.decode_frame(kind, payload).header == json.loads(text)
+    with pytest.raises(BadMessage, match="given twice"):
+        contract.decode_frame(kind, forged)
+
+
+def test_a_member_given_twice_is_refused_in_every_message(contract: Contract) -> None:
+    for kind, message in EXAMPLES.items():
+        payload = contract.encode(kind, message)
+        with pytest.raises(BadMessage, match="given twice"):
+            contract.decode(kind, with_member_twice(payload))
+    with pytest.raises(ValueError, match="'a' given twice"):
+        parse_json(b'{"b": {"a": 1, "c": 2, "a": 1}}')  # nested, even with the same value
+
+
 def test_the_largest_legal_setup_is_taken(contract: Contract) -> None:
     rows = [[0.001 * i + 1e-12, 0.0, 0.0, 0.0, 0.0, 1e-9] for i in range(MAX_PATH_POINTS)]
     spec = RunSpec(path=rows, human="recorded", human_recording=rows, n_points=MAX_PATH_POINTS)

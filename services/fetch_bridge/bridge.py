@@ -32,7 +32,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -62,6 +62,10 @@ SETTLE_S = 0.03
 SETTLE_POLL_S = 0.002
 #: Robot names allowed in the keys (schemas/common.json).
 ROBOT_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+class Members(list[tuple[str, Any]]):
+    """A JSON object's members in order, a name given twice kept twice."""
 
 
 class RobotDataError(CotransportError):
@@ -591,15 +595,16 @@ class Bridge(RobotSide):
     def _asks_to_stop(self, payload: bytes) -> bool:
         """Whether a message the contract refused is still, as JSON, an engagement of this
         robot: an object with ``"engaged": true`` and this robot's name (read only because
-        it is no larger than an e-stop may be: ``MAX_BYTES_OF``)."""
+        it is no larger than an e-stop may be: ``MAX_BYTES_OF``). A name given twice counts
+        in either reading: any ``"engaged": true`` and any ``"robot"`` of this one stop it."""
         try:
-            message = json.loads(payload)
+            message = json.loads(payload, object_pairs_hook=Members)
         except (ValueError, RecursionError):
             return False
         return (
-            isinstance(message, dict)
-            and message.get("engaged") is True
-            and message.get("robot") == self.config.robot
+            isinstance(message, Members)
+            and any(name == "engaged" and value is True for name, value in message)
+            and any(name == "robot" and value == self.config.robot for name, value in message)
         )
 
     # ------------------------------------------------------------------ posture

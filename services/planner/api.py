@@ -42,7 +42,7 @@ from .executor import (
     RunExecutor,
     UnknownRunError,
 )
-from .guard import RequestGuard
+from .guard import RequestGuard, UniqueKeysRoute
 from .models import (
     MEDIA_TYPES,
     ArtifactName,
@@ -279,7 +279,11 @@ async def healthz(held: Held) -> Health:
 # ---------------------------------------------------------------------- runs
 
 runs_router = APIRouter(
-    prefix="/runs", tags=["runs"], dependencies=[Depends(require_token)], responses=UNAUTHORIZED
+    route_class=UniqueKeysRoute,
+    prefix="/runs",
+    tags=["runs"],
+    dependencies=[Depends(require_token)],
+    responses=UNAUTHORIZED,
 )
 
 
@@ -493,6 +497,7 @@ ExperimentBody = Annotated[
 ]
 
 experiments_router = APIRouter(
+    route_class=UniqueKeysRoute,
     prefix="/experiments",
     tags=["experiments"],
     dependencies=[Depends(require_token)],
@@ -751,10 +756,16 @@ def create_app(
     app.include_router(sims_router)
     app.include_router(docs_router)
 
+    def _why(error: dict[str, Any]) -> str:
+        # a body that is not JSON says why (the decoder's short message, never the input)
+        if error["type"] == "json_invalid" and "error" in error.get("ctx", {}):
+            return f"{error['msg']}: {str(error['ctx']['error'])[:200]}"
+        return str(error["msg"])
+
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
         # where and why only: the offending input may be huge, or NaN (not JSON)
-        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
+        errors = [{"loc": list(e["loc"]), "msg": _why(e), "type": e["type"]} for e in exc.errors()]
         return JSONResponse({"detail": errors}, status.HTTP_422_UNPROCESSABLE_CONTENT)
 
     @app.exception_handler(UnknownRunError)

@@ -11,7 +11,9 @@ the page's name), or cross-site (the ``Origin`` header is the page's). So:
   cross-site POST; curl and the test clients none). A page on another port of loopback is
   another site, and may not cancel runs;
 * a request body must be ``application/json``: else 415 (an HTML form can send only other
-  types without asking the API first).
+  types without asking the API first);
+* a body's objects name each member once (:class:`UniqueKeysRoute`): else 422, as on the bus
+  (``json.loads`` alone keeps the last of two, another reader the first).
 """
 
 from __future__ import annotations
@@ -20,6 +22,11 @@ import json
 from collections.abc import Awaitable, Callable, Iterable, MutableMapping
 from typing import Any
 from urllib.parse import urlsplit
+
+from fastapi import Request, Response
+from fastapi.routing import APIRoute
+
+from cotransport.wire.messages import MemberTwiceError, unique_keys
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -105,3 +112,28 @@ class RequestGuard:
         if has_body and media != "application/json":
             return 415, "a request body must be application/json"
         return None
+
+
+class UniqueKeysRequest(Request):
+    """A request whose JSON body is read with each object's member names once."""
+
+    async def json(self) -> Any:
+        if not hasattr(self, "_json"):
+            body = await self.body()
+            try:
+                self._json = json.loads(body, object_pairs_hook=unique_keys)
+            except MemberTwiceError as exc:  # answered as any malformed body is (422)
+                raise json.JSONDecodeError(str(exc), body.decode("utf-8", "replace"), 0) from None
+        return self._json
+
+
+class UniqueKeysRoute(APIRoute):
+    """A route whose body is a :class:`UniqueKeysRequest`'s."""
+
+    def get_route_handler(self) -> Callable[[Request], Awaitable[Response]]:
+        handler = super().get_route_handler()
+
+        async def unique_keys_handler(request: Request) -> Response:
+            return await handler(UniqueKeysRequest(request.scope, request.receive))
+
+        return unique_keys_handler

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import socket
 import time
 from collections.abc import Sequence
@@ -101,7 +102,22 @@ class PoseWorker:
 
 
 def default_worker_id() -> str:
-    return f"{socket.gethostname()}-{os.getpid()}"
+    """``<host>-<pid>``, with what an id may not hold in the host name replaced by '_'."""
+    host = re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:48]
+    return f"{host}-{os.getpid()}"
+
+
+def worker_id_of(value: str | None) -> str:
+    """A worker id from ``--id`` (default: :func:`default_worker_id`).
+
+    Raises:
+        ParameterError: not ``[A-Za-z0-9_-]{1,64}`` (the planner ignores such a token).
+    """
+    if value is None:
+        return default_worker_id()
+    if keys.WORKER_ID.fullmatch(value) is None:
+        raise ParameterError("--id", keys.WORKER_ID.pattern, repr(value))
+    return value
 
 
 class PoseWorkerService:
@@ -128,7 +144,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     zenoh_config.add_arguments(parser)
     parser.add_argument("--id", default=None, help="worker id (default: host-pid)")
     args = parser.parse_args(argv)
-    worker_id = args.id or default_worker_id()
+    try:
+        worker_id = worker_id_of(args.id)
+    except ParameterError as exc:
+        parser.error(str(exc))
     return serve(
         zenoh_config.from_args(args),
         f"pose worker {worker_id}",

@@ -116,6 +116,22 @@ def test_malformed_bodies_are_refused(api: ApiServer, body: bytes) -> None:
     assert response.status_code == 422, response.text
 
 
+@pytest.mark.parametrize(
+    "body",
+    [
+        b'{"q": 0.4, "q": 0.5}',
+        b'{"algorithms": ["PO-HU"], "spec": {"n_points": 10, "n_points": 20}}',
+        b'{"trials": 1, "Trials": 1, "trials": 1}',
+    ],
+)
+def test_a_member_given_twice_is_refused(api: ApiServer, body: bytes) -> None:
+    """As on the bus: which of two equal names counts is the parser's choice, so neither."""
+    for path in ("/runs", "/experiments"):
+        response = api.client.post(path, content=body, headers={"content-type": "application/json"})
+        assert response.status_code == 422, response.text
+        assert "given twice" in response.text
+
+
 def test_undecodable_body_is_a_bad_request(api: ApiServer) -> None:
     response = api.client.post(
         "/runs", content=b"\x80\x81 not text", headers={"content-type": "application/json"}

@@ -19,6 +19,8 @@ import pytest
 from cotransport.apps import entrypoint
 from cotransport.apps.entrypoint import SettingError, command, health, parse_endpoint
 from cotransport.apps.stack import free_port
+from cotransport.services.pose_worker import service as pose_worker
+from cotransport.wire import keys
 
 CLIENT = {"COTRANSPORT_SERVICE": "pose_worker", "COTRANSPORT_ZENOH_CONNECT": "tcp/router:7447"}
 
@@ -133,8 +135,20 @@ def test_zenoh_options_follow_the_subcommand_that_takes_them() -> None:
 
 def test_worker_id_from_the_environment() -> None:
     assert args_of({**CLIENT, "COTRANSPORT_WORKER_ID": "host-b_1"})[-2:] == ["--id", "host-b_1"]
-    error = refusal({**CLIENT, "COTRANSPORT_WORKER_ID": "a/b"})
-    assert error.variable == "COTRANSPORT_WORKER_ID"
+    for bad in ("a/b", "a.b", "x" * 65):
+        error = refusal({**CLIENT, "COTRANSPORT_WORKER_ID": bad})
+        assert error.variable == "COTRANSPORT_WORKER_ID"
+    assert keys.WORKER_ID.pattern == entrypoint.WORKER_ID  # the pool's, without importing it
+
+
+def test_a_worker_id_the_pool_would_ignore_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    """The planner ignores a token whose id is not ``[A-Za-z0-9_-]{1,64}``: the worker says
+    so at once instead of serving unseen; its default id (host and pid) is always one."""
+    with pytest.raises(SystemExit) as exit_:
+        pose_worker.main(["--id", "w.1"])
+    assert exit_.value.code == 2
+    assert "[A-Za-z0-9_-]{1,64}" in capsys.readouterr().err
+    assert keys.WORKER_ID.fullmatch(pose_worker.default_worker_id())
 
 
 def test_config_file_must_be_readable(tmp_path: Path) -> None:

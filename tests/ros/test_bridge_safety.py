@@ -512,6 +512,27 @@ def test_estop_latches_until_released(make: Any) -> None:
     assert h.bridge.counts["refused"] == 2
 
 
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b'{"robot": "fetch0", "engaged": false, "engaged": true, "stamp_us": 1}',
+        b'{"robot": "fetch0", "engaged": true, "engaged": false, "stamp_us": 1}',
+        b'{"robot": "other", "engaged": true, "robot": "fetch0", "stamp_us": 1}',
+    ],
+)
+def test_an_estop_with_a_name_given_twice_stops_the_robot(make: Any, payload: bytes) -> None:
+    """The contract refuses a name given twice (readers disagree on which counts); an
+    e-stop engages if either reading of it would."""
+    h = make()
+    assert h.setup()["ok"]
+    h.command(0, u_of(v=0.3))
+    assert h.out.state(1) is not None
+    h.bridge.handle_estop(payload, None)
+    assert h.bridge.estop.engaged
+    assert h.robot.of("drive")[-1][1] == (0.0, 0.0)
+    assert not moves(h, 1)
+
+
 def test_estop_in_a_realtime_run_stops_every_period(make: Any) -> None:
     h = make()
     assert h.setup(clock="realtime", n_points=40)["ok"]

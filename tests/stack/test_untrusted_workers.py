@@ -73,12 +73,14 @@ class Rogue:
         token: str | None,
         truthful: bool = False,
         spoil_first: bool = False,
+        delay_s: float = 0.0,
     ) -> None:
         self.contract = Contract()
         self.honest = PoseWorker("rogue")
         self.lie = lie
         self.truthful = truthful  # computes the true costs first (slower); else zeros
         self.spoil_first = spoil_first  # its first reply names another request
+        self.delay_s = delay_s  # after its probe, each reply this late (a slow host)
         self.asked = 0
         self._lock = threading.Lock()
         self.session = zenoh.open(zenoh_config.config("client", [endpoint]))
@@ -98,6 +100,8 @@ class Rogue:
             else:
                 costs = [np.zeros((b["trials"], b["candidates"])) for b in blocks]
             arrays = [(f"b{j}.costs", self.lie(c)) for j, c in enumerate(costs)]
+            if self.asked:
+                time.sleep(self.delay_s)
             header = {  # it claims to be fast
                 "request_id": "x" if self.spoil_first and not self.asked else request["request_id"],
                 "worker": "rogue", "elapsed_us": 1.0,
@@ -160,6 +164,43 @@ def test_a_lying_worker_is_caught_and_changes_nothing(
     assert faults
     assert set().union(*faults) == {"rogue"}
     assert "rogue" not in planner.pool.usable()
+
+
+def test_late_replies_are_counted_late_not_as_impostors(stack: Stack) -> None:
+    """A truthful worker that answers every share 0.3 s late (its probe in time), beyond a
+    step's deadline: its shares are late, its own replies after the deadline are no
+    impostor's, and the run's numbers are the in-process ones."""
+    slow = Rogue(
+        stack.endpoint, keys.worker_evaluate("slow"), lambda c: c, keys.worker_token("slow"),
+        truthful=True, delay_s=0.3,
+    )  # fmt: skip
+    planner = Planner(stack.endpoint)
+    try:
+        assert wait_until(lambda: "slow" in planner.pool.usable(), 30.0)
+        result = planner.run(robot=ROBOT, **{**SPEC, "n_points": 20})
+    finally:
+        planner.close()
+        slow.close()
+    stats = planner.pool.stats["slow"]
+    print(f"slow: asked {slow.asked}, late {stats.fallbacks}, impostors {planner.pool.impostors}")
+    assert stats.fallbacks >= 1
+    assert planner.pool.impostors == 0
+    assert not stats.faulty
+    expected = in_process_cost({**SPEC, "n_points": 20})
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
+
+
+def test_a_token_that_is_no_worker_id_is_ignored(stack: Stack, planner: Planner) -> None:
+    """Tokens under ``cotransport/workers/`` whose last chunk is not a worker id (too long,
+    or characters outside ``[A-Za-z0-9_-]``) are counted and never probed or shown."""
+    bad = ["a.b", "x" * 65, "caf\u00e9", "sp ace"]
+    with zenoh.open(zenoh_config.config("client", [stack.endpoint])) as session:
+        tokens = [session.liveliness().declare_token(keys.worker_token(b)) for b in bad]
+        assert wait_until(lambda: planner.pool.tokens_refused >= len(bad), 30.0)
+        for token in tokens:
+            token.undeclare()
+    assert sorted(planner.pool.live()) == ["w0", "w1"]
+    assert not set(bad) & set(planner.pool.stats)
 
 
 def test_a_queryable_without_a_token_is_never_taken(stack: Stack, planner: Planner) -> None:

@@ -80,6 +80,9 @@ TLS_FILES = {
     "listen": ("root_ca_certificate", "listen_certificate", "listen_private_key"),
 }
 DEFAULT_API_PORT = 8000
+#: cotransport.wire.keys.WORKER_ID (this module imports nothing of the package; a test
+#: holds the two equal).
+WORKER_ID = r"[A-Za-z0-9_-]{1,64}"
 _HOST = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]{0,252})$")
 
 
@@ -237,8 +240,8 @@ def command(env: Mapping[str, str], args: Sequence[str]) -> list[str]:
 
     if name == "pose_worker" and env.get("COTRANSPORT_WORKER_ID") and "--id" not in args:
         worker_id = env["COTRANSPORT_WORKER_ID"]
-        if re.fullmatch(r"[A-Za-z0-9_-]{1,64}", worker_id) is None:
-            raise SettingError("COTRANSPORT_WORKER_ID", f"{worker_id!r}: use [A-Za-z0-9_-]{{1,64}}")
+        if re.fullmatch(WORKER_ID, worker_id) is None:  # keys.WORKER_ID's (stdlib only here)
+            raise SettingError("COTRANSPORT_WORKER_ID", f"{worker_id!r}: use {WORKER_ID}")
         zenoh_args += ["--id", worker_id]
 
     subcommands = service.zenoh_subcommands

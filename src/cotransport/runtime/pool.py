@@ -265,6 +265,10 @@ class WorkerPool:
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         worker = keys.worker_id_of(str(sample.key_expr))
+        if keys.WORKER_ID.fullmatch(worker) is None:
+            with self._lock:
+                self.tokens_refused += sample.kind == zenoh.SampleKind.PUT
+            return
         joined = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             if joined:
@@ -615,20 +619,23 @@ class WorkerPool:
         answer, why, elapsed_s, late = None, "gone (no reply)", 0.0, False
         stats = self.stats.get(worker) or WorkerStats()  # gone long ago: nothing kept
         for reply in replies:  # ends at the worker's reply or at the timeout
+            error = reply.err.payload.to_bytes()[:200] if reply.ok is None else b""
+            if error == b"Timeout":  # Zenoh's, from whichever session timed it out (a router)
+                late, why = True, "no reply in time"
+                continue  # the query's end, or an impostor's: the worker's may still come
             replier = _replier(reply)
             if replier and stats.replier and replier != stats.replier:
                 with self._lock:
                     self.impostors += 1
                 continue
             if reply.ok is None:
-                error = reply.err.payload.to_bytes()[:200]
-                late = error == b"Timeout"
-                why = "no reply in time" if late else f"error reply {error!r}"
+                why = f"error reply {error!r}"
                 break
             try:
                 answer, elapsed_s = self._costs_of(reply, request_id, blocks, pieces)
+                late = False
             except BadMessage as exc:
-                why = str(exc)
+                why, late = str(exc), False
             break
         round_trip_s = time.monotonic() - sent_at
         if answer is None and why == "gone (no reply)" and round_trip_s >= 0.9 * deadline_s:

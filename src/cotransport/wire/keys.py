@@ -54,6 +54,8 @@ def estop(robot: str) -> str:
 
 #: Liveliness tokens of the pose workers: cotransport/workers/<id>.
 WORKERS = f"{PREFIX}/workers/*"
+#: A pose worker's id (a token of another is not a worker's).
+WORKER_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 def worker_token(worker_id: str) -> str:

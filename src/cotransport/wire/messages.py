@@ -136,10 +136,27 @@ def json_nodes(payload: bytes) -> int:
     return payload.count(b'"') // 2 + payload.count(b"[") + payload.count(b"{")
 
 
+class MemberTwiceError(ValueError):
+    """A JSON object names a member twice."""
+
+
+def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """An object's members, each name once: ``json.loads`` keeps the last of two equal names
+    where other parsers keep the first or refuse, so a message with one means different
+    things to different readers (:class:`MemberTwiceError`)."""
+    value = dict(pairs)
+    if len(value) != len(pairs):
+        seen: set[str] = set()
+        twice = next(name for name, _ in pairs if name in seen or seen.add(name))
+        raise MemberTwiceError(f"member {twice!r} given twice")
+    return value
+
+
 def parse_json(payload: bytes) -> Any:
     """UTF-8 JSON (no byte-order mark, not UTF-16 or UTF-32, which ``json.loads`` would
-    guess) with NaN, Infinity, overflowing numbers, integers outside ±(2**53 - 1),
-    nesting deeper than :data:`MAX_JSON_DEPTH` and, in a text above
+    guess) with a member name twice in an object, NaN, Infinity, overflowing numbers,
+    integers outside ±(2**53 - 1), nesting deeper than :data:`MAX_JSON_DEPTH` and, in a
+    text above
     :data:`SMALL_JSON_BYTES`, more than :data:`MAX_JSON_NODES` strings, arrays and objects
     refused: ValueError."""
     if payload.startswith(b"\xef\xbb\xbf"):
@@ -149,7 +166,11 @@ def parse_json(payload: bytes) -> Any:
     text = payload.decode("utf-8")  # UnicodeDecodeError is a ValueError
     try:
         value = json.loads(
-            text, parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_safe_int
+            text,
+            object_pairs_hook=unique_keys,
+            parse_constant=_reject_constant,
+            parse_float=_finite_float,
+            parse_int=_safe_int,
         )
     except RecursionError:
         value = None
