@@ -19,7 +19,7 @@ the page's name), or cross-site (the ``Origin`` header is the page's). So:
 from __future__ import annotations
 
 import json
-from collections.abc import Awaitable, Callable, Iterable, MutableMapping
+from collections.abc import Awaitable, Callable, Coroutine, Iterable, MutableMapping
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -130,7 +130,7 @@ class UniqueKeysRequest(Request):
 class UniqueKeysRoute(APIRoute):
     """A route whose body is a :class:`UniqueKeysRequest`'s."""
 
-    def get_route_handler(self) -> Callable[[Request], Awaitable[Response]]:
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()
 
         async def unique_keys_handler(request: Request) -> Response:

@@ -146,8 +146,8 @@ def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     things to different readers (:class:`MemberTwiceError`)."""
     value = dict(pairs)
     if len(value) != len(pairs):
-        seen: set[str] = set()
-        twice = next(name for name, _ in pairs if name in seen or seen.add(name))
+        names = [name for name, _ in pairs]
+        twice = next(name for i, name in enumerate(names) if name in names[:i])
         raise MemberTwiceError(f"member {twice!r} given twice")
     return value
 
