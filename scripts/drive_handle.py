@@ -129,7 +129,7 @@ def main() -> int:
             poses = walk_poses(args.walk, going)
         else:
             poses = keyboard_poses(start, args.speed, args.turn_rate)
-        publisher = zenoh_config.control_publisher(session, keys.handle(args.robot))
+        publisher = zenoh_config.declare_publisher(session, keys.handle(args.robot))
         print(f"handle of {args.robot} at {np.round(start[:3], 3).tolist()} m", file=sys.stderr)
         tick = time.monotonic()
         for n, pose in enumerate(poses):

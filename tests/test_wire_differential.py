@@ -6,6 +6,10 @@ and ajv after a strict UTF-8 decode and ``JSON.parse``. A disagreement is a mess
 accepts and the other refuses: a receiver written from ``schemas/`` alone would behave
 differently from ours. For frames the bytes are the header's (the arrays' own rules, a
 byte length of 8 × the elements, are keys.md's and ``tests/test_contract.py``'s).
+
+One difference is intended: an object naming a member twice. ``JSON.parse`` keeps the last,
+other parsers the first or refuse; keys.md rule 9 makes it malformed, so ours must refuse
+such a message whatever ajv says of the member it kept.
 """
 
 from __future__ import annotations
@@ -28,9 +32,11 @@ from cotransport.wire.messages import (
     MAX_JSON_DEPTH,
     BadMessage,
     Contract,
+    MemberTwiceError,
     load_schemas,
     parse_json,
     schema_dir,
+    unique_keys,
 )
 from test_contract import EXAMPLES, FRAMED
 
@@ -193,6 +199,16 @@ def ours(contract: Contract, kind: str, payload: bytes) -> bool:
     return True
 
 
+def names_a_member_twice(payload: bytes) -> bool:
+    try:
+        json.loads(payload, object_pairs_hook=unique_keys)
+    except MemberTwiceError:
+        return True
+    except ValueError:  # not JSON at all: both refuse
+        pass
+    return False
+
+
 def theirs(cases: list[tuple[str, bytes]]) -> list[dict[str, Any]]:
     lines = "".join(
         json.dumps({"kind": kind, "base64": base64.b64encode(payload).decode()}) + "\n"
@@ -212,10 +228,13 @@ def test_ajv_and_contract_agree_on_every_generated_message() -> None:
     contract = Contract()
     cases = generated()
     verdicts = theirs(cases)
+    twice = [(kind, p) for kind, p in cases if names_a_member_twice(p)]
+    assert len(twice) >= 3  # kinds with a "robot" member, where the mutation was drawn
+    assert not any(ours(contract, kind, payload) for kind, payload in twice)
     disagreements = [
         (kind, payload[:300], verdict["error"])
         for (kind, payload), verdict in zip(cases, verdicts, strict=True)
-        if verdict["ok"] != ours(contract, kind, payload)
+        if verdict["ok"] != ours(contract, kind, payload) and not names_a_member_twice(payload)
     ]
     accepted = Counter(kind for (kind, _), v in zip(cases, verdicts, strict=True) if v["ok"])
     refused = Counter(kind for (kind, _), v in zip(cases, verdicts, strict=True) if not v["ok"])

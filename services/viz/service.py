@@ -44,11 +44,11 @@ from cotransport.runtime.scene import (
     ROBOT_DESCRIPTION_TOPIC,
     VIEWS,
     foxglove_views,
-    kind_of_key,
     robot_description,
 )
 from cotransport.wire import keys
 from cotransport.wire.frames import PER_LANE, json_form_schema
+from cotransport.wire.kinds import kind_of_key
 from cotransport.wire.messages import BadMessage, Contract
 
 with requires_extra("viz", "live view"):

@@ -33,11 +33,11 @@ from cotransport.runtime.recording import (
 )
 from cotransport.runtime.scene import (
     FOXGLOVE_SCHEMAS,
-    KIND_OF_KEY,
     ROBOT_DESCRIPTION_TOPIC,
     quaternion_from_rpy,
 )
 from cotransport.wire.frames import PER_LANE, json_form_schema
+from cotransport.wire.kinds import KIND_OF_SEGMENT
 from cotransport.wire.messages import Contract, load_schemas
 from stack.helpers import Planner, chain_to_world, wait_until
 
@@ -105,7 +105,7 @@ def state_message(robot: str, step: int) -> bytes:
 
 def recorded_form(key: str, payload: bytes) -> bytes:
     """What a recording holds for a published payload: a frame as its JSON form."""
-    kind = KIND_OF_KEY[key.rsplit("/", 1)[1]]
+    kind = KIND_OF_SEGMENT[key.rsplit("/", 1)[1]]
     if kind not in PER_LANE:
         return payload
     form = CONTRACT.decode_frame(kind, payload).json_form()
@@ -293,7 +293,7 @@ def check_typed(messages: list[RecordedMessage], robot: str) -> None:
     assert description.json() == {"data": MODEL_PATH.read_text()}
     for topic, recorded in topics.items():
         suffix = topic.removeprefix(f"cotransport/{robot}/")
-        expected = KIND_OF_KEY.get(suffix) or {**FOXGLOVE_CHANNELS, **EVENT_CHANNELS}[suffix]
+        expected = KIND_OF_SEGMENT.get(suffix) or {**FOXGLOVE_CHANNELS, **EVENT_CHANNELS}[suffix]
         assert {m.schema for m in recorded} == {expected}, topic
         assert {(m.schema_encoding, m.message_encoding) for m in recorded} == {
             ("jsonschema", "json")
@@ -343,7 +343,7 @@ def test_api_recording_holds_every_message_of_the_run(api: ApiServer, listener: 
     messages = read_messages(path)  # complete and indexed: the summary is there
     same_as_ours(path, messages)  # and Foxglove's own reader reads the same
     topics = by_topic(messages)
-    for name in KIND_OF_KEY:  # exactly what was published, in order
+    for name in KIND_OF_SEGMENT:  # exactly what was published, in order
         key = f"cotransport/{ROBOT}/{name}"
         assert [m.data for m in topics.get(key, [])] == published(listener, key), key
     T = SHORT  # and that is, from first principles (both trials in one batch, one frame a step):
@@ -427,7 +427,7 @@ def test_recorder_service_stopped_normally(
 
     messages = read_messages(out)
     topics = by_topic(messages)
-    for name in KIND_OF_KEY:
+    for name in KIND_OF_SEGMENT:
         key = f"cotransport/{ROBOT}/{name}"
         assert [m.data for m in topics.get(key, [])] == published(listener, key), key
     assert len(topics[f"cotransport/{ROBOT}/state"]) == SHORT
@@ -525,7 +525,7 @@ def test_recorder_service_killed_mid_run(
     assert not recovered.complete
     assert recovered.messages, "nothing recovered"
     topics = by_topic(recovered.messages)
-    for name in KIND_OF_KEY:
+    for name in KIND_OF_SEGMENT:
         key = f"cotransport/{ROBOT}/{name}"
         heard = published(listener, key)
         kept = [m.data for m in topics.get(key, [])]

@@ -55,7 +55,7 @@ def cmd_estop(args: argparse.Namespace) -> int:
     payload = Contract().encode("estop", message)
     tags = auth.sign(key, payload) if key and authority else None
     with zenoh.open(zenoh_config.from_args(args)) as session:
-        zenoh_config.control_publisher(session, keys.estop(args.robot)).put(
+        zenoh_config.declare_publisher(session, keys.estop(args.robot)).put(
             payload, attachment=tags
         )
     print(json.dumps(message), file=sys.stderr)

@@ -40,10 +40,10 @@ from cotransport.runtime.scene import (
     FOXGLOVE_SCHEMAS,
     ROBOT_DESCRIPTION_TOPIC,
     foxglove_views,
-    kind_of_key,
     robot_description,
 )
 from cotransport.wire.frames import PER_LANE, json_form_schema
+from cotransport.wire.kinds import kind_of_key
 from cotransport.wire.messages import BadMessage, Contract, parse_json
 
 with requires_extra("recorder", "recorder"):

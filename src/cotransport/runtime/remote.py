@@ -35,9 +35,9 @@ from cotransport.numerics.closed_loop import ClosedLoopResult, Observation, run_
 from cotransport.numerics.human import candidate_noise
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Plan, Planner, Scorer, Variant
-from cotransport.runtime.zenoh_config import control_publisher
+from cotransport.runtime.zenoh_config import declare_publisher
 from cotransport.spec import RunSpec
-from cotransport.wire import auth, keys
+from cotransport.wire import auth, keys, kinds
 from cotransport.wire.frames import Frame
 from cotransport.wire.messages import BadMessage, Contract, now_us
 
@@ -91,11 +91,7 @@ class Mailbox:
     counts what was refused, by kind and reason.
     """
 
-    KINDS: ClassVar[dict[str, str]] = {
-        "state": "robot_state",
-        "human": "human_observation",
-        "horizon": "reference_horizon",
-    }
+    KINDS: ClassVar[dict[str, str]] = kinds.PLANNER_WAITS_FOR  # by key segment
     STEPS_AHEAD = 2
     UNVERIFIED_PER_STEP = 4
 
@@ -116,9 +112,8 @@ class Mailbox:
         self._keys: dict[str, bytes] = {}
         self._consumed: dict[str, int] = dict.fromkeys(self.KINDS, -1)
         self._ready = threading.Condition()
-        key_of = {"state": keys.state, "human": keys.human, "horizon": keys.horizon}
         self._subscribers = [
-            session.declare_subscriber(key_of[name](robot), self._handler(name))
+            session.declare_subscriber(kinds.KEY_OF_SEGMENT[name](robot), self._handler(name))
             for name in self.KINDS
         ]
 
@@ -336,7 +331,7 @@ class RemoteWorld:
         self.setup_timeout_s = setup_timeout_s
         self.n_points = 0
         self._mailbox = Mailbox(session, contract, robot, run_id, len(trials))
-        self._commands = control_publisher(session, keys.command(robot))
+        self._commands = declare_publisher(session, keys.command(robot))
         self._last: tuple[bytes, int, FloatArray] | None = None  # payload, step, u
         self._robot_key = b""  # from the robot side's setup reply
         self._predictor_key = b""  # from the predictor's
@@ -549,11 +544,7 @@ def run_batch(
         session, contract, robot, run_id, [lane.trial for lane in lanes], spec,
         message_timeout_s, setup_timeout_s, cancel,
     )  # fmt: skip
-    events = session.declare_publisher(
-        keys.events(robot),
-        congestion_control=zenoh.CongestionControl.DROP,
-        priority=zenoh.Priority.DATA_LOW,
-    )
+    events = declare_publisher(session, keys.events(robot))
 
     def event(kind: str, **fields: Any) -> None:
         message = {"robot": robot, "run_id": run_id, "kind": kind, "stamp_us": now_us()}

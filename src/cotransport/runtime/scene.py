@@ -48,25 +48,6 @@ WORLD_FRAME = "world"
 #: ``std_msgs/String``: ``{"data": "<robot ...>"}``; live, also the parameter of that name).
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
-#: The last segment of a robot's key -> the message kind (schema) it carries.
-KIND_OF_KEY = {
-    "state": "robot_state",
-    "human": "human_observation",
-    "horizon": "reference_horizon",
-    "command": "command",
-    "events": "run_event",
-    "estop": "estop",
-    "handle": "handle_pose",
-}
-
-
-def kind_of_key(key: str) -> str | None:
-    """The message kind carried on a robot key (``cotransport/<robot>/<name>``), or None."""
-    parts = key.split("/")
-    if len(parts) == 3 and parts[0] == "cotransport":
-        return KIND_OF_KEY.get(parts[2])
-    return None
-
 
 _TIME = {
     "type": "object",

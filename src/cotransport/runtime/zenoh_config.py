@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import zenoh
 
 from cotransport.errors import ParameterError
+from cotransport.wire.kinds import Qos, qos_of_key
 
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -75,19 +76,42 @@ def companion_from_args(args: argparse.Namespace) -> zenoh.Config:
     return conf
 
 
+#: The publisher options of each QoS class (schemas/keys.md, "QoS classes").
+PUBLISHER_OPTIONS: dict[Qos, dict[str, object]] = {
+    # never dropped (lockstep runs depend on every message), top priority, not batched
+    Qos.CONTROL: {
+        "congestion_control": zenoh.CongestionControl.BLOCK,
+        "priority": zenoh.Priority.REAL_TIME,
+        "express": True,
+    },
+    # observers must never slow the control loop
+    Qos.EVENTS: {
+        "congestion_control": zenoh.CongestionControl.DROP,
+        "priority": zenoh.Priority.DATA_LOW,
+    },
+}
+
+
+def declare_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher of a robot key with its kind's QoS class (``kinds.CHANNELS``).
+
+    Raises:
+        ValueError: No kind is put on ``key``.
+    """
+    qos = qos_of_key(key)
+    if qos is None:
+        raise ValueError(f"no message kind is put on {key!r}")
+    return session.declare_publisher(key, **PUBLISHER_OPTIONS[qos])  # type: ignore[arg-type]
+
+
 def control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher for the control loop's keys (state, human, horizon, command): never
-    dropped (lockstep runs depend on every message), top priority, sent without batching."""
-    return session.declare_publisher(
-        key,
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        priority=zenoh.Priority.REAL_TIME,
-        express=True,
-    )
+    """A publisher of the control class on any key (a test's intruder on a made-up one)."""
+    return session.declare_publisher(key, **PUBLISHER_OPTIONS[Qos.CONTROL])  # type: ignore[arg-type]
 
 
 class Publishers:
-    """``publish(key, payload, attachment)`` on control publishers declared once per key."""
+    """``publish(key, payload, attachment)`` on publishers declared once per key, each
+    with its kind's QoS."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
@@ -98,7 +122,7 @@ class Publishers:
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
-                publisher = self._publishers[key] = control_publisher(self.session, key)
+                publisher = self._publishers[key] = declare_publisher(self.session, key)
         publisher.put(payload, attachment=attachment)
 
     def close(self) -> None:

@@ -16,57 +16,21 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from cotransport.checks import FloatArray
+from cotransport.wire.kinds import KIND_LAYOUTS, Layout
 
 MAGIC = b"CTF1"
 PREFIX = struct.Struct("<4sI")
 #: Largest header (bytes): the fields and the array list, never the data.
 MAX_HEADER_BYTES = 65_536
 
-Shape = tuple[int, ...]
-
-
-def _per_lane(*arrays: tuple[str, int]) -> Callable[[dict[str, Any]], list[tuple[str, Shape]]]:
-    return lambda h: [(name, (h["lanes"], width)) for name, width in arrays]
-
-
-def _horizon(h: dict[str, Any]) -> list[tuple[str, Shape]]:
-    return [("poses", (h["lanes"], h["horizon"] + 1, 6))]
-
-
-def _request(h: dict[str, Any]) -> list[tuple[str, Shape]]:
-    out: list[tuple[str, Shape]] = []
-    for i in range(len(h["problems"])):
-        out += [(f"p{i}.Q", (6, 6)), (f"p{i}.R", (9, 9)), (f"p{i}.Sigma", (3, 3))]
-    for j, b in enumerate(h["blocks"]):
-        k, n, H = b["trials"], b["candidates"], b["horizon"]
-        out += [
-            (f"b{j}.candidates", (k, n, 8)),
-            (f"b{j}.base_xy", (k, 2)),
-            (f"b{j}.theta0", (k, 8)),
-            (f"b{j}.r_horizon", (k, H + 1, 6)),
-        ]
-    return out
-
-
-def _reply(h: dict[str, Any]) -> list[tuple[str, Shape]]:
-    return [(f"b{j}.costs", (b["trials"], b["candidates"])) for j, b in enumerate(h["blocks"])]
-
-
-#: The arrays of each framed kind, from its header.
-LAYOUTS: dict[str, Callable[[dict[str, Any]], list[tuple[str, Shape]]]] = {
-    "robot_state": _per_lane(("base_xy", 2), ("theta", 8), ("ee_pose", 6), ("u_executed", 9)),
-    "human_observation": _per_lane(("pose", 6)),
-    "reference_horizon": _horizon,
-    "command": _per_lane(("u", 9)),
-    "candidate_request": _request,
-    "candidate_reply": _reply,
-}
+#: The arrays of each framed kind, from its header (:data:`~cotransport.wire.kinds.KIND_LAYOUTS`).
+LAYOUTS: dict[str, Layout] = {kind: layout for kind, layout in KIND_LAYOUTS.items() if layout}
 #: Arrays where +inf is a value (a refused candidate's cost); NaN never is.
 PLUS_INF_ALLOWED = frozenset({"costs"})
 
@@ -139,7 +103,7 @@ def arrays_of(kind: str, header: dict[str, Any], payload: bytes, offset: int) ->
     """
     try:
         expected = LAYOUTS[kind](header)
-    except (KeyError, IndexError, TypeError) as exc:  # fields the schema let through
+    except (KeyError, IndexError, TypeError, ValueError) as exc:  # fields the schema let through
         raise FrameError("$", f"header does not give the arrays ({exc!r})") from None
     given = [(name, tuple(shape)) for name, shape in header["arrays"]]
     if given != expected:
@@ -167,7 +131,11 @@ def _admissible(array: FloatArray, plus_inf: bool) -> bool:
 
 
 #: Per-lane kinds: every array's first axis is the lanes (the robot keys' frames).
-PER_LANE = ("robot_state", "human_observation", "reference_horizon", "command")
+PER_LANE = tuple(
+    kind
+    for kind, layout in LAYOUTS.items()
+    if layout.arrays and all(a.shape[0] == "lanes" for a in layout.arrays)
+)
 #: Largest header of a per-lane frame a receiver that knows its lanes takes (bytes): every
 #: field at its longest, escaped (a halt's 500 characters are 6 KB at most).
 MAX_CONTROL_HEADER_BYTES = 8192
@@ -182,18 +150,18 @@ def max_frame_bytes(kind: str, lanes: int, horizon: int = 0) -> int:
 
 def json_form_schema(kind: str, header_schema: dict[str, Any]) -> dict[str, Any]:
     """The JSON Schema of :meth:`Frame.json_form` of a per-lane kind, from its header's."""
-    probe = {"lanes": 1, "horizon": 1}
     properties = {k: v for k, v in header_schema["properties"].items() if k != "arrays"}
     required = [r for r in header_schema["required"] if r != "arrays"]
-    for name, shape in LAYOUTS[kind](probe):
+    for array in LAYOUTS[kind].arrays:
         inner: dict[str, Any] = {"type": "number"}
-        sizes: list[int | None] = list(shape[1:])
-        if kind == "reference_horizon":
-            sizes[0] = None  # H + 1 poses
-        for size in reversed(sizes):
-            bounds = {"minItems": size, "maxItems": size} if size else {"minItems": 2}
+        sizes = array.shape[1:]
+        for size in reversed(sizes):  # a constant, or the horizon's H + 1 poses (at least 2)
+            bounds = (
+                {"minItems": size, "maxItems": size} if isinstance(size, int) else {"minItems": 2}
+            )
             inner = {"type": "array", "items": inner, **bounds}
-        dims = ", ".join(["lanes", *("H + 1" if s is None else str(s) for s in sizes)])
+        name = array.name
+        dims = ", ".join(["lanes", *("H + 1" if s == "horizon + 1" else str(s) for s in sizes)])
         properties[name] = {"type": "array", "items": inner, "description": f"({dims}) float64"}
         required.append(name)
     return {**header_schema, "properties": properties, "required": required}

@@ -101,6 +101,13 @@ def sim_of(robot: str) -> str:
     return head if dash and SIM_ID.fullmatch(head) else ""
 
 
+def robot_key(key: str) -> tuple[str, str] | None:
+    """The robot and the segment of a robot key ``cotransport/<robot>/<segment>`` (one
+    chunk), or None for another key."""
+    parts = key.split("/")
+    return (parts[1], parts[2]) if len(parts) == 3 and parts[0] == PREFIX else None
+
+
 def robot_of(key: str) -> str:
     """The robot namespace of a key cotransport/<robot>/…"""
     return key.split("/", 2)[1]

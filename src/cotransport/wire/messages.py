@@ -32,6 +32,7 @@ from cotransport.errors import CotransportError
 from cotransport.numerics.trajectories import MAX_PATH_POINTS
 from cotransport.wire import frames
 from cotransport.wire.frames import Frame
+from cotransport.wire.kinds import KIND_LAYOUTS
 
 #: Largest payload accepted on any key (bytes); bulk candidate batches are the big ones.
 MAX_PAYLOAD_BYTES = 4_000_000
@@ -48,20 +49,8 @@ MAX_JSON_NODES = 2 * MAX_PATH_POINTS + 1024
 #: Below this size a message is read whatever it holds (at most ~10 ms of C).
 SMALL_JSON_BYTES = 65_536
 
-KINDS = (
-    "robot_state",
-    "human_observation",
-    "command",
-    "reference_horizon",
-    "candidate_request",
-    "candidate_reply",
-    "run_setup",
-    "setup_reply",
-    "run_event",
-    "estop",
-    "handle_pose",
-    "error_reply",
-)
+#: Every message kind (one schema each): :data:`~cotransport.wire.kinds.KIND_LAYOUTS`'s.
+KINDS = tuple(KIND_LAYOUTS)
 
 
 def schema_dir() -> Path:
