@@ -167,16 +167,18 @@ services:
     volumes:
       - recordings:/data/recordings
 
-  # The live view: Foxglove connects to ws://127.0.0.1:8765 (README, "Watch a run"). The
-  # protocol has no authentication: keep the port on the host's loopback (an SSH tunnel
-  # from elsewhere).
+  # The live view: Foxglove connects to ws://127.0.0.1:8765, Lichtblick and Foxglove Studio
+  # (the older subprotocol) to ws://127.0.0.1:8766 (README, "Watch a run"). The protocol has
+  # no authentication: keep the ports on the host's loopback (an SSH tunnel from elsewhere).
   viz:
     <<: *service
     build: { <<: *build, target: viz }
     image: ${COTRANSPORT_IMAGE_PREFIX:-localhost/cotransport}/viz:${COTRANSPORT_TAG:-latest}
-    command: ["--robot", "${COTRANSPORT_ROBOT:-fetch0}", "--host", "0.0.0.0", "--port", "8765"]
+    command: ["--robot", "${COTRANSPORT_ROBOT:-fetch0}", "--host", "0.0.0.0", "--port", "8765",
+              "--v1-port", "8766"]
     ports:
       - "${COTRANSPORT_VIZ_PUBLISH:-127.0.0.1:8765}:8765"
+      - "${COTRANSPORT_VIZ_V1_PUBLISH:-127.0.0.1:8766}:8766"
 
   fetch_bridge:
     <<: *service

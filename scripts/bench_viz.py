@@ -65,7 +65,7 @@ def clients(module: str, port: int) -> Iterator[None]:
 
 
 def start_view(stack: Stack, port: int) -> None:
-    stack.start("viz", "cotransport.services.viz", "--port", str(port))
+    stack.start("viz", "cotransport.services.viz", "--port", str(port), "--v1-port", "-1")
     stack.wait_ready()
     time.sleep(0.5)  # its subscriptions reach the router
 

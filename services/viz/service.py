@@ -1,15 +1,17 @@
 """Viz service: a robot's run live in Foxglove, over the Foxglove SDK's WebSocket server.
 
 ``cotransport-viz --robot fetch0`` serves ``ws://127.0.0.1:8765`` (Foxglove: Open connection,
-Foxglove WebSocket). It subscribes to the robot's ``state``, ``human``, ``horizon`` and
-``events`` keys, validates every message against the contract as every receiver does (a
-bad one is rejected, counted and logged), and shows each on a channel of its key (the JSON
-form, the project's schema) and the views of :mod:`cotransport.runtime.scene`. It cannot
-check who sent a message (a run's keys go to its planner alone): it shows what the bus
-carries for the robot, a forged state or event included, so it is a view, never the word
-on whether the robot is stopped. The model file is the parameter
-``/robot_description`` and, every second, a message on the topic of that name: the 3D panel
-draws the Fetch at the link transforms of every state.
+Foxglove WebSocket) in the SDK's subprotocol ``foxglove.sdk.v1``, and ``ws://127.0.0.1:8766``
+in the older ``foxglove.websocket.v1`` (Lichtblick, Foxglove Studio), each client of which is
+relayed to the first (:mod:`cotransport.services.viz.relay`). It subscribes to the robot's
+``state``, ``human``, ``horizon`` and ``events`` keys, validates every message against the
+contract as every receiver does (a bad one is rejected, counted and logged), and shows each
+on a channel of its key (the JSON form, the project's schema) and the views of
+:mod:`cotransport.runtime.scene`. It cannot check who sent a message (a run's keys go to its
+planner alone): it shows what the bus carries for the robot, a forged state or event
+included, so it is a view, never the word on whether the robot is stopped. The model file is
+the parameter ``/robot_description`` and, every second, a message on the topic of that name:
+the 3D panel draws the Fetch at the link transforms of every state.
 
 Passive: it declares subscribers and nothing else (no publisher, queryable or query), so it
 never speaks on a robot's command, e-stop or setup keys. The Zenoh callbacks only queue; a
@@ -18,8 +20,8 @@ holds the router's queues to it (control keys are published with congestion cont
 Each Foxglove client has its own bounded backlog in the SDK: a client that does not read
 loses its oldest messages, and is disconnected once its queue of control messages fills too.
 
-The Foxglove WebSocket protocol has no authentication: anyone who reaches the port sees the
-run. It binds to 127.0.0.1 unless told otherwise (``--host``).
+The Foxglove WebSocket protocol has no authentication: anyone who reaches either port sees
+the run. Both bind to 127.0.0.1 unless told otherwise (``--host``).
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ from cotransport.wire import keys
 from cotransport.wire.frames import PER_LANE, json_form_schema
 from cotransport.wire.messages import BadMessage, Contract
 
+from .relay import V1Relay
+
 with requires_extra("viz", "live view"):
     import foxglove
     from foxglove.websocket import Capability, Client, Parameter, ServerListener
@@ -61,6 +65,8 @@ log = logging.getLogger("cotransport.viz")
 #: setup keys, which the view has no business on.
 SHOWN_KEYS = ("state", "human", "horizon", "events")
 DEFAULT_PORT = 8765
+#: The port of the older subprotocol, ``foxglove.websocket.v1``.
+DEFAULT_V1_PORT = 8766
 #: Samples waiting to be drawn, at most; a view behind by more drops new ones (counted).
 QUEUE_LIMIT = 256
 #: Messages the SDK buffers per client before it drops the client's oldest.
@@ -77,6 +83,11 @@ STATUS_SCHEMA = {
     },
     "required": ["received", "shown", "rejected", "dropped"],
 }
+
+
+def local_address(host: str) -> str:
+    """Where this host reaches a server bound to ``host``: loopback for every address."""
+    return {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "::1"}.get(host, host)
 
 
 class SdkLogLimit(logging.Filter):
@@ -126,6 +137,8 @@ class LiveView:
         host: The address the WebSocket server binds to.
         port: Its port (0: any free one, :attr:`port` says which).
         contract: Validates what arrives.
+        v1_port: The port of ``foxglove.websocket.v1`` (0: any free one, :attr:`v1_port`
+            says which; None: none).
     """
 
     def __init__(
@@ -135,6 +148,7 @@ class LiveView:
         host: str = "127.0.0.1",
         port: int = DEFAULT_PORT,
         contract: Contract | None = None,
+        v1_port: int | None = DEFAULT_V1_PORT,
     ) -> None:
         self.robot = robot
         self.contract = contract or Contract()
@@ -156,6 +170,14 @@ class LiveView:
             message_backlog_size=CLIENT_BACKLOG,
         )
         self.port = self.server.port
+        self.relay: V1Relay | None = None
+        if v1_port is not None:
+            try:
+                self.relay = V1Relay(local_address(host), self.port, host, v1_port)
+            except BaseException:
+                self.server.stop()
+                raise
+        self.v1_port = self.relay.port if self.relay is not None else None
         self._advertise()
         self._thread = threading.Thread(target=self._draw, name="viz-draw", daemon=True)
         self._thread.start()
@@ -164,6 +186,8 @@ class LiveView:
             for name in SHOWN_KEYS
         ]
         log.info("showing %s/%s/* on ws://%s:%d", keys.PREFIX, robot, host, self.port)
+        if self.v1_port is not None:
+            log.info("and in foxglove.websocket.v1 on ws://%s:%d", host, self.v1_port)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -271,6 +295,8 @@ class LiveView:
             subscriber.undeclare()
         self._queue.put(None)
         self._thread.join(5.0)
+        if self.relay is not None:
+            self.relay.close()
         self.server.stop()
         log.info(
             "received %d samples, showed %d, dropped %d while behind; %s; %d lines of the "
@@ -293,7 +319,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="address to serve on (default loopback; the protocol has no authentication: "
         "0.0.0.0 shows the run to anyone who reaches the port)",
     )
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="WebSocket port")
+    parser.add_argument(
+        "--port", type=int, default=DEFAULT_PORT, help="WebSocket port (foxglove.sdk.v1)"
+    )
+    parser.add_argument(
+        "--v1-port",
+        type=int,
+        default=DEFAULT_V1_PORT,
+        help="WebSocket port of the older subprotocol foxglove.websocket.v1 (Lichtblick, "
+        "Foxglove Studio); -1: none",
+    )
     return parser
 
 
@@ -302,5 +337,11 @@ def main(argv: Sequence[str] | None = None) -> NoReturn:
     serve(
         zenoh_config.from_args(args),
         "viz",
-        lambda session: LiveView(session, args.robot, args.host, args.port),
+        lambda session: LiveView(
+            session,
+            args.robot,
+            args.host,
+            args.port,
+            v1_port=args.v1_port if args.v1_port >= 0 else None,
+        ),
     )

@@ -20,7 +20,7 @@ import pytest
 
 from cotransport.apps.stack import free_port
 from cotransport.runtime.recording import read_messages
-from stack.foxglove_client import FoxgloveClient
+from stack.foxglove_client import FoxgloveClient, ReferenceV1Client
 
 from .helpers import (
     REPO,
@@ -54,6 +54,7 @@ def compose(images: Images, tmp_path_factory: pytest.TempPathFactory) -> Iterato
         COTRANSPORT_API_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ZENOH_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_VIZ_PUBLISH=f"127.0.0.1:{free_port()}",
+        COTRANSPORT_VIZ_V1_PUBLISH=f"127.0.0.1:{free_port()}",
         COTRANSPORT_ROBOT=ROBOT,
         COTRANSPORT_LOCAL_CHOICE="false",  # the tests exercise the workers: every step to them
     )
@@ -138,6 +139,22 @@ def test_the_live_view_draws_a_run_in_foxglove(compose: Compose, api: Api) -> No
     finally:
         client.close()
     assert client.topics()[links]["schemaName"] == "foxglove.FrameTransforms"
+
+
+def test_the_live_view_speaks_the_older_subprotocol(compose: Compose, api: Api) -> None:
+    """Its second published port, as Lichtblick reaches it: Foxglove's reference client of
+    ``foxglove.websocket.v1`` sees the model file and the links while a run goes."""
+    client = ReferenceV1Client(int(compose.env["COTRANSPORT_VIZ_V1_PUBLISH"].rsplit(":", 1)[1]))
+    links = f"cotransport/{ROBOT}/state/links"
+    try:
+        assert client.pump_until(lambda: "/robot_description" in client.parameters, 30)
+        run_id = api.request("POST", "/runs", {"algorithms": ["PO-HU"], "n_points": 20})["id"]
+        assert client.pump_until(lambda: len(client.messages[links]) >= 10, 120), client.errors
+        assert api.wait_run(run_id, 120)["state"] == "finished"
+    finally:
+        client.close()
+    assert client.topics()[links]["schemaName"] == "foxglove.FrameTransforms"
+    assert client.errors == []
 
 
 def test_bad_settings_are_refused_at_start(compose: Compose) -> None:

@@ -1,5 +1,7 @@
 """Bad Foxglove clients of a live view, in a process of their own (so that they share no
-interpreter with the planner they must not slow): ``python -m stack.bad_clients PORT``.
+interpreter with the planner they must not slow): ``python -m stack.bad_clients PORT
+[SUBPROTOCOL]`` (the SDK's ``foxglove.sdk.v1`` by default, or the older
+``foxglove.websocket.v1`` on the view's port of it).
 
 Three at once until SIGTERM: one sends frames no Foxglove client sends (bad JSON, unknown
 ops, random binary, ids of no channel, a publish without the capability, raw bytes as a
@@ -20,8 +22,9 @@ import time
 from collections import Counter
 
 import numpy as np
+from websockets.typing import Subprotocol
 
-from stack.foxglove_client import FoxgloveClient
+from stack.foxglove_client import SUBPROTOCOL, FoxgloveClient
 
 #: Between two bursts of each client (s): at most 1,000 bad frames and 500 rounds of
 #: subscriptions a second. Faster, on the 2-core test machine, they take the CPU that the
@@ -42,13 +45,13 @@ JUNK = [
 AT_WORK = {"garbage_frames": 200, "storm_subscriptions": 200}
 
 
-def garbage(port: int, stop: threading.Event, done: Counter[str]) -> None:
+def garbage(port: int, subprotocol: Subprotocol, stop: threading.Event, done: Counter[str]) -> None:
     rng = np.random.default_rng(1)
     while not stop.is_set():
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=2) as raw:
                 raw.sendall(rng.bytes(4096))
-            client = FoxgloveClient(port)
+            client = FoxgloveClient(port, subprotocol=subprotocol)
             done["garbage_connections"] += 1
             while not stop.is_set():
                 client.ws.send(JUNK[int(rng.integers(len(JUNK)))])
@@ -60,8 +63,8 @@ def garbage(port: int, stop: threading.Event, done: Counter[str]) -> None:
             time.sleep(0.01)
 
 
-def storm(port: int, stop: threading.Event, done: Counter[str]) -> None:
-    client = FoxgloveClient(port)
+def storm(port: int, subprotocol: Subprotocol, stop: threading.Event, done: Counter[str]) -> None:
+    client = FoxgloveClient(port, subprotocol=subprotocol)
     client.pump(0.5)
     ids, n = list(client.channels), 1000
     while not stop.is_set() and not client.closed:
@@ -73,15 +76,15 @@ def storm(port: int, stop: threading.Event, done: Counter[str]) -> None:
         client.pump(PAUSE_S)
 
 
-def main(port: int) -> None:
+def main(port: int, subprotocol: Subprotocol = SUBPROTOCOL) -> None:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     done: Counter[str] = Counter()
-    slow = FoxgloveClient(port)  # its reader stops once its small queue is full
+    slow = FoxgloveClient(port, subprotocol=subprotocol)  # its reader stops once its queue is full
     slow.pump(0.5)
     done["slow_subscribed"] = len(slow.channels)
     threads = [
-        threading.Thread(target=work, args=(port, stop, done), daemon=True)
+        threading.Thread(target=work, args=(port, subprotocol, stop, done), daemon=True)
         for work in (garbage, storm)
     ]
     for thread in threads:
@@ -98,4 +101,4 @@ def main(port: int) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]))
+    main(int(sys.argv[1]), *(Subprotocol(name) for name in sys.argv[2:3]))

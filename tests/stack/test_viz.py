@@ -1,5 +1,7 @@
-"""The live view as processes: a Foxglove WebSocket client sees a run of a real stack, bad
-clients and bad messages cannot slow the control loop, and the view never speaks on the bus."""
+"""The live view as processes: a Foxglove WebSocket client sees a run of a real stack, in the
+SDK's subprotocol and, through the view's relay, in the older one (Foxglove's own reference
+client of it, under node); bad clients of either and bad messages cannot slow the control
+loop, and the view never speaks on the bus."""
 
 from __future__ import annotations
 
@@ -19,6 +21,9 @@ import jsonschema
 import numpy as np
 import pytest
 import zenoh
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
 from cotransport.apps.stack import Stack, free_port, local_stack
 from cotransport.numerics.kinematics import MODEL_PATH
@@ -26,7 +31,7 @@ from cotransport.numerics.urdf import rotation_rpy
 from cotransport.runtime import zenoh_config
 from cotransport.services.viz.service import SHOWN_KEYS
 
-from .foxglove_client import SUBPROTOCOL, FoxgloveClient
+from .foxglove_client import SUBPROTOCOL, V1_SUBPROTOCOL, FoxgloveClient, ReferenceV1Client
 from .helpers import Planner, TrialOutcome, chain_to_world, in_process_cost
 
 ROBOT = "fetch0"  # the view's default robot
@@ -36,9 +41,12 @@ LAYOUT = Path(__file__).parents[2] / "services" / "viz" / "foxglove-layout.json"
 
 @pytest.fixture(scope="module")
 def viz_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    port = free_port()
-    with local_stack(tmp_path_factory.mktemp("viz") / "logs", workers=2, viz_port=port) as stack:
+    port, v1_port = free_port(), free_port()
+    with local_stack(
+        tmp_path_factory.mktemp("viz") / "logs", workers=2, viz_port=port, viz_v1_port=v1_port
+    ) as stack:
         stack.viz_port = port  # type: ignore[attr-defined]
+        stack.viz_v1_port = v1_port  # type: ignore[attr-defined]
         yield stack
 
 
@@ -50,7 +58,26 @@ def planner(viz_stack: Stack) -> Iterator[Planner]:
     p.close()
 
 
-def port_of(stack: Stack) -> int:
+PREFIX = f"cotransport/{ROBOT}"
+#: Channels a client is told of, by topic, with their schemas' names (not all of them).
+CHANNELS = {
+    f"{PREFIX}/state/links": "foxglove.FrameTransforms",
+    f"{PREFIX}/state/ee_pose": "foxglove.PoseInFrame",
+    f"{PREFIX}/human/pose": "foxglove.PoseInFrame",
+    f"{PREFIX}/horizon/poses": "foxglove.PosesInFrame",
+    f"{PREFIX}/events/step": "cotransport.StepSeries",
+    f"{PREFIX}/events/candidates": "foxglove.PosesInFrame",
+    f"{PREFIX}/events/chosen": "foxglove.PoseInFrame",
+    f"{PREFIX}/events/log": "foxglove.Log",
+    f"{PREFIX}/events": "run_event",
+    f"{PREFIX}/state": "robot_state",
+    "/robot_description": "std_msgs/String",
+}
+
+
+def port_of(stack: Stack, subprotocol: str = SUBPROTOCOL) -> int:
+    if subprotocol == V1_SUBPROTOCOL:
+        return int(stack.viz_v1_port)  # type: ignore[attr-defined]
     return int(stack.viz_port)  # type: ignore[attr-defined]
 
 
@@ -71,6 +98,54 @@ def test_a_foxglove_client_sees_the_run(viz_stack: Stack, planner: Planner) -> N
     assert client.pump_until(lambda: not thread.is_alive() and len(client.messages[log]) >= 2, 120)
     client.pump(0.5)
     client.close()
+    check_the_run(client, outcome)
+
+
+def test_the_reference_v1_client_sees_the_run(viz_stack: Stack, planner: Planner) -> None:
+    """``@foxglove/ws-protocol``, offering only ``foxglove.websocket.v1`` as Lichtblick and
+    Foxglove Studio do, on the view's port of it: every channel, every message, as above."""
+    client = ReferenceV1Client(port_of(viz_stack, V1_SUBPROTOCOL))
+    T, messages = SPEC["n_points"], client.messages
+    try:
+        assert client.pump_until(
+            lambda: set(CHANNELS) <= set(client.topics()) and client.parameters, 30
+        ), client.errors
+        thread, outcome = run_in_thread(planner)
+        client.pump_until(  # the run over, and its last messages read
+            lambda: (
+                not thread.is_alive()
+                and len(messages[f"{PREFIX}/events/log"]) >= 2
+                and len(messages[f"{PREFIX}/state"]) >= T
+                and len(messages[f"{PREFIX}/state/links"]) >= T
+                and len(messages[f"{PREFIX}/events/step"]) >= T - 1
+                and len(messages[f"{PREFIX}/events/candidates"]) >= T - 1
+            ),
+            120,
+        )
+        thread.join(120)
+    finally:
+        client.close()
+    assert client.subprotocol == V1_SUBPROTOCOL
+    assert client.errors == []
+    check_the_run(client, outcome)
+
+
+def test_each_port_speaks_its_subprotocol_only(viz_stack: Stack) -> None:
+    """The SDK's port answers 400 to the older name (why the relay exists), the relay's to the
+    SDK's: a client always knows which protocol it speaks."""
+    for port, offered in (
+        (port_of(viz_stack), V1_SUBPROTOCOL),
+        (port_of(viz_stack, V1_SUBPROTOCOL), SUBPROTOCOL),
+    ):
+        with pytest.raises(InvalidStatus) as refused:
+            connect(f"ws://127.0.0.1:{port}", subprotocols=[offered], open_timeout=10)
+        assert refused.value.response.status_code == 400, (port, offered)
+
+
+def check_the_run(
+    client: FoxgloveClient | ReferenceV1Client, outcome: dict[str, TrialOutcome]
+) -> None:
+    """What ``client`` read of a run of :data:`SPEC`: every channel, valid, every step."""
     T = SPEC["n_points"]
     result = outcome["result"]
     assert result.steps == T - 1
@@ -79,21 +154,8 @@ def test_a_foxglove_client_sees_the_run(viz_stack: Stack, planner: Planner) -> N
     assert "parameters" in client.server_info["capabilities"]
     assert client.parameters["/robot_description"] == MODEL_PATH.read_text()
     topics = client.topics()
-    prefix = f"cotransport/{ROBOT}"
-    expected = {
-        f"{prefix}/state/links": "foxglove.FrameTransforms",
-        f"{prefix}/state/ee_pose": "foxglove.PoseInFrame",
-        f"{prefix}/human/pose": "foxglove.PoseInFrame",
-        f"{prefix}/horizon/poses": "foxglove.PosesInFrame",
-        f"{prefix}/events/step": "cotransport.StepSeries",
-        f"{prefix}/events/candidates": "foxglove.PosesInFrame",
-        f"{prefix}/events/chosen": "foxglove.PoseInFrame",
-        f"{prefix}/events/log": "foxglove.Log",
-        f"{prefix}/events": "run_event",
-        f"{prefix}/state": "robot_state",
-        "/robot_description": "std_msgs/String",
-    }
-    assert {t: topics[t]["schemaName"] for t in expected} == expected
+    prefix, log = f"cotransport/{ROBOT}", f"cotransport/{ROBOT}/events/log"
+    assert {t: topics[t]["schemaName"] for t in CHANNELS} == CHANNELS
     for topic, channel in topics.items():  # every message valid against its channel's schema
         assert (channel["encoding"], channel["schemaEncoding"]) == ("json", "jsonschema")
         validator = jsonschema.Draft7Validator(json.loads(channel["schema"]))
@@ -133,11 +195,11 @@ def test_a_foxglove_client_sees_the_run(viz_stack: Stack, planner: Planner) -> N
 
 
 @contextlib.contextmanager
-def bad_clients(port: int) -> Iterator[Counter[str]]:
+def bad_clients(port: int, subprotocol: str = SUBPROTOCOL) -> Iterator[Counter[str]]:
     """The bad clients of :mod:`stack.bad_clients`, in their own process, while the body
     runs; then what they did."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "stack.bad_clients", str(port)],
+        [sys.executable, "-m", "stack.bad_clients", str(port), subprotocol],
         cwd=Path(__file__).parents[1],
         stdout=subprocess.PIPE,
         text=True,
@@ -153,9 +215,12 @@ def bad_clients(port: int) -> Iterator[Counter[str]]:
     done.update(json.loads(out.splitlines()[-1]))
 
 
-def test_bad_clients_cannot_slow_the_control_loop(viz_stack: Stack, planner: Planner) -> None:
-    port = port_of(viz_stack)
-    with bad_clients(port) as done:  # all three at work, then the run
+@pytest.mark.parametrize("subprotocol", [SUBPROTOCOL, V1_SUBPROTOCOL])
+def test_bad_clients_cannot_slow_the_control_loop(
+    viz_stack: Stack, planner: Planner, subprotocol: str
+) -> None:
+    port = port_of(viz_stack, subprotocol)
+    with bad_clients(port, subprotocol) as done:  # all three at work, then the run
         result = planner.run(**SPEC)
     assert done["slow_subscribed"] > 10  # they were there, all through the run
     assert done["garbage_frames"] >= 200
@@ -165,7 +230,7 @@ def test_bad_clients_cannot_slow_the_control_loop(viz_stack: Stack, planner: Pla
     assert abs(result.cost_total - expected) <= 1e-9 * expected  # the same run, to the bit
     assert viz_stack.processes["viz"].poll() is None
     # and it still serves: a new client sees the next run
-    client = FoxgloveClient(port)
+    client = FoxgloveClient(port, subprotocol=Subprotocol(subprotocol))
     thread, _ = run_in_thread(planner)
     links = f"cotransport/{ROBOT}/state/links"
     assert client.pump_until(lambda: len(client.messages[links]) >= 10, 60)
@@ -177,7 +242,10 @@ def test_the_view_is_passive_and_rejects_bad_messages(viz_stack: Stack) -> None:
     """A view of a robot of its own: what it declares on the bus (nothing but subscribers),
     and what it does with messages that break the contract (rejects and counts them)."""
     robot, port = "quiet0", free_port()
-    viz_stack.start("viz-quiet", "cotransport.services.viz", "--robot", robot, "--port", str(port))
+    viz_stack.start(
+        "viz-quiet", "cotransport.services.viz", "--robot", robot, "--port", str(port),
+        "--v1-port", str(free_port()),
+    )  # fmt: skip
     viz_stack.wait_ready()
     session = zenoh.open(zenoh_config.config("client", [viz_stack.endpoint]))
     heard: list[str] = []  # samples on the robot's keys

@@ -89,7 +89,8 @@ def run_through_stack(
 ) -> tuple[int, list[dict[str, Any]]]:
     """Trials through a local stack; returns the exit status and one result per trial
     (also written to ``out/trials.jsonl``, one JSON line each). With ``viz_port``, the
-    live view serves Foxglove on ws://127.0.0.1:<viz_port> while it runs.
+    live view serves Foxglove on ws://127.0.0.1:<viz_port> while it runs, and the older
+    subprotocol (Lichtblick) on the port after it.
 
     The planner service gets the whole specification as JSON: no flag can be lost on the
     way.
@@ -103,8 +104,13 @@ def run_through_stack(
     (out / "trials.jsonl").unlink(missing_ok=True)
     started = time.perf_counter()
     results: list[dict[str, Any]] = []
-    with local_stack(log_dir, workers=workers, viz_port=viz_port) as stack:
-        viz = f", live view on ws://127.0.0.1:{viz_port}" if viz_port is not None else ""
+    v1_port = viz_port + 1 if viz_port is not None else None
+    with local_stack(log_dir, workers=workers, viz_port=viz_port, viz_v1_port=v1_port) as stack:
+        viz = (
+            f", live view on ws://127.0.0.1:{viz_port} (foxglove.websocket.v1 on {v1_port})"
+            if viz_port is not None
+            else ""
+        )
         print(
             f"stack up: router {stack.endpoint}, sim, predictor, {workers} pose "
             f"worker(s){viz} (logs in {log_dir}); {describe(spec)}",
@@ -287,9 +293,15 @@ def build_parser() -> argparse.ArgumentParser:
     stack.add_argument(
         "--viz",
         action="store_true",
-        help="also start the live view (cotransport-viz): Foxglove on ws://127.0.0.1:8765",
+        help="also start the live view (cotransport-viz): Foxglove on ws://127.0.0.1:8765, "
+        "Lichtblick on ws://127.0.0.1:8766",
     )
-    stack.add_argument("--viz-port", type=int, default=8765, help="the live view's port")
+    stack.add_argument(
+        "--viz-port",
+        type=int,
+        default=8765,
+        help="the live view's port (foxglove.sdk.v1); foxglove.websocket.v1 on the next one",
+    )
     stack.set_defaults(func=cmd_stack)
 
     table1 = sub.add_parser("table1", help="reproduce the paper's Table I and figures")

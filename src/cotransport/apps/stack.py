@@ -122,12 +122,15 @@ def local_stack(
     services: Sequence[str] = ("sim", "predictor"),
     mode: str = "client",
     viz_port: int | None = None,
+    viz_v1_port: int | None = None,
 ) -> Iterator[Stack]:
     """Router on 127.0.0.1, the given services and ``workers`` pose workers.
 
     Args:
         viz_port: Also start the live view (``cotransport-viz``, robot ``fetch0``) serving
             Foxglove on ws://127.0.0.1:<viz_port>.
+        viz_v1_port: The view's port of the older subprotocol ``foxglove.websocket.v1``
+            (Lichtblick); None: any free one.
         mode: ``client``: every message goes through the router; ``peer``: the services
             are peers that find each other through the router and then talk directly
             (:data:`PEER_LISTEN`, the router for discovery only).
@@ -142,7 +145,10 @@ def local_stack(
         for i in range(workers):
             stack.start(f"worker{i}", "cotransport.services.pose_worker", "--id", f"w{i}")
         if viz_port is not None:
-            stack.start("viz", "cotransport.services.viz", "--port", str(viz_port))
+            v1_port = str(viz_v1_port if viz_v1_port is not None else free_port())
+            stack.start(
+                "viz", "cotransport.services.viz", "--port", str(viz_port), "--v1-port", v1_port
+            )
         stack.wait_ready()
         yield stack
     finally:
