@@ -15,10 +15,11 @@ import json
 import secrets
 import time
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from pathlib import Path as FilePath
 from typing import Annotated, Any
 
 import zenoh
@@ -619,6 +620,45 @@ def swagger_ui() -> HTMLResponse:
     return get_swagger_ui_html(openapi_url="/openapi.json", title="cotransport API")
 
 
+# ---------------------------------------------------------------------- the page
+
+#: The page at ``/`` (services/planner/page): static, no data of its own and no token; its
+#: script reads everything through the endpoints above, with the token the operator gives it.
+PAGE_DIR = FilePath(__file__).parent / "page"
+PAGE_FILES = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/page.js": ("page.js", "text/javascript; charset=utf-8"),
+    "/page.css": ("page.css", "text/css; charset=utf-8"),
+}
+#: The page runs its own script and style only, talks to this API only, in no frame.
+PAGE_HEADERS = {
+    "Content-Security-Policy": "default-src 'none'; script-src 'self'; style-src 'self'; "
+    "img-src 'self' blob:; connect-src 'self'; base-uri 'none'; form-action 'none'; "
+    "frame-ancestors 'none'",
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+    "Referrer-Policy": "no-referrer",
+    "Cache-Control": "no-cache",
+}
+
+
+def _static(body: bytes, media_type: str) -> Callable[[], Awaitable[Response]]:
+    async def serve() -> Response:
+        return Response(body, media_type=media_type, headers=PAGE_HEADERS)
+
+    return serve
+
+
+def page_router() -> APIRouter:
+    """The page's files, read once when the app is made."""
+    router = APIRouter(include_in_schema=False)
+    for route, (name, media_type) in PAGE_FILES.items():
+        router.add_api_route(
+            route, _static((PAGE_DIR / name).read_bytes(), media_type), methods=["GET"]
+        )
+    return router
+
+
 # ---------------------------------------------------------------------- the app
 
 
@@ -678,6 +718,7 @@ def create_app(settings: ApiSettings, session: zenoh.Session) -> FastAPI:
     app.include_router(experiments_router)
     app.include_router(workers_router)
     app.include_router(docs_router)
+    app.include_router(page_router())
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

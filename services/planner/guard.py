@@ -6,8 +6,10 @@ the page's name), or cross-site (the ``Origin`` header is the page's). So:
 
 * ``Host`` must name an allowed host (loopback names by default, ``COTRANSPORT_ALLOWED_HOSTS``
   otherwise): else 400;
-* a state-changing request (POST) with an ``Origin`` must come from an allowed host: else
-  403 (browsers send ``Origin`` on every cross-site POST; curl and the test clients none);
+* a state-changing request (POST) with an ``Origin`` must come from the API's own origin,
+  the host and port the request is addressed to (its ``Host``): else 403. Browsers send
+  ``Origin`` on every cross-origin POST (curl and the test clients none); another port of an
+  allowed host is another origin too (any other server on loopback);
 * a request body must be ``application/json``: else 415 (an HTML form can send only other
   types without asking the API first).
 """
@@ -28,6 +30,8 @@ App = Callable[[Scope, Receive, Send], Awaitable[None]]
 #: The names loopback goes by; the default allow-list.
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: The port a URL implies when it names none.
+DEFAULT_PORTS = {"http": "80", "https": "443"}
 
 
 def host_of(value: str) -> str:
@@ -36,6 +40,16 @@ def host_of(value: str) -> str:
     if value.startswith("["):
         return value[1 : value.find("]")] if "]" in value else ""
     return value.rsplit(":", 1)[0] if value.count(":") == 1 else value
+
+
+def authority_of(value: str, scheme: str) -> tuple[str, str]:
+    """(host, port) of a ``Host`` header or URL authority, the port ``scheme`` implies where
+    it names none."""
+    value = value.strip().lower()
+    host = host_of(value)
+    rest = value[value.find("]") + 1 :] if value.startswith("[") else value
+    port = rest.rsplit(":", 1)[1] if rest.count(":") == 1 else ""
+    return host, port or DEFAULT_PORTS.get(scheme, "")
 
 
 class RequestGuard:
@@ -78,7 +92,10 @@ class RequestGuard:
             return 400, f"host {host!r} is not served here (COTRANSPORT_ALLOWED_HOSTS)"
         if method in STATE_CHANGING and "origin" in headers:
             origin = headers["origin"]
-            if origin == "null" or not self._allowed(host_of(urlsplit(origin).netloc)):
+            url = urlsplit(origin)
+            # the API's scheme is the Origin's own: TLS, where there is any, ends before it
+            own = authority_of(headers.get("host", ""), url.scheme)
+            if origin == "null" or authority_of(url.netloc, url.scheme) != own:
                 return 403, f"cross-origin request from {origin!r} refused"
         has_body = headers.get("content-length", "0") not in ("", "0") or (
             "transfer-encoding" in headers

@@ -12,7 +12,7 @@ import pytest
 from pydantic import ValidationError
 
 from cotransport.apps.stack import Stack
-from cotransport.services.planner.guard import host_of
+from cotransport.services.planner.guard import authority_of, host_of
 from cotransport.services.planner.settings import ApiSettings
 
 from .helpers import ApiServer
@@ -58,6 +58,23 @@ def test_a_same_origin_post_is_served(api: ApiServer) -> None:
 
 
 @pytest.mark.parametrize(
+    "origin",
+    [
+        "http://127.0.0.1:{other}",  # any other server on loopback: another origin
+        "http://localhost:{port}",  # another name of the same socket: another origin too
+        "http://127.0.0.1",  # port 80
+    ],
+)  # (the scheme is not compared: behind a proxy the API does not know its own)
+def test_only_the_apis_own_origin_may_post(api: ApiServer, origin: str) -> None:
+    before = runs_count(api)
+    origin = origin.format(port=api.port, other=api.port + 1)
+    for path, body in (("/runs", {"n_points": 20}), ("/runs/0123456789abcdef/cancel", None)):
+        response = api.client.post(path, json=body, headers={"Origin": origin})
+        assert response.status_code == 403, (origin, path, response.text)
+    assert runs_count(api) == before
+
+
+@pytest.mark.parametrize(
     "content_type", ["text/plain", "application/x-www-form-urlencoded", "multipart/form-data", ""]
 )
 def test_a_body_must_be_json(api: ApiServer, content_type: str) -> None:
@@ -91,6 +108,12 @@ def test_host_names_are_read_as_browsers_write_them() -> None:
     assert host_of("Example.COM") == "example.com"
     assert host_of("::1") == "::1"  # bare IPv6 (no port can follow it)
     assert host_of("[::1") == ""
+    assert authority_of("127.0.0.1:8000", "http") == ("127.0.0.1", "8000")
+    assert authority_of("Robot-Lab.local", "http") == ("robot-lab.local", "80")
+    assert authority_of("robot-lab.local", "https") == ("robot-lab.local", "443")
+    assert authority_of("[::1]:8000", "http") == ("::1", "8000")
+    assert authority_of("[::1]", "https") == ("::1", "443")
+    assert authority_of("::1", "http") == ("::1", "80")
 
 
 @pytest.mark.parametrize(
