@@ -81,6 +81,23 @@ def test_a_same_origin_post_is_served(api: ApiServer) -> None:
 
 
 @pytest.mark.parametrize(
+    "origin",
+    [
+        "http://127.0.0.1:{other}",  # any other server on loopback: another origin
+        "http://localhost:{port}",  # another name of the same socket: another origin too
+        "http://127.0.0.1",  # port 80
+    ],
+)  # (the scheme is not compared: behind a proxy the API does not know its own)
+def test_only_the_apis_own_origin_may_post(api: ApiServer, origin: str) -> None:
+    before = runs_count(api)
+    origin = origin.format(port=api.port, other=api.port + 1)
+    for path, body in (("/runs", {"n_points": 20}), ("/runs/0123456789abcdef/cancel", None)):
+        response = api.client.post(path, json=body, headers={"Origin": origin})
+        assert response.status_code == 403, (origin, path, response.text)
+    assert runs_count(api) == before
+
+
+@pytest.mark.parametrize(
     "content_type", ["text/plain", "application/x-www-form-urlencoded", "multipart/form-data", ""]
 )
 def test_a_body_must_be_json(api: ApiServer, content_type: str) -> None:

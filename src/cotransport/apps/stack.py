@@ -123,6 +123,7 @@ def local_stack(
     mode: str = "client",
     viz_port: int | None = None,
     sims: int = 0,
+    viz_v1_port: int | None = None,
 ) -> Iterator[Stack]:
     """Router on 127.0.0.1, the given services and ``workers`` pose workers.
 
@@ -131,6 +132,8 @@ def local_stack(
             names ``sim-s0``, …), beside the default simulator of ``services``.
         viz_port: Also start the live view (``cotransport-viz``, robot ``fetch0``) serving
             Foxglove on ws://127.0.0.1:<viz_port>.
+        viz_v1_port: The view's port of the older subprotocol ``foxglove.websocket.v1``
+            (Lichtblick); None: any free one.
         mode: ``client``: every message goes through the router; ``peer``: the services
             are peers that find each other through the router and then talk directly
             (:data:`PEER_LISTEN`, the router for discovery only).
@@ -147,7 +150,10 @@ def local_stack(
         for i in range(sims):
             stack.start(f"sim-s{i}", "cotransport.services.sim", "--id", f"s{i}")
         if viz_port is not None:
-            stack.start("viz", "cotransport.services.viz", "--port", str(viz_port))
+            v1_port = str(viz_v1_port if viz_v1_port is not None else free_port())
+            stack.start(
+                "viz", "cotransport.services.viz", "--port", str(viz_port), "--v1-port", v1_port
+            )
         stack.wait_ready()
         yield stack
     finally:
