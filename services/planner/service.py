@@ -17,7 +17,6 @@ import sys
 import threading
 import time
 import uuid
-from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,18 +24,17 @@ import zenoh
 
 from cotransport.apps.options import add_spec_arguments, spec_from_args
 from cotransport.errors import CotransportError
-from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import LOCAL
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.pool import WorkerPool
 from cotransport.runtime.process import exit_now, interruptibly, stop_on_signals
-from cotransport.runtime.remote import Lane, lanes_of, run_batch
+from cotransport.runtime.remote import lanes_of, run_batch, trial_lines, trial_summary
 from cotransport.spec import Clock, RunSpec
 from cotransport.wire.messages import Contract
 
 from .bench_api import add_arguments as add_bench_arguments
 from .bench_api import run_benchmark
+from .settings import ApiSettings
 
 log = logging.getLogger("cotransport.planner")
 
@@ -45,32 +43,6 @@ GRACEFUL_SHUTDOWN_S = 3
 #: A connection must have sent a whole request head this long after it opened (or after its
 #: last response): uvicorn alone keeps a silent or half-sent socket open for ever.
 REQUEST_HEAD_TIMEOUT_S = 10.0
-
-
-def trial_lines(
-    spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult, batch_s: float
-) -> list[dict[str, Any]]:
-    """One summary per lane (trial) of a batch's result: its costs, and the batch's steps,
-    misses, wall time and who scored what share of its candidates."""
-    misses = result.deadline_misses(spec.planner_config(lanes[0].variant).dt_s)
-    scored = Counter[str]()
-    for step in result.sources:
-        scored.update(step)
-    total = max(sum(scored.values()), 1)
-    remote = sum(n for who, n in scored.items() if who != LOCAL) / total
-    return [
-        {
-            "variant": lane.variant.value,
-            "trial": lane.trial,
-            **result.totals(i),
-            "steps": len(result.plan_seconds),
-            "deadline_misses": misses,
-            "scored_by_workers": remote,
-            "scored_by": {who: n / total for who, n in sorted(scored.items())},
-            "batch_s": batch_s,
-        }
-        for i, lane in enumerate(lanes)
-    ]
 
 
 def local_choice_setting() -> bool:
@@ -112,12 +84,7 @@ def run_trials(args: argparse.Namespace, cancel: threading.Event) -> int:
         if args.json:
             print(json.dumps({**line, "spec": spec.model_dump(mode="json")}), flush=True)
         else:
-            print(
-                f"{line['variant']:7s} trial {line['trial']}: C_total = {line['cost_total']:9.2f} "
-                f"({line['steps']} steps, {line['deadline_misses']} deadline misses, "
-                f"{100 * line['scored_by_workers']:.0f} % of candidates scored by workers)",
-                flush=True,
-            )
+            print(trial_summary(line), flush=True)
     return 0
 
 
@@ -214,10 +181,21 @@ def build_parser() -> argparse.ArgumentParser:
     zenoh_config.add_arguments(run)
     add_spec_arguments(run)
     run.add_argument("--spec-json", help="the whole RunSpec as JSON (instead of the run's flags)")
-    run.add_argument("--robot", default="fetch0")
+    api = ApiSettings.model_fields  # the API's defaults: one run means the same either way
+    run.add_argument("--robot", default=api["sim_robot"].default)
     run.add_argument("--workers", type=int, default=0, help="wait for this many pose workers")
-    run.add_argument("--deadline", type=float, default=0.03, help="pool deadline per step (s)")
-    run.add_argument("--setup-timeout", type=float, default=30.0)
+    deadline_s = api["worker_deadline_s"].default
+    run.add_argument(
+        "--deadline",
+        type=float,
+        default=deadline_s,
+        help=f"pool deadline per step (s; {deadline_s})",
+    )
+    setup_s = api["setup_timeout_s"].default
+    run.add_argument(
+        "--setup-timeout", type=float, default=setup_s,
+        help=f"how long to wait for the sim, the predictor and the workers (s; {setup_s})",
+    )  # fmt: skip
     run.add_argument("--json", action="store_true", help="one JSON line per trial")
 
     serve = sub.add_parser("serve", help="host the HTTP API (FastAPI on uvicorn)")

@@ -21,28 +21,18 @@ import numpy as np
 import zenoh
 
 from cotransport.checks import FloatArray
-from cotransport.numerics.closed_loop import HorizonSource, NominalHorizon
+from cotransport.numerics.closed_loop import HorizonSource
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.runtime import zenoh_config
 from cotransport.runtime.process import serve
 from cotransport.runtime.setup import ABANDONED_AFTER_S, RobotBusyError, RunSetup, answer_setup
 from cotransport.runtime.zenoh_config import Publishers
-from cotransport.spec import Reference, RunSpec
 from cotransport.wire import auth, keys
 from cotransport.wire.messages import BadMessage, Contract, now_us
 
 log = logging.getLogger("cotransport.predictor")
 
 SERVICE = "predictor"
-
-
-def horizon_source(spec: RunSpec, kinematics: FetchKinematics) -> HorizonSource:
-    """The run's horizon provider: nominal r̃, or the LSTM (loaded only when asked for)."""
-    if spec.reference is Reference.PREDICTED:
-        from cotransport.numerics.prediction import LstmPredictor
-
-        return LstmPredictor(horizon=spec.horizon_steps)
-    return NominalHorizon(spec.nominal(kinematics), spec.horizon_steps)
 
 
 @dataclass
@@ -102,7 +92,7 @@ class Predictor:
                 del self.runs[robot]  # ended or abandoned: memory is not kept for ever
         spec = setup.spec
         observed = np.zeros((len(setup.trials), spec.points(), 6))
-        run = PredictorRun(setup, horizon_source(spec, self.kinematics), observed)
+        run = PredictorRun(setup, spec.horizon_source(self.kinematics), observed)
         with self._lock:
             self.runs[setup.robot] = run
         log.info(

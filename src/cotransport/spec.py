@@ -15,6 +15,7 @@ import hashlib
 import itertools
 import math
 from enum import StrEnum
+from pathlib import Path
 from typing import Annotated, Any, Self
 
 import numpy as np
@@ -31,6 +32,7 @@ from cotransport.checks import FloatArray, symmetric_matrix
 from cotransport.errors import ParameterError
 from cotransport.numerics.actuators import PRESETS, Actuators
 from cotransport.numerics.backends import BackendName
+from cotransport.numerics.closed_loop import HorizonSource, NominalHorizon
 from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigma_from_q
 from cotransport.numerics.human import check_recording, human_path
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
@@ -259,8 +261,8 @@ class RunSpec(BaseModel):
     sampling: Sampling = Field(
         Sampling.NULLSPACE,
         description="Candidate sampling: 'nullspace' (ours, the default: the draws turned "
-        "into the null space of J(θ₀), so a candidate keeps the EE where it is; the best in 15 "
-        "of Table I's 16 cells, docs/results.md) or 'random' (the paper's: each coordinate of "
+        "into the null space of J(θ₀), so a candidate keeps the EE where it is) or 'random' "
+        "(the paper's: each coordinate of "
         "θ₀ ± U(−ρ, ρ); Table I's and an experiment's default).",
     )
     radius: float | None = Field(
@@ -270,7 +272,7 @@ class RunSpec(BaseModel):
         allow_inf_nan=False,
         description="Sampling radius ρ (rad): the largest change of one coordinate of θ. "
         f"null: {SAMPLING_RADIUS[Sampling.NULLSPACE]} with 'nullspace', "
-        f"{SAMPLING_RADIUS[Sampling.RANDOM]} with 'random' (each the best measured).",
+        f"{SAMPLING_RADIUS[Sampling.RANDOM]} with 'random'.",
     )
     period: int = Field(
         5, ge=1, le=1000, description="pPO-HU optimizes the pose every `period` steps (paper: 5)."
@@ -450,6 +452,17 @@ class RunSpec(BaseModel):
         if self.path is not None:
             return custom(start, check_path(self.path)).poses[: self.points()]
         return trajectory(self.trajectory, start).poses[: self.points()]
+
+    def horizon_source(self, kinematics: FetchKinematics, lstm_weights: str = "") -> HorizonSource:
+        """Where the run's r̃ horizons come from: the nominal path shifted by the observed
+        offset, or the LSTM (loaded only when asked for; ``lstm_weights``: its file, else
+        the shipped one)."""
+        if self.reference is Reference.PREDICTED:
+            from cotransport.numerics.prediction import DEFAULT_WEIGHTS, LstmPredictor
+
+            weights = Path(lstm_weights) if lstm_weights else DEFAULT_WEIGHTS
+            return LstmPredictor(horizon=self.horizon_steps, weights=weights)
+        return NominalHorizon(self.nominal(kinematics), self.horizon_steps)
 
     def human_path(self, trial: int, kinematics: FetchKinematics) -> FloatArray:
         """r (T, 6): the handle the human of trial ``trial`` leads along, simulated or

@@ -60,6 +60,7 @@ from cotransport.numerics.planning import (
     Plan,
     Planner,
     PlannerConfig,
+    Sampling,
     ScoreError,
     Variant,
     score_candidates,
@@ -76,7 +77,17 @@ with requires_extra("bench", "benchmark"):
     import osqp
     import scipy.sparse as sp
 
-DT = 0.1
+#: τ, as every run has it.
+DT = RunSpec().planner_config(Variant.PO_HU).dt_s
+
+
+def paper_config(weights: CostWeights, n: int = 12, horizon: int = 8) -> PlannerConfig:
+    """The paper's design (random candidates, ρ = 0.05) with ``n`` candidates and horizon
+    ``horizon``, made as a run's is (from its RunSpec)."""
+    spec = RunSpec(candidates=n, horizon=horizon, sampling=Sampling.RANDOM, radius=0.05)
+    return spec.planner_config(Variant.PO_HU, weights)
+
+
 CASES = ((12, 3), (12, 8), (1024, 8))
 
 
@@ -218,7 +229,7 @@ def _case(
         )
         qp_line = f", OSQP {qp_us:9.1f} us (max rel. cost difference {rel:.1e})"
 
-    planner = Planner(kin, PlannerConfig(weights=weights, horizon=H, n_candidates=n))
+    planner = Planner(kin, paper_config(weights, n, H))
     rng = np.random.default_rng(1)
     base, theta0, r1 = prob["base"][None], prob["theta0"][None], r[None]
 
@@ -256,7 +267,7 @@ def _winner_check(weights: CostWeights, kin: FetchKinematics, repeats: int) -> d
     costs from elsewhere that it checks, interleaved on the same scored blocks (N = 12,
     H = 8): what the check adds to a step through the workers."""
     figures = {}
-    config = PlannerConfig(weights=weights, horizon=8, n_candidates=12)
+    config = paper_config(weights)
     local = LocalScorer(kin)
     for trials in (1, 400):
         prob = problem(12, 8, weights)
@@ -296,7 +307,7 @@ def _actuator_parts(
     theta0 = np.repeat(prob["theta0"][None], trials, axis=0)
     r = np.repeat(prob["r"][None], trials, axis=0)
     rng = np.random.default_rng(4)
-    planner = Planner(kin, PlannerConfig(weights=weights, horizon=8, n_candidates=12))
+    planner = Planner(kin, paper_config(weights))
     local = LocalScorer(kin)
     mirror = ActuatorMirror(FETCH, kin, weights, trials, DT, compensate=True)
     moving = rng.uniform(-0.2, 0.2, (trials, 9))

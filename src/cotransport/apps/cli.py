@@ -138,6 +138,8 @@ def planner_run(
     way."""
     import subprocess
 
+    from cotransport.runtime.remote import trial_summary
+
     planner = [
         sys.executable, "-m", "cotransport.services.planner", "run", "--json",
         *stack.zenoh_args(), "--workers", str(workers), "--spec-json", spec.model_dump_json(),
@@ -151,12 +153,7 @@ def planner_run(
         with jsonl.open("a") as stream:
             stream.write(line)
         if show:
-            print(
-                f"  {row['variant']:7s} trial {row['trial']}: C_total = {row['cost_total']:9.2f} "
-                f"({row['steps']} steps, {row['deadline_misses']} deadline misses, "
-                f"{100 * float(row['scored_by_workers']):.0f} % of candidates scored by workers)",
-                flush=True,
-            )
+            print(f"  {trial_summary(row)}", flush=True)
     return proc.wait(), results
 
 

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from cotransport.checks import positive_int
 from cotransport.errors import ParameterError
 from cotransport.numerics.backends import make_backend
-from cotransport.numerics.closed_loop import ClosedLoopResult, HorizonSource, run_closed_loop
+from cotransport.numerics.closed_loop import ClosedLoopResult, run_closed_loop
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Variant
@@ -127,16 +127,6 @@ def _kinematics() -> FetchKinematics:
     return _KINEMATICS
 
 
-def horizon_source(spec: RunSpec, lstm_weights: str = "") -> HorizonSource | None:
-    """None (nominal, the engine's default) or the LSTM predictor."""
-    if spec.reference is Reference.NOMINAL:
-        return None
-    from cotransport.numerics.prediction import DEFAULT_WEIGHTS, LstmPredictor
-
-    weights = Path(lstm_weights) if lstm_weights else DEFAULT_WEIGHTS
-    return LstmPredictor(horizon=spec.horizon_steps, weights=weights)
-
-
 def run_trials(
     spec: RunSpec,
     variant: Variant,
@@ -163,7 +153,7 @@ def run_trials(
         r_tilde,
         np.array(CARRY_POSTURE),
         rnd,
-        horizon_source=horizon_source(spec, lstm_weights),
+        horizon_source=spec.horizon_source(kin, lstm_weights),
         backend=make_backend(spec.backend, kin, planner.dt_s, actuators),
         actuators=actuators,
         compensate=spec.compensation,
@@ -274,7 +264,7 @@ def prepare(out: Path, sweep: Sweep) -> Path:
     """Check the weights, the output directory and the configuration before any work."""
     predicted = [c for c in sweep.cells if c.spec.reference is Reference.PREDICTED]
     if predicted:  # a missing or corrupt weights file fails now
-        horizon_source(predicted[0].spec, sweep.lstm_weights)
+        predicted[0].spec.horizon_source(_kinematics(), sweep.lstm_weights)
     units = out / "units"
     try:
         units.mkdir(parents=True, exist_ok=True)

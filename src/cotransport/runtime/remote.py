@@ -34,7 +34,7 @@ from cotransport.errors import CotransportError
 from cotransport.numerics.closed_loop import ClosedLoopResult, Observation, run_lanes
 from cotransport.numerics.human import candidate_noise
 from cotransport.numerics.kinematics import FetchKinematics
-from cotransport.numerics.planning import Plan, Planner, Scorer, Variant
+from cotransport.numerics.planning import LOCAL, Plan, Planner, Scorer, Variant
 from cotransport.runtime.zenoh_config import declare_publisher
 from cotransport.spec import RunSpec
 from cotransport.wire import auth, keys, kinds
@@ -599,3 +599,38 @@ def run_batch(
     finally:
         world.close()
         events.undeclare()
+
+
+def trial_lines(
+    spec: RunSpec, lanes: list[Lane], result: ClosedLoopResult, batch_s: float
+) -> list[dict[str, Any]]:
+    """One summary per lane (trial) of a batch's result: its costs, and the batch's steps,
+    misses, wall time and who scored what share of its candidates."""
+    misses = result.deadline_misses(spec.planner_config(lanes[0].variant).dt_s)
+    scored = Counter[str]()
+    for step in result.sources:
+        scored.update(step)
+    total = max(sum(scored.values()), 1)
+    remote = sum(n for who, n in scored.items() if who != LOCAL) / total
+    return [
+        {
+            "variant": lane.variant.value,
+            "trial": lane.trial,
+            **result.totals(i),
+            "steps": len(result.plan_seconds),
+            "deadline_misses": misses,
+            "scored_by_workers": remote,
+            "scored_by": {who: n / total for who, n in sorted(scored.items())},
+            "batch_s": batch_s,
+        }
+        for i, lane in enumerate(lanes)
+    ]
+
+
+def trial_summary(line: dict[str, Any]) -> str:
+    """One trial's line as the command lines print it (a line of :func:`trial_lines`)."""
+    return (
+        f"{line['variant']:7s} trial {line['trial']}: C_total = {line['cost_total']:9.2f} "
+        f"({line['steps']} steps, {line['deadline_misses']} deadline misses, "
+        f"{100 * float(line['scored_by_workers']):.0f} % of candidates scored by workers)"
+    )
