@@ -130,6 +130,27 @@ def test_the_two_accountings(kin: FetchKinematics) -> None:
             assert np.all(res.cost_total < res.cost_total_executed)
 
 
+def test_without_pose_optimization_a_clipped_command_costs_less_than_the_mpcs(
+    kin: FetchKinematics,
+) -> None:
+    """Where the limits bind (B's sharp turns), the robot runs the MPC's input u*(0) cut to
+    its rate limits: the executed accounting charges the smaller command, so it is below the
+    paper's even without pose optimization, by what the cut removed."""
+    weights = CostWeights.paper(1000, 0.4)
+    r_tilde = nominal(kin, "B")
+    rnd = trial_randomness(1, range(2), weights.Sigma, len(r_tilde), 12)
+    config = PlannerConfig(weights=weights, variant=Variant.NPO_HU)
+    res = run_closed_loop(kin, config, r_tilde, np.array(CARRY_POSTURE), rnd)
+    at_cap = np.isclose(np.abs(res.commands), kin.limits.u_max).any(axis=2)  # (lanes, steps)
+    assert at_cap.any(axis=1).all()
+    assert np.all(res.executed_input_cost < res.input_cost)
+    np.testing.assert_allclose(
+        res.cost_total - res.cost_total_executed,
+        res.input_cost - res.executed_input_cost,
+        rtol=1e-9,
+    )
+
+
 def test_deterministic_and_independent_of_batching(kin: FetchKinematics) -> None:
     weights = CostWeights.paper(1000, 0.7)
     r_tilde = nominal(kin, "B")[:120]

@@ -27,7 +27,7 @@ import numpy as np
 from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import CARRY_POSTURE, DEFAULT_TORSO_HEIGHT_M, FetchKinematics
 from cotransport.runtime import robot_side, zenoh_config
-from cotransport.runtime.process import exit_now, stop_on_signals
+from cotransport.runtime.process import exit_now, serve
 from cotransport.runtime.tracking import (
     STALE_S,
     Calibration,
@@ -185,6 +185,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class BridgeService:
+    """What the bridge declared on its session, closed in the order that leaves the robot
+    still: the keys first (no command comes in), then the bridge (a zero Twist, the arm
+    held), then ROS."""
+
+    def __init__(
+        self,
+        robot: RosFetch,
+        bridge: Bridge,
+        publishers: zenoh_config.Publishers,
+        entities: list[Any],
+        tracker: HandleTracker | None,
+        name: str,
+    ) -> None:
+        self.robot, self.bridge, self.publishers = robot, bridge, publishers
+        self.entities, self.tracker, self.name = entities, tracker, name
+
+    def close(self) -> None:
+        for entity in self.entities:
+            entity.undeclare()
+        self.bridge.close()
+        if self.tracker is not None:
+            log.info("robot %s: handle poses: %s", self.name, self.tracker.summary())
+        self.publishers.close()
+        time.sleep(0.1)  # let the last zero Twist and hold goal leave before ROS goes down
+        self.robot.shutdown("cotransport fetch bridge exits")
+
+
 def _fail(status: int, message: str) -> int:
     print(f"cotransport-fetch-bridge: {message}", file=sys.stderr, flush=True)
     return status
@@ -257,7 +285,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from .ros_robot import RosFetch  # rospy is importable only now
 
-    stop = stop_on_signals()
     console = logging.getLogger().handlers[:]
     try:
         robot = RosFetch(args.arm_action)
@@ -277,13 +304,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.tracker_topic:
         tracker = HandleTracker(calibration, limits)
         robot.track_handle(args.tracker_topic, tracker, args.robot)
-    status = 0
-    with zenoh.open(zenoh_config.from_args(args)) as session:
+
+    def build(session: zenoh.Session) -> BridgeService:
         publishers = zenoh_config.Publishers(session)
         bridge = Bridge(robot, config, publishers, kinematics=kinematics, tracker=tracker)
         bridge.start()
         # The e-stop first: it must work before anything can move the robot.
-        entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
+        entities: list[Any] = [
             session.declare_subscriber(
                 keys.estop(args.robot),
                 lambda s: bridge.handle_estop(s.payload, auth.attachment_of(s)),
@@ -294,7 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 duration_s = bridge.move_arm_to(
                     np.array(CARRY_POSTURE[1:]), CARRY_SPEED_RADPS * args.speed_scale
                 )
-                stop.wait(duration_s + 0.5)
+                time.sleep(duration_s + 0.5)  # a signal still ends it: serve() waits apart
             except (CommandRefusedError, RobotDataError) as exc:
                 log.error("robot %s: not moved to the carry posture: %s", args.robot, exc)
         entities += robot_side.serve(session, bridge, args.robot)  # setups, then commands
@@ -316,17 +343,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 calibration.frame,
                 limits.stale_s,
             )
-        while not stop.wait(0.1):
-            if not robot.ok():
-                log.error("robot %s: ROS shut this node down; stopping", args.robot)
-                status = EXIT_NO_ROBOT
-                break
-        for entity in entities:
-            entity.undeclare()
-        bridge.close()
-        if tracker is not None:
-            log.info("robot %s: handle poses: %s", args.robot, tracker.summary())
-        publishers.close()
-        time.sleep(0.1)  # let the last zero Twist and hold goal leave before ROS goes down
-    robot.shutdown("cotransport fetch bridge exits")
-    exit_now(status)  # no interpreter shutdown under live Zenoh and rospy threads
+        return BridgeService(robot, bridge, publishers, entities, tracker, args.robot)
+
+    def failing() -> int:
+        if robot.ok():
+            return 0
+        log.error("robot %s: ROS shut this node down; stopping", args.robot)
+        return EXIT_NO_ROBOT
+
+    serve(zenoh_config.from_args(args), "fetch bridge", build, failing=failing)

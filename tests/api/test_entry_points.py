@@ -11,6 +11,7 @@ process.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -96,3 +97,22 @@ def test_http_api_takes_every_field(api: ApiServer) -> None:
     for trial in done["trials"]:
         key = (trial["algorithm"], trial["trial"])
         assert trial["cost_total"] == pytest.approx(expected[key], rel=1e-9)
+
+
+def test_planner_command_sends_every_step_to_the_workers_when_told(stack: Stack) -> None:
+    """``COTRANSPORT_LOCAL_CHOICE=false`` holds for ``cotransport-planner run`` as for the
+    API: one robot's steps, which the planner would keep where that is faster, go out."""
+    one_robot = flags({"trajectory": "A", "n_points": 30, "trials": 1, "algorithms": ["PO-HU"]})
+    base = [
+        sys.executable, "-m", "cotransport.services.planner", "run", "--json",
+        "--connect", stack.endpoint, "--robot", "entry-local", "--workers", "2", *one_robot,
+    ]  # fmt: skip
+    env = {**os.environ, "COTRANSPORT_LOCAL_CHOICE": "false"}
+    proc = subprocess.run(base, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr
+    (line,) = planner_lines(proc.stdout)
+    assert line["scored_by_workers"] > 0.9, line["scored_by"]  # the probe aside, all of it
+    env["COTRANSPORT_LOCAL_CHOICE"] = "maybe"
+    proc = subprocess.run(base, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 2
+    assert "COTRANSPORT_LOCAL_CHOICE='maybe': true or false" in proc.stderr

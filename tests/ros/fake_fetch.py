@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """A stand-in for a Fetch robot's ROS 1 interfaces, so the bridge can be tested without one.
 
-It offers what the bridge uses on a real Fetch (see ``reference/fetch.md``):
+It offers what the bridge uses on a real Fetch (as fetch_ros and robot_controllers publish it):
 
 - ``/cmd_vel`` (geometry_msgs/Twist) drives a differential-drive base with the Fetch base
   controller's limits (1.0 m/s, 4.5 rad/s, 0.75 m/s², 3.0 rad/s²; wheels at most 17.4 rad/s)

@@ -878,8 +878,8 @@ def test_a_stalled_publish_holds_up_neither_the_watchdog_nor_the_tracker_stop(
         stops = [t - sent for t, (v, eta) in robot.of("drive") if v == 0.0 and eta == 0.0]
         print(f"tracked={tracked}: the first zero Twist {stops[0]:.3f} s after the command")
         assert stops[0] < 0.25 + SLACK_S + 0.1  # the watchdog's 0.25 s (or the tracker's)
-        if tracked:
-            assert bridge.estop.engaged
+        if tracked:  # the watchdog may stop the base first; the tracker's latch follows
+            assert until(lambda: bridge.estop.engaged and out.halt() is not None)
             halt = out.halt()
             assert halt is not None
             assert halt["halt"].startswith("tracker: no handle pose")

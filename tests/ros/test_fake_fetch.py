@@ -2,7 +2,7 @@
 
 Each test gets its own Debian rosmaster and fake Fetch (fixture ``fake_fetch``), drives them
 from a separate Debian-python3 process (``fetch_probe.py``) and checks what came back against
-the Fetch's published numbers (``reference/fetch.md``) and against integrals of the reported
+the Fetch's published numbers (fetch_ros, robot_controllers) and against integrals of the reported
 velocities.
 """
 
@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import pytest
 
-# From reference/fetch.md, kept apart from the fake's own constants on purpose.
+# From fetch_ros and robot_controllers, kept apart from the fake's own constants on purpose.
 MAX_LINEAR_MPS = 1.0
 MAX_ANGULAR_RADPS = 4.5
 MAX_LINEAR_MPS2 = 0.75

@@ -7,7 +7,7 @@
  * dispatch. Here each element is a straight loop over fixed-size arrays.
  *
  * The kernels know no robot: the kinematic chain (joint placements and axes) is read from the
- * model file by Pinocchio and passed in (see kinematics.py), and all arguments are validated
+ * model file by urdf.py and passed in (see kinematics.py), and all arguments are validated
  * in Python before they reach this file. Arrays arrive as C-contiguous float64 buffers.
  */
 #define PY_SSIZE_T_CLEAN

@@ -1,8 +1,8 @@
 """Actuators: what stands between a command u = [v, η, 7 joint rates] and the motion.
 
 The paper's robot is ideal: a command within the speed limits is executed at once and
-exactly (:data:`IDEAL`, the default, which changes nothing). The real Fetch is not
-(``reference/fetch.md``); :data:`FETCH` models it:
+exactly (:data:`IDEAL`, the default, which changes nothing). The real Fetch is not (its
+controllers, as fetch_ros and robot_controllers publish them); :data:`FETCH` models it:
 
 * **wheels**: each wheel's rim turns at most ``wheel_speed`` (17.4 rad/s × 0.0605 m), the
   wheels ``track`` apart, so |v| + |η|·track/2 ≤ wheel_speed: a rhombus in (v, η);
@@ -227,7 +227,7 @@ class Actuators:
 
 #: The paper's robot: every command within the model file's limits, at once and exactly.
 IDEAL = Actuators()
-#: The Fetch (reference/fetch.md): the base controller's wheels, caps and accelerations,
+#: The Fetch (fetch_ros, robot_controllers): the base controller's wheels, caps and accelerations,
 #: MoveIt's arm limits (upperarm and forearm roll: 1.571 rad/s, 1.5 rad/s², MoveIt's
 #: defaults for them), one period of latency and a 50 ms lag (assumed, not measured).
 FETCH = Actuators(

@@ -68,7 +68,7 @@ _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
 class Chain(NamedTuple):
-    """The θ joints as the compiled kernel reads them (from Pinocchio's model)."""
+    """The θ joints as the compiled kernel reads them (read from the model file, urdf.py)."""
 
     placements: FloatArray  # (8, 12): joint frame in the previous joint's moving frame, R | p
     axes: FloatArray  # (8, 3): rotation axes in the joint frames

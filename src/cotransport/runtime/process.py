@@ -58,9 +58,14 @@ def serve(
     name: str,
     build: Callable[[zenoh.Session], Service],
     close_timeout_s: float = 3.0,
+    failing: Callable[[], int] | None = None,
 ) -> NoReturn:
     """The life of a service process: open the session, build the service on it, serve
     until SIGTERM or SIGINT, undeclare, close the session, exit with status 0.
+
+    ``failing()``, asked every :data:`SIGNAL_POLL_S` while it serves, is the exit status of
+    a service that can no longer serve (what it drives has gone), 0 while it can: the
+    service is closed as on a signal and the process exits with that status.
 
     Zenoh can block where a signal cannot interrupt it: ``zenoh.open`` waiting for a router
     that is not up, a declaration or a close whose router is gone. Opening, building and
@@ -75,13 +80,14 @@ def serve(
     session = interruptibly(stop, name, "reaching the Zenoh network", lambda: zenoh.open(conf))
     service = interruptibly(stop, name, "starting", lambda: build(session))
     log.info("%s ready", name)
-    while not stop.wait(SIGNAL_POLL_S):
-        pass
+    status = 0
+    while not stop.wait(SIGNAL_POLL_S) and not status:
+        status = failing() if failing is not None else 0
     closed = close_within(close_timeout_s, name, service.close, then=session.close)
     log.info("%s stopped", name)
     # No interpreter shutdown: Zenoh's callback threads may still wake up holding objects
     # it is tearing down (seen as SIGSEGV or SIGABRT at exit). Everything is closed.
-    exit_now(0 if closed else 1)
+    exit_now(status or (0 if closed else 1))
 
 
 def close_within(
