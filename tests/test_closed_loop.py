@@ -142,7 +142,7 @@ def test_without_pose_optimization_a_clipped_command_costs_less_than_the_mpcs(
     config = PlannerConfig(weights=weights, variant=Variant.NPO_HU)
     res = run_closed_loop(kin, config, r_tilde, np.array(CARRY_POSTURE), rnd)
     at_cap = np.isclose(np.abs(res.commands), kin.limits.u_max).any(axis=2)  # (lanes, steps)
-    assert at_cap.any(axis=1).all()
+    assert np.all(np.any(at_cap, axis=1))
     assert np.all(res.executed_input_cost < res.input_cost)
     np.testing.assert_allclose(
         res.cost_total - res.cost_total_executed,
