@@ -169,6 +169,8 @@ def test_candidate_sets_are_clip_and_concatenate(kin: FetchKinematics, sampling:
     offsets: np.ndarray = config.radius_rad * noise
     if sampling is Sampling.NULLSPACE:
         offsets = planner._project_on_null_space(theta0, offsets)
+    elif sampling is Sampling.RING:
+        offsets = planner.design.offsets(noise, planner._null_space(theta0), np.ones(50))
     expected = reference_candidates(kin.limits, theta0, offsets)
     np.testing.assert_array_equal(bits(planner.candidate_set(theta0, noise)), bits(expected))
 

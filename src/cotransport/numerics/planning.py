@@ -27,6 +27,14 @@ from numpy.typing import NDArray
 from cotransport.checks import FloatArray, finite_float, positive_int
 from cotransport.errors import GimbalLockError, ParameterError, UnknownNameError
 from cotransport.numerics import _kernels
+from cotransport.numerics.candidates import (
+    Adapt,
+    CandidateDesign,
+    Sampling,
+    null_space,
+    project_on_null_space,
+    reference_turn,
+)
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import (
     GIMBAL_LOCK_MARGIN_RAD,
@@ -50,20 +58,6 @@ class Variant(StrEnum):
             return cls(name)
         except ValueError:
             raise UnknownNameError("variant", name, [v.value for v in cls]) from None
-
-
-class Sampling(StrEnum):
-    """How candidates are drawn around θ₀."""
-
-    RANDOM = "random"  # paper: every coordinate of θ₀ moved by U(−ρ, ρ)
-    NULLSPACE = "nullspace"  # the same draws projected on null(J(θ₀)), norm kept
-
-    @classmethod
-    def parse(cls, name: str) -> Sampling:
-        try:
-            return cls(name)
-        except ValueError:
-            raise UnknownNameError("sampling", name, [v.value for v in cls]) from None
 
 
 class ScoreError(StrEnum):
@@ -92,6 +86,8 @@ class PlannerConfig:
         radius_rad: ρ, the largest change of one coordinate of θ in a sample (rad). With
             τ = 0.1 s the pose change alone asks up to ρ/τ rad/s of a joint.
         sampling: ``random`` (paper) or ``nullspace``.
+        design: How Θ is drawn and its best pose chosen (numerics/candidates.py); None:
+            ``sampling`` at ``radius_rad``, greedy.
         period: pPO-HU optimizes the pose every ``period`` steps (paper: 5).
         dt_s: τ, the control period (s).
         score_error: ``candidate`` or ``current`` (module docstring).
@@ -106,6 +102,7 @@ class PlannerConfig:
     period: int = 5
     dt_s: float = 0.1
     score_error: ScoreError = ScoreError.CANDIDATE
+    design: CandidateDesign | None = None
     scoring_weights: CostWeights = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -120,6 +117,10 @@ class PlannerConfig:
         set_(self, "period", positive_int(self.period, "period"))
         set_(self, "radius_rad", finite_float(self.radius_rad, "radius_rad", minimum=0.0))
         set_(self, "dt_s", finite_float(self.dt_s, "dt_s", minimum=0.0, strict=True))
+        if self.design is None:
+            set_(self, "design", CandidateDesign.single(self.sampling, self.radius_rad))
+        elif not isinstance(self.design, CandidateDesign):
+            raise ParameterError("design", "a CandidateDesign", type(self.design).__name__)
         blind = self.variant is Variant.PO_NHU
         set_(self, "scoring_weights", self.weights.without_uncertainty() if blind else self.weights)
 
@@ -270,11 +271,6 @@ COST_TOLERANCE = 1e-9
 SPOT_EVERY = 16
 
 
-def _norms(x: FloatArray) -> FloatArray:
-    """‖x‖ over the last axis, (..., 1): np.linalg.norm's very sum, without its dispatch."""
-    return np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=True))
-
-
 def _scored_by(origin: NDArray[np.intp], origins: tuple[str, ...]) -> dict[str, int]:
     """How many candidates each of ``origins`` scored, by ``origin`` (indices into it);
     only those that scored some, in the order of ``origins``."""
@@ -302,19 +298,35 @@ class Planner:
         self.scorer = scorer or self.local
         self._spot = np.random.default_rng()  # which extra candidate is checked: not results
 
-    def candidate_set(self, theta0: FloatArray, noise: FloatArray | None) -> FloatArray:
+    @property
+    def design(self) -> CandidateDesign:
+        assert self.config.design is not None  # PlannerConfig sets it
+        return self.config.design
+
+    def candidate_set(
+        self, theta0: FloatArray, noise: FloatArray | None, scale: FloatArray | None = None
+    ) -> FloatArray:
         """Θ for each trial, (trials, N, 8): θ₀ first, then samples inside the joint limits.
 
         Args:
             theta0: (trials, 8) current poses.
             noise: (trials, N−1, 8) uniform draws in [−1, 1] from the trial's seeded
                 generator, or None for Θ = {θ₀}.
+            scale: (trials,) the factor of the design's radii (:meth:`radius_scale`); None:
+                1.
         """
         if noise is None:
             return theta0[:, None, :].copy()
-        offsets = self.config.radius_rad * noise
-        if self.config.sampling is Sampling.NULLSPACE:
-            offsets = self._project_on_null_space(theta0, offsets)
+        legacy = self.design.legacy
+        if legacy is not None:  # drawn as before designs had parts, to the bit
+            offsets = self.design.parts[0].radius_rad * noise
+            if legacy is Sampling.NULLSPACE:
+                offsets = self._project_on_null_space(theta0, offsets)
+        else:
+            null = self._null_space(theta0) if self.design.needs_null_space else None
+            offsets = self.design.offsets(
+                noise, null, np.ones(len(theta0)) if scale is None else scale
+            )
         trials, samples, nq = offsets.shape
         limits = self.kinematics.limits
         candidates = np.empty((trials, samples + 1, nq))
@@ -325,13 +337,24 @@ class Planner:
         )  # fmt: skip
         return candidates  # θ₀, then θ₀ + offsets within the limits (Limits.clip_theta)
 
+    def _null_space(self, theta0: FloatArray) -> FloatArray:
+        """(trials, 2, 8) orthonormal rows spanning the null space of J(θ₀) (6 x 8, rank 6)."""
+        return null_space(self.kinematics.evaluate(theta0, 1.0).B[..., 1:])
+
     def _project_on_null_space(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
         """Keep each offset's norm, turn it into the null space of J(θ₀) (6 x 8, rank 6)."""
-        J = self.kinematics.evaluate(theta0, 1.0).B[..., 1:]  # (trials, 6, 8)
-        null = np.linalg.svd(J)[2][:, 6:, :]  # (trials, 2, 8), orthonormal rows
-        projected = np.einsum("tki,tni->tnk", null, offsets) @ null  # (trials, N-1, 8)
-        scale = _norms(offsets) / np.maximum(_norms(projected), 1e-300)
-        return projected * scale
+        return project_on_null_space(self._null_space(theta0), offsets)
+
+    def radius_scale(
+        self, base_xy: FloatArray, theta0: FloatArray, r_horizon: FloatArray
+    ) -> FloatArray | None:
+        """The factor (trials,) of the design's radii this step, None where it adapts to
+        nothing."""
+        design = self.design
+        if design.adapt is Adapt.NONE:
+            return None
+        error = self.kinematics.ee_pose(base_xy, theta0)[:, :3] - r_horizon[:, 0, :3]
+        return design.scale(np.linalg.norm(error, axis=1), reference_turn(r_horizon))
 
     def block(
         self,
@@ -343,7 +366,9 @@ class Planner:
     ) -> Block:
         """Algorithm 1, line 3: the step's candidate sets as a scoring block."""
         cfg = self.config
-        candidates = self.candidate_set(theta0, noise if cfg.optimizes_at(step) else None)
+        optimizes = cfg.optimizes_at(step)
+        scale = self.radius_scale(base_xy, theta0, r_horizon) if optimizes else None
+        candidates = self.candidate_set(theta0, noise if optimizes else None, scale)
         return Block(
             cfg.scoring_weights, candidates, base_xy, theta0, r_horizon, cfg.dt_s, cfg.score_error
         )
