@@ -44,6 +44,10 @@ from cotransport.numerics.planning import (
 from cotransport.numerics.pose import pose_error
 from cotransport.numerics.rate_control import rate_aware_input, rate_weight
 
+#: An executed rate at least this fraction of its speed cap is at the cap (the clip's
+#: rounding).
+CAP_FRACTION = 1.0 - 1e-9
+
 
 class HorizonSource(Protocol):
     """Where the planner's horizon reference comes from (nominal, or a predictor)."""
@@ -88,10 +92,30 @@ class ClosedLoopResult(NamedTuple):
     commands: FloatArray  # (trials, T−1, 9) the commands u(t) the planner sent
     plan_seconds: FloatArray  # (T−1,) wall time of each step's planning, scoring included
     sources: list[dict[str, int]]  # (T−1,) who scored how many candidates at each step
+    saturated: NDArray[np.bool_]  # (trials, T−1) the step's executed command had an entry
+    # at its speed cap, or its θ(t+1) a joint at a position limit
+
+    @property
+    def ee_error_max(self) -> FloatArray:
+        """(trials,) the largest EE position error max_t ‖s(t) − r(t)‖ of each trial (m):
+        how far the person holding the other end was pulled or pushed at worst."""
+        error = self.ee_poses[..., :3] - self.references[..., :3]
+        return np.sqrt(np.einsum("tki,tki->tk", error, error)).max(axis=1)
+
+    @property
+    def saturated_fraction(self) -> FloatArray:
+        """(trials,) the share of each trial's steps with an actuator at its speed cap or a
+        joint at a position limit."""
+        return (
+            self.saturated.mean(axis=1)
+            if self.saturated.shape[1]
+            else np.zeros(len(self.saturated))
+        )
 
     def totals(self, lane: int) -> dict[str, float]:
-        """Lane ``lane``'s C_total in both accountings and its terms, by the names the
-        API's trials and the planner's trial lines use."""
+        """Lane ``lane``'s C_total in both accountings and its terms, its worst EE error
+        and its saturated share, by the names the API's trials and the planner's trial
+        lines use."""
         return {
             "cost_total": float(self.cost_total[lane]),
             "cost_total_executed": float(self.cost_total_executed[lane]),
@@ -99,6 +123,8 @@ class ClosedLoopResult(NamedTuple):
             "input": float(self.input_cost[lane]),
             "input_executed": float(self.executed_input_cost[lane]),
             "pose": float(self.pose_cost[lane]),
+            "ee_error_max": float(self.ee_error_max[lane]),
+            "saturated_fraction": float(self.saturated_fraction[lane]),
         }
 
 
@@ -332,6 +358,8 @@ def run_lanes(
     commands = np.empty((lanes, steps, 9))
     plan_seconds = np.empty(steps)
     sources: list[dict[str, int]] = []
+    limits = planner0.kinematics.limits
+    at_cap = np.empty((lanes, steps), dtype=np.bool_)
     for t in range(steps):
         horizon = world.horizon(t, references[:, : t + 1])
         started = time.perf_counter()
@@ -349,6 +377,7 @@ def run_lanes(
         nxt = world.step(t, u)
         ee[:, t + 1], thetas[:, t + 1], references[:, t + 1] = nxt.ee_pose, nxt.theta, nxt.human
         bases[:, t + 1] = nxt.base_xy
+        at_cap[:, t] = (np.abs(nxt.u_executed) >= CAP_FRACTION * limits.u_max).any(axis=1)
         costs[:, :, t] = transition_costs(
             weights, nxt.ee_pose, nxt.human, u_mpc, theta_bar, theta0, nxt.u_executed
         )
@@ -376,6 +405,7 @@ def run_lanes(
         commands=commands,
         plan_seconds=plan_seconds,
         sources=sources,
+        saturated=at_cap | limits.at_position_limit(thetas[:, 1:]),
     )
 
 
