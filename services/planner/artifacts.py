@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from cotransport.apps.stats import outcome_summary
 from cotransport.extras import requires_extra
 from cotransport.numerics.closed_loop import ClosedLoopResult
 from cotransport.numerics.kinematics import FetchKinematics
@@ -38,15 +39,36 @@ POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 #: write the same files.
 EXPERIMENT_CHUNK = 25
 TRIAL_COLUMNS = tuple(TrialPublic.model_fields)
+#: A run's results beyond the mean: C_total's tails, and the failures.
+FAILURE_FIELDS = ("median", "p95", "max", "over_10cm", "over_20cm", "saturated_fraction")
 
 
 def algorithm_results(config: RunCreate, trials: Sequence[TrialPublic]) -> list[AlgorithmResult]:
-    """Mean, sample std and 95 % half-width (1.96·std/√n, as Table I) of C_total."""
+    """Mean, sample std and 95 % half-width (1.96·std/√n, as Table I) of C_total, its
+    median, p95 and max, and the failures (apps.stats): the shares of trials whose EE error
+    exceeded 10 and 20 cm and of steps at a speed cap or a position limit, over the trials
+    that recorded them."""
     out = []
     for algorithm in config.algorithms:
         rows = sorted((t for t in trials if t.algorithm == algorithm.value), key=lambda t: t.trial)
         cost = np.array([t.cost_total for t in rows])
         n = len(cost)
+        tails: dict[str, float | None] = dict.fromkeys(FAILURE_FIELDS)
+        if n:
+            summary = outcome_summary(cost)._asdict()
+            tails.update({k: summary[k] for k in ("median", "p95", "max")})
+        recorded = [t for t in rows if t.ee_error_max is not None]
+        if recorded:
+            failures = outcome_summary(
+                np.array([t.cost_total for t in recorded]),
+                np.array([t.ee_error_max for t in recorded]),
+                np.array([t.saturated_fraction for t in recorded], dtype=np.float64),
+            )
+            tails.update(
+                over_10cm=failures.over_10cm,
+                over_20cm=failures.over_20cm,
+                saturated_fraction=failures.saturated,
+            )
         std = float(cost.std(ddof=1)) if n > 1 else None
         out.append(
             AlgorithmResult(
@@ -55,6 +77,7 @@ def algorithm_results(config: RunCreate, trials: Sequence[TrialPublic]) -> list[
                 mean=float(cost.mean()) if n else None,
                 std=std,
                 ci95=1.96 * std / math.sqrt(n) if std is not None else None,
+                **tails,
                 cost_total=cost.tolist(),
                 deadline_misses=sum(t.deadline_misses for t in rows),
             )
@@ -65,11 +88,14 @@ def algorithm_results(config: RunCreate, trials: Sequence[TrialPublic]) -> list[
 def results_csv(config: RunCreate, trials: Sequence[TrialPublic]) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["algorithm", "n", "mean", "std", "ci95", "deadline_misses"])
+    writer.writerow(["algorithm", "n", "mean", "std", "ci95", *FAILURE_FIELDS, "deadline_misses"])
     for r in algorithm_results(config, trials):
         writer.writerow(
-            [r.algorithm.value, r.n, _num(r.mean), _num(r.std), _num(r.ci95), r.deadline_misses]
-        )
+            [
+                r.algorithm.value, r.n, _num(r.mean), _num(r.std), _num(r.ci95),
+                *(_num(getattr(r, k)) for k in FAILURE_FIELDS), r.deadline_misses,
+            ]
+        )  # fmt: skip
     return buffer.getvalue()
 
 

@@ -201,6 +201,17 @@ class TrialPublic(BaseModel):
     deadline_misses: int = Field(
         ge=0, description="Steps whose planning took longer than τ = 0.1 s."
     )
+    ee_error_max: float | None = Field(
+        None,
+        description="The largest EE position error max_t ‖s(t) − r(t)‖ of the trial (m): how "
+        "far the person at the other end was pulled or pushed at worst; above 0.2 m the "
+        "trial is a failure (null for trials stored before it was recorded).",
+    )
+    saturated_fraction: float | None = Field(
+        None,
+        description="The share of the trial's steps with an actuator at its speed cap or a "
+        "joint at a position limit (null for trials stored before it was recorded).",
+    )
 
 
 class AlgorithmResult(BaseModel):
@@ -211,6 +222,20 @@ class AlgorithmResult(BaseModel):
     ci95: float | None = Field(
         description="Half-width of the 95 % confidence interval of the mean, 1.96·std/√n "
         "(as in Table I; n ≥ 2)."
+    )
+    median: float | None = Field(description="Median C_total (C_total has heavy tails).")
+    p95: float | None = Field(description="95th percentile of C_total.")
+    max: float | None = Field(description="The largest C_total.")
+    over_10cm: float | None = Field(
+        description="Share of the trials whose EE error ever exceeded 0.1 m (of those that "
+        "recorded it)."
+    )
+    over_20cm: float | None = Field(
+        description="Share of the trials whose EE error ever exceeded 0.2 m: the failures."
+    )
+    saturated_fraction: float | None = Field(
+        description="Share of the steps, all trials together, with an actuator at its speed "
+        "cap or a joint at a position limit."
     )
     cost_total: list[float] = Field(description="C_total of every finished trial, by trial.")
     deadline_misses: int = Field(ge=0, description="Steps over τ, all trials together.")
@@ -308,7 +333,10 @@ class ExperimentPublic(BaseModel):
     progress: Progress = Field(description="Control steps and trials (lanes) done.")
     units: Units = Field(description="Unit files written: what a resume keeps.")
     table: list[dict[str, Any]] = Field(
-        description="Table I's rows once finished: traj, Q, q, algorithm, mean, std, ci95, n."
+        description="Table I's rows once finished: traj, Q, q, algorithm, design, "
+        "accounting, C_total's mean, std, ci95, n, median, p95 and max, and the failures: "
+        "over_10cm and over_20cm (shares of trials whose EE error exceeded 0.1 and 0.2 m), "
+        "saturated_fraction (share of steps at a speed cap or a position limit)."
     )
     error: str | None = Field(description="Why it failed, for state 'failed'.")
 

@@ -48,6 +48,8 @@ CREATE TABLE IF NOT EXISTS trials (
     deadline_misses INTEGER NOT NULL,
     cost_total_executed REAL,
     input_executed REAL,
+    ee_error_max REAL,
+    saturated_fraction REAL,
     PRIMARY KEY (run_id, algorithm, trial)
 );
 """
@@ -90,6 +92,9 @@ class RunStore:
         if "cost_total_executed" not in columns:  # one of a release with one accounting
             self._db.execute("ALTER TABLE trials ADD COLUMN cost_total_executed REAL")
             self._db.execute("ALTER TABLE trials ADD COLUMN input_executed REAL")
+        if "ee_error_max" not in columns:  # one of a release without the failures
+            self._db.execute("ALTER TABLE trials ADD COLUMN ee_error_max REAL")
+            self._db.execute("ALTER TABLE trials ADD COLUMN saturated_fraction REAL")
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
@@ -165,12 +170,13 @@ class RunStore:
         with self._transaction() as db:
             db.executemany(
                 f"INSERT OR REPLACE INTO trials (run_id, {TRIAL_COLUMNS}) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                f"VALUES (?, {', '.join('?' * len(TrialPublic.model_fields))})",
                 [
                     (
                         run_id, row.algorithm.value, row.trial, row.cost_total,
                         row.cost_total_executed, row.tracking, row.input, row.input_executed,
-                        row.pose, row.steps, row.deadline_misses,
+                        row.pose, row.steps, row.deadline_misses, row.ee_error_max,
+                        row.saturated_fraction,
                     )
                     for row in rows
                 ],

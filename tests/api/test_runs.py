@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from stack.helpers import in_process_cost
+from stack.helpers import in_process_totals
 
 from .helpers import SHORT, ApiServer
 
@@ -47,8 +47,10 @@ def test_experiment_through_the_stack(api: ApiServer) -> None:
     # every trial is the in-process engine's trial (same seed, same draws)
     by_algorithm = {r["algorithm"]: r for r in run["results"]}
     for trial in run["trials"]:
-        expected = in_process_cost(trial_spec(config, trial["algorithm"], trial["trial"]))
-        assert trial["cost_total"] == pytest.approx(expected, rel=1e-9)
+        expected = in_process_totals(trial_spec(config, trial["algorithm"], trial["trial"]))
+        assert trial["cost_total"] == pytest.approx(expected["cost_total"], rel=1e-9)
+        for failure in ("ee_error_max", "saturated_fraction"):  # as in process
+            assert trial[failure] == pytest.approx(expected[failure], rel=1e-9, abs=1e-12)
         parts = trial["tracking"] + trial["input"] + trial["pose"]
         assert parts == pytest.approx(trial["cost_total"], rel=1e-12)
         assert trial["steps"] == SHORT - 1
@@ -61,6 +63,12 @@ def test_experiment_through_the_stack(api: ApiServer) -> None:
         std = abs(costs[0] - costs[1]) / math.sqrt(2)  # sample std of two values
         assert result["std"] == pytest.approx(std)
         assert result["ci95"] == pytest.approx(1.96 * std / math.sqrt(2))
+        assert (result["median"], result["max"]) == pytest.approx((sum(costs) / 2, max(costs)))
+        errors = [t["ee_error_max"] for t in run["trials"] if t["algorithm"] == algorithm]
+        for share, limit_m in (("over_10cm", 0.1), ("over_20cm", 0.2)):
+            assert result[share] == sum(e > limit_m for e in errors) / 2
+        shares = [t["saturated_fraction"] for t in run["trials"] if t["algorithm"] == algorithm]
+        assert result["saturated_fraction"] == pytest.approx(sum(shares) / 2)  # equal steps
 
     listed = api.client.get("/runs").json()
     assert run_id in [r["id"] for r in listed["runs"]]
@@ -76,6 +84,7 @@ def test_experiment_through_the_stack(api: ApiServer) -> None:
     assert [r["algorithm"] for r in rows] == algorithms
     for row in rows:
         assert float(row["mean"]) == pytest.approx(by_algorithm[row["algorithm"]]["mean"])
+        assert float(row["over_20cm"]) == by_algorithm[row["algorithm"]]["over_20cm"]
         assert int(row["n"]) == 2
     for name in ("paths.png", "cost.png"):
         image = api.client.get(names[name]["url"])

@@ -153,10 +153,16 @@ class Hold:
         self._released.set()
 
 
+def in_process_totals(fields: dict[str, Any]) -> dict[str, float]:
+    """C_total, its terms and the failures (ClosedLoopResult.totals) of the same trial by
+    the in-process engine."""
+    spec, lane = trial_spec(**fields)
+    return run_trials(spec, lane.variant, [lane.trial], kinematics=KIN).totals(0)
+
+
 def in_process_cost(fields: dict[str, Any]) -> float:
     """C_total of the same trial by the in-process engine."""
-    spec, lane = trial_spec(**fields)
-    return float(run_trials(spec, lane.variant, [lane.trial], kinematics=KIN).cost_total[0])
+    return in_process_totals(fields)["cost_total"]
 
 
 def wait_until(predicate: object, timeout_s: float = 10.0) -> bool:

@@ -1,7 +1,8 @@
 """The paper's claims about its experiments (Section V), checked on a Table I sweep.
 
 Every algorithm meets the same humans (trial i draws from (seed, i) in every cell), so
-comparisons are paired: the per-trial difference, its mean and 95 % CI (1.96·std/√n).
+comparisons are paired: the per-trial difference, its mean and 95 % CI (1.96·std/√n), and
+beside it the Wilcoxon signed-rank test (apps.stats), which the heavy tails do not dominate.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cotransport.apps.experiments import Sweep, unit_name
+from cotransport.apps.stats import paired_signed_rank
 from cotransport.spec import Cell, Reference
 
 #: Table I's significance marks: † on NPO-HU, ‡ on PO-NHU, by (cell, Q, q).
@@ -39,22 +41,8 @@ class Claim(NamedTuple):
     evidence: list[str]  # one line per piece of evidence
 
 
-class Paired(NamedTuple):
-    mean: float
-    ci95: float
-
-    @property
-    def below(self) -> bool:  # significantly negative
-        return self.mean + self.ci95 < 0
-
-    def __str__(self) -> str:
-        return f"{self.mean:+.1f} ± {self.ci95:.1f}"
-
-
-def paired(a: np.ndarray, b: np.ndarray) -> Paired:
-    d = a - b
-    ci = 1.96 * float(d.std(ddof=1)) / np.sqrt(len(d)) if len(d) > 1 else float("inf")
-    return Paired(float(d.mean()), ci)
+#: a − b over paired trials: the t-interval of the mean and the signed-rank test.
+paired = paired_signed_rank
 
 
 def _status(held: int, of: int) -> str:
@@ -114,35 +102,39 @@ def check_claims(
 
     for baseline, marks, sign in (("NPO-HU", DAGGER, "†"), ("PO-NHU", DOUBLE_DAGGER, "‡")):
         if {"PO-HU", baseline} <= algs:
-            marked = [(c, n) for c, n in cells if _paper_key(c) in marks]
-            significant = [paired(cost(c, "PO-HU"), cost(c, baseline)).below for c, _ in marked]
-            others = sum(
-                paired(cost(c, "PO-HU"), cost(c, baseline)).below
-                for c, n in cells
-                if _paper_key(c) not in marks
-            )
+            tests = {n: paired(cost(c, "PO-HU"), cost(c, baseline)) for c, n in cells}
+            marked = [n for c, n in cells if _paper_key(c) in marks]
+            unmarked = [n for c, n in cells if _paper_key(c) not in marks]
+            significant = sum(tests[n].below for n in marked)
+            ranked = sum(tests[n].ranks_below for n in marked)
             claims.append(
                 Claim(
                     f"PO-HU is significantly better than {baseline} where Table I marks {sign}",
-                    _status(sum(significant), len(marked)),
+                    _status(significant, len(marked)),
                     [
-                        f"{sum(significant)} of the {len(marked)} marked cells have a paired CI "
-                        f"below 0; {others} of the {len(cells) - len(marked)} unmarked ones do too"
+                        f"{significant} of the {len(marked)} marked cells have a paired CI "
+                        f"below 0; {sum(tests[n].below for n in unmarked)} of the "
+                        f"{len(unmarked)} unmarked ones do too",
+                        f"by the signed-rank test (p < 0.05): {ranked} of the {len(marked)} "
+                        f"marked cells, {sum(tests[n].ranks_below for n in unmarked)} of the "
+                        f"{len(unmarked)} unmarked",
                     ],
                 )
             )
 
     if {"PO-HU", "NPO-HU", "PO-NHU"} <= algs:
-        npo = sum(paired(cost(c, "PO-HU"), cost(c, "NPO-HU")).below for c, _ in cells)
-        pon = sum(paired(cost(c, "PO-HU"), cost(c, "PO-NHU")).below for c, _ in cells)
+        npo = [paired(cost(c, "PO-HU"), cost(c, "NPO-HU")) for c, _ in cells]
+        pon = [paired(cost(c, "PO-HU"), cost(c, "PO-NHU")) for c, _ in cells]
         claims.append(
             Claim(
                 "pose optimization has a greater impact on the total cost than the "
                 "characterization of human uncertainty (fewer significant PO-NHU entries)",
-                _status(int(npo > pon), 1),
+                _status(int(sum(t.below for t in npo) > sum(t.below for t in pon)), 1),
                 [
-                    f"significant differences: against NPO-HU in {npo} cells, "
-                    f"against PO-NHU in {pon}"
+                    f"significant differences: against NPO-HU in {sum(t.below for t in npo)} "
+                    f"cells, against PO-NHU in {sum(t.below for t in pon)}; by the signed-rank "
+                    f"test {sum(t.ranks_below for t in npo)} and "
+                    f"{sum(t.ranks_below for t in pon)}"
                 ],
             )
         )
