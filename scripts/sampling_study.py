@@ -13,11 +13,12 @@ import argparse
 import numpy as np
 
 from cotransport.apps.options import add_trajectory_pair
+from cotransport.numerics.candidates import Sampling
 from cotransport.numerics.closed_loop import run_closed_loop
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.planning import PlannerConfig, Sampling, Variant
+from cotransport.numerics.planning import PlannerConfig, Variant
 from cotransport.numerics.trajectories import trajectory
 
 RADII = (0.01, 0.02, 0.05, 0.1)

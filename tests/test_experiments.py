@@ -40,7 +40,19 @@ def test_table1_command_writes_the_report(tmp_path: Path) -> None:
         "std",
         "ci95",
         "n",
+        "median",
+        "p95",
+        "max",
+        "over_10cm",
+        "over_20cm",
+        "saturated_fraction",
+        "design",
     ]
+    assert {r["design"] for r in rows} == {"paper"}  # Table I is the paper's reproduction
+    for r in rows:
+        assert float(r["median"]) <= float(r["p95"]) <= float(r["max"])
+        assert {float(r["over_10cm"]), float(r["over_20cm"])} <= {0.0, 0.5, 1.0}  # of 2
+        assert float(r["over_20cm"]) <= float(r["over_10cm"])
     assert [r["accounting"] for r in rows[:2]] == ["paper", "executed"]
     assert {r["traj"] for r in rows} == {"A_P", "A_N", "B_P", "B_N"}
     assert all(r["n"] == "2" and float(r["mean"]) > 0 for r in rows)
@@ -48,10 +60,31 @@ def test_table1_command_writes_the_report(tmp_path: Path) -> None:
     assert "(744)" in md  # the paper's A_P, Q = 1000, q = 0.4 PO-HU beside ours
     assert "best (paper)" in md
     assert "### Charging the executed commands" in md
+    assert "candidate design `paper` (the paper's: 12 candidates" in md
+    assert "### Failures" in md
+    assert "(p " in md  # signed-rank p-values beside the paired CIs
     assert "## Claims" in md
+    assert "by the signed-rank test" in md
     assert "PO-HU has the lowest C_total in every cell (Table I)" in md
     for name in ("fig3_paths", "fig4_accumulated_cost", "fig5_step_time"):
         assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_table1_runs_with_any_design(tmp_path: Path) -> None:
+    out = tmp_path / "rings"
+    argv = ["--trials", "2", "--n-points", "30", "--trajectory", "A", "--design", "rings"]
+    proc = subprocess.run(
+        [*COMMAND, *argv, "--algorithms", "PO-HU,NPO-HU", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader((out / "table1.csv").open()))
+    assert {r["design"] for r in rows} == {"rings"}
+    md = (out / "table1.md").read_text()
+    assert "candidate design `rings` (ours, not the paper's" in md
+    assert "PO-HU is significantly better than NPO-HU where Table I marks †" in md
 
 
 SMALL: dict[str, Any] = {

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from cotransport.errors import GimbalLockError, ParameterError, UnknownNameError
+from cotransport.numerics.candidates import Sampling
 from cotransport.numerics.dare import CostWeights, pose_change_cost, solve_dare
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import (
     Planner,
     PlannerConfig,
-    Sampling,
     ScoreError,
     Variant,
     score_candidates,

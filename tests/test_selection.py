@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from cotransport.numerics.candidates import Sampling
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics, Limits
 from cotransport.numerics.planning import (
@@ -20,7 +21,6 @@ from cotransport.numerics.planning import (
     Plan,
     Planner,
     PlannerConfig,
-    Sampling,
     ScoreError,
 )
 from cotransport.numerics.trajectories import trajectory_a

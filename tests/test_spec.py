@@ -14,9 +14,16 @@ from cotransport.apps.cli import GRID_FIELDS, build_parser
 from cotransport.apps.options import PREFIX, add_spec_arguments, spec_from_args
 from cotransport.errors import ParameterError
 from cotransport.numerics.actuators import FETCH, IDEAL
+from cotransport.numerics.candidates import (
+    DEFAULT_DESIGN,
+    DESIGNS,
+    CandidateDesign,
+    DesignName,
+    Sampling,
+)
 from cotransport.services.planner.models import RunCreate
 from cotransport.services.planner.service import build_parser as planner_parser
-from cotransport.spec import Experiment, Reference, RunSpec
+from cotransport.spec import TABLE1_RUN, Experiment, Reference, RunSpec
 from cotransport.wire.messages import GENERATED, generated_schema, schema_dir
 
 #: Every field away from its default: what the entry-point tests send (tests/api).
@@ -62,8 +69,9 @@ def flags(values: dict[str, Any]) -> list[str]:
 
 
 #: Fields OFF_DEFAULT leaves at their default: path_shown needs a tracked human, who walks
-#: one trial of one algorithm (OFF_DEFAULT runs two of two).
-TRACKED_ONLY = {"path_shown"}
+#: one trial of one algorithm (OFF_DEFAULT runs two of two); a named design excludes the
+#: sampling and radius OFF_DEFAULT gives (test_a_named_design_or_a_sampling).
+TRACKED_ONLY = {"path_shown", "design"}
 
 
 def test_off_default_covers_every_field_away_from_its_default() -> None:
@@ -184,16 +192,42 @@ def test_paper_defaults_and_derived_quantities() -> None:
     assert spec.human_sigma()[1, 1] == pytest.approx(0.4 * 0.025**2)  # the human's, from q
     config = RunSpec(**OFF_DEFAULT).planner_config(RunSpec(**OFF_DEFAULT).algorithms[0])
     assert (config.horizon, config.n_candidates, config.period) == (4, 6, 3)
-    assert (config.radius_rad, config.sampling.value, config.score_error.value) == (
-        0.03,
-        "random",
-        "current",
-    )
+    assert config.design == CandidateDesign.single(Sampling.RANDOM, 0.03)
+    assert config.score_error.value == "current"
     # ours beyond Table I, the paper's in it (and in an experiment's run unless given)
-    assert (RunSpec().sampling.value, RunSpec().radius_rad) == ("nullspace", 0.02)
-    assert RunSpec(sampling="random").radius_rad == 0.05
+    assert RunSpec().candidate_design() == DESIGNS[DEFAULT_DESIGN]
+    assert DEFAULT_DESIGN is not DesignName.PAPER
+    assert RunSpec(sampling="random").candidate_design().parts[0].radius_rad == 0.05
+    assert RunSpec(radius=0.04).candidate_design() == CandidateDesign.single(
+        Sampling.NULLSPACE, 0.04
+    )
     table1 = Experiment.model_validate({"run": {"trials": 5}}).run
-    assert (table1.sampling.value, len(table1.algorithms), table1.trials) == ("random", 4, 5)
+    assert (table1.design, len(table1.algorithms), table1.trials) == (DesignName.PAPER, 4, 5)
+    assert table1.candidate_design() == CandidateDesign.single(Sampling.RANDOM, 0.05)
+
+
+def test_a_named_design_or_a_sampling() -> None:
+    spec = RunSpec(design="nullspace")
+    assert spec.candidate_design() == CandidateDesign.single(Sampling.NULLSPACE, 0.02)
+    assert spec.design_name == "nullspace"
+    assert RunSpec(sampling="ring", radius=0.05).design_name == "ring ρ = 0.05"
+    with pytest.raises(ValueError, match="not both"):
+        RunSpec(design="paper", sampling="random")
+    # a design given in either form replaces Table I's as a whole
+    given = Experiment.model_validate({"run": {"sampling": "nullspace", "radius": 0.05}}).run
+    assert (given.design, given.candidate_design().parts[0].radius_rad) == (None, 0.05)
+    named = Experiment.model_validate({"run": {"design": "rings"}}).run
+    assert named.candidate_design() == DESIGNS[DesignName.RINGS]
+    parser = argparse.ArgumentParser()
+    add_spec_arguments(parser, defaults=TABLE1_RUN)
+    for argv, design in (
+        ([], DESIGNS[DesignName.PAPER]),
+        (["--design", "nullspace"], DESIGNS[DesignName.NULLSPACE]),
+        (["--sampling", "ring"], CandidateDesign.single(Sampling.RING, 0.02)),
+    ):
+        assert spec_from_args(parser.parse_args(argv), TABLE1_RUN).candidate_design() == design
+    with pytest.raises(ParameterError, match="design"):
+        spec_from_args(parser.parse_args(["--design", "wide"]))
 
 
 def test_table1_grid_is_the_papers() -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+from collections.abc import Mapping
 from enum import StrEnum
 from typing import Annotated, Any, Self
 
@@ -30,10 +31,18 @@ from cotransport.checks import FloatArray, symmetric_matrix
 from cotransport.errors import ParameterError
 from cotransport.numerics.actuators import PRESETS, Actuators
 from cotransport.numerics.backends import BackendName
+from cotransport.numerics.candidates import (
+    DEFAULT_DESIGN,
+    DESIGN_DOCS,
+    DESIGNS,
+    CandidateDesign,
+    DesignName,
+    Sampling,
+)
 from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigma_from_q
 from cotransport.numerics.human import check_recording, human_path
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
-from cotransport.numerics.planning import PlannerConfig, Sampling, ScoreError, Variant
+from cotransport.numerics.planning import PlannerConfig, ScoreError, Variant
 from cotransport.numerics.trajectories import (
     MAX_PATH_POINTS,
     MAX_STEP_M,
@@ -55,14 +64,26 @@ PAPER_HORIZON = {"predicted": 3, "nominal": 8}
 MAX_SEED = 2**53 - 1
 #: The sampling radius of each sampling when none is given (rad): the best of the radii
 #: measured (docs/results.md, "Beyond the paper").
-SAMPLING_RADIUS = {Sampling.RANDOM: 0.05, Sampling.NULLSPACE: 0.02}
+SAMPLING_RADIUS = {Sampling.RANDOM: 0.05, Sampling.NULLSPACE: 0.02, Sampling.RING: 0.02}
+#: The fields that say how candidates are drawn: a run gives a named design or a sampling
+#: and radius, so defaults of one kind give way to the other as a whole.
+DESIGN_FIELDS = ("design", "sampling", "radius")
 #: Table I's run, the default of an experiment's: every algorithm, 100 trials and the
-#: paper's random sampling; fields an experiment's run leaves out take these.
+#: paper's design (12 random candidates, ρ = 0.05, greedy); fields an experiment's run
+#: leaves out take these.
 TABLE1_RUN: dict[str, Any] = {
     "algorithms": [v.value for v in Variant],
     "trials": 100,
-    "sampling": Sampling.RANDOM.value,
+    "design": DesignName.PAPER.value,
 }
+
+
+def over_defaults(defaults: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
+    """``given`` over ``defaults``, where a design given in either form (a name, or a
+    sampling and radius) replaces the defaults' design as a whole."""
+    if any(given.get(name) is not None for name in DESIGN_FIELDS):
+        defaults = {k: v for k, v in defaults.items() if k not in DESIGN_FIELDS}
+    return {**defaults, **given}
 
 
 class Reference(StrEnum):
@@ -251,21 +272,33 @@ class RunSpec(BaseModel):
     candidates: int = Field(
         12, ge=1, le=1024, description="Candidate poses |Θ| per step, θ₀ included (paper: 12)."
     )
-    sampling: Sampling = Field(
-        Sampling.NULLSPACE,
-        description="Candidate sampling: 'nullspace' (ours, the default: the draws turned "
-        "into the null space of J(θ₀), so a candidate keeps the EE where it is; the best in 15 "
-        "of Table I's 16 cells, docs/results.md) or 'random' (the paper's: each coordinate of "
-        "θ₀ ± U(−ρ, ρ); Table I's and an experiment's default).",
+    design: DesignName | None = Field(
+        None,
+        description="Candidate design: how Θ is drawn around θ₀ and its best pose chosen "
+        "(numerics/candidates.py; docs/results.md, 'Candidate designs'): "
+        + "; ".join(f"'{name.value}': {DESIGN_DOCS[name]}" for name in DesignName)
+        + f". null: `sampling` and `radius` where given, else '{DEFAULT_DESIGN.value}' "
+        "(ours, the default beyond Table I). Table I and an experiment's run take 'paper' "
+        "unless told otherwise.",
+    )
+    sampling: Sampling | None = Field(
+        None,
+        description="Instead of a named design, one sampling at one radius, greedy: "
+        "'nullspace' (the draws turned into the null space of J(θ₀), so a candidate keeps the "
+        "EE where it is), 'random' (the paper's: each coordinate of θ₀ ± U(−ρ, ρ)) or 'ring' "
+        "(evenly spaced on the circle of radius ρ in that null space). null: `design`'s "
+        "(with `radius` alone: 'nullspace').",
     )
     radius: float | None = Field(
         None,
         ge=0,
         le=1.0,
         allow_inf_nan=False,
-        description="Sampling radius ρ (rad): the largest change of one coordinate of θ. "
-        f"null: {SAMPLING_RADIUS[Sampling.NULLSPACE]} with 'nullspace', "
-        f"{SAMPLING_RADIUS[Sampling.RANDOM]} with 'random' (each the best measured).",
+        description="Sampling radius ρ (rad) of `sampling`: the largest change of one "
+        "coordinate of θ. "
+        f"null: {SAMPLING_RADIUS[Sampling.NULLSPACE]} with 'nullspace' and 'ring', "
+        f"{SAMPLING_RADIUS[Sampling.RANDOM]} with 'random' (each the best single radius "
+        "measured on the paper's A and B).",
     )
     period: int = Field(
         5, ge=1, le=1000, description="pPO-HU optimizes the pose every `period` steps (paper: 5)."
@@ -373,6 +406,15 @@ class RunSpec(BaseModel):
         return value
 
     @model_validator(mode="after")
+    def _one_design(self) -> Self:
+        if self.design is not None and (self.sampling is not None or self.radius is not None):
+            raise ValueError(
+                "design: a named design, or a sampling and radius, not both (got design "
+                f"{self.design.value!r} with sampling {self.sampling} and radius {self.radius})"
+            )
+        return self
+
+    @model_validator(mode="after")
     def _human_source(self) -> Self:
         recorded = self.human is HumanSource.RECORDED
         if recorded != (self.human_recording is not None):
@@ -411,10 +453,28 @@ class RunSpec(BaseModel):
             return self.n_points
         return len(self.path) if self.path is not None else N_POINTS
 
+    def candidate_design(self) -> CandidateDesign:
+        """How the run's candidates are drawn and chosen: the named design, or the sampling
+        at the radius (each defaulted), or the default design."""
+        if self.sampling is None and self.radius is None:
+            return DESIGNS[self.design or DEFAULT_DESIGN]
+        sampling = self.sampling or Sampling.NULLSPACE
+        radius = self.radius if self.radius is not None else SAMPLING_RADIUS[sampling]
+        return CandidateDesign.single(sampling, radius)
+
     @property
-    def radius_rad(self) -> float:
-        """ρ: the given radius, or the sampling's default."""
-        return self.radius if self.radius is not None else SAMPLING_RADIUS[self.sampling]
+    def design_name(self) -> str:
+        """The design as the reports name it: its name, or ``sampling ρ = radius``."""
+        if self.sampling is None and self.radius is None:
+            return (self.design or DEFAULT_DESIGN).value
+        (part,) = self.candidate_design().parts
+        return f"{part.sampling.value} ρ = {part.radius_rad:g}"
+
+    @property
+    def reference_steps(self) -> int:
+        """Steps of nominal reference a step reads: H, and one more per further step of a
+        look-ahead's sequences."""
+        return self.horizon_steps + self.candidate_design().lookahead - 1
 
     @property
     def trajectory_name(self) -> str:
@@ -479,8 +539,7 @@ class RunSpec(BaseModel):
             variant=variant,
             horizon=self.horizon_steps,
             n_candidates=self.candidates,
-            radius_rad=self.radius_rad,
-            sampling=self.sampling,
+            design=self.candidate_design(),
             period=self.period,
             score_error=self.score_error,
         )
@@ -575,7 +634,7 @@ class Experiment(BaseModel):
     @field_validator("run", mode="before")
     @classmethod
     def _table1_defaults(cls, value: Any) -> Any:
-        return {**TABLE1_RUN, **value} if isinstance(value, dict) else value
+        return over_defaults(TABLE1_RUN, value) if isinstance(value, dict) else value
 
     @model_validator(mode="after")
     def _cells_valid(self) -> Self:

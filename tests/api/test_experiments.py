@@ -75,7 +75,8 @@ def same_rows(got: list[dict[str, Any]], expected: list[dict[str, Any]]) -> None
         (r["traj"], r["algorithm"]) for r in expected
     ]
     for mine, theirs in zip(got, expected, strict=True):
-        for key in ("mean", "std", "ci95", "median", "pose_cost"):
+        for key in ("mean", "std", "ci95", "median", "p95", "max", "pose_cost",
+                    "over_10cm", "over_20cm", "saturated_fraction"):  # fmt: skip
             assert mine[key] == pytest.approx(theirs[key], rel=1e-9, abs=1e-12), (mine, key)
         assert mine["n"] == theirs["n"]
 

@@ -16,7 +16,6 @@ numbers, and every algorithm meets the same humans.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cotransport.apps.stats import outcome_summary
 from cotransport.checks import positive_int
 from cotransport.errors import ParameterError
 from cotransport.numerics.backends import make_backend
@@ -182,6 +182,8 @@ def unit_arrays(
         "input_executed": result.executed_input_cost[rows],
         "pose": result.pose_cost[rows],
         "joint_limit_fraction": at_limit.mean(axis=1),
+        "ee_error_max": result.ee_error_max[rows],
+        "saturated_fraction": result.saturated_fraction[rows],
         "seconds": np.array(seconds),
     }
     if FIGURE_CELL["Q"] == cell.spec.Q and cell.spec.q == FIGURE_CELL["q"]:
@@ -278,35 +280,42 @@ ACCOUNTINGS = {"paper": "cost_total", "executed": "cost_total_executed"}
 
 
 def summarize(sweep: Sweep, units: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Table I rows: one per (cell, algorithm, accounting), mean, std, ci95 and n of
-    C_total, the paper's accounting first."""
+    """Table I rows: one per (cell, algorithm, accounting), the paper's accounting first:
+    C_total's mean, std, ci95, n, median, p95 and max, and the entry's failures (apps.stats:
+    the shares of trials whose EE error exceeded 10 and 20 cm, of steps at a speed cap or a
+    position limit)."""
     rows = []
     for cell in sweep.cells:
         for algorithm in sweep.run.algorithms:
             parts = [units[unit_name(cell, algorithm, t)] for t in sweep.chunks()]
+
+            def joined(key: str, parts: list[dict[str, Any]] = parts) -> np.ndarray:
+                return np.concatenate([p[key] for p in parts])
+
             alike = {
                 "traj": cell.name,
                 "Q": cell.spec.Q,
                 "q": cell.spec.q,
                 "algorithm": algorithm.value,
-                "joint_limit_fraction": float(
-                    np.concatenate([p["joint_limit_fraction"] for p in parts]).mean()
-                ),
-                "pose_cost": float(np.concatenate([p["pose"] for p in parts]).mean()),
+                "design": cell.spec.design_name,
+                "joint_limit_fraction": float(joined("joint_limit_fraction").mean()),
+                "pose_cost": float(joined("pose").mean()),
             }
             for accounting, key in ACCOUNTINGS.items():
-                cost = np.concatenate([p[key] for p in parts])
-                n = len(cost)
-                std = float(cost.std(ddof=1)) if n > 1 else 0.0
+                out = outcome_summary(
+                    joined(key), joined("ee_error_max"), joined("saturated_fraction")
+                )
                 rows.append(
                     {
                         **alike,
                         "accounting": accounting,
-                        "mean": float(cost.mean()),
-                        "std": std,
-                        "ci95": 1.96 * std / math.sqrt(n),
-                        "n": n,
-                        "median": float(np.median(cost)),
+                        **{k: out._asdict()[k] for k in ("mean", "std", "ci95", "n")},
+                        "median": out.median,
+                        "p95": out.p95,
+                        "max": out.max,
+                        "over_10cm": out.over_10cm,
+                        "over_20cm": out.over_20cm,
+                        "saturated_fraction": out.saturated,
                     }
                 )
     return rows

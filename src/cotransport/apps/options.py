@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from cotransport.errors import ParameterError, RefusedValueError, UnknownNameError
 from cotransport.numerics.trajectories import TrajectoryName, read_path_csv
-from cotransport.spec import ActuatorName, HumanSource, RunSpec
+from cotransport.spec import ActuatorName, HumanSource, RunSpec, over_defaults
 
 #: The namespace attribute of field ``name`` (kept apart from the command's own options).
 PREFIX = "spec."
@@ -130,7 +130,7 @@ def spec_from_args(
     Raises:
         RefusedValueError: A value the model refuses; ``name`` is the flag.
     """
-    return build_spec({**(defaults or {}), **given_fields(args), **fixed})
+    return build_spec(over_defaults(defaults or {}, {**given_fields(args), **fixed}))
 
 
 def build_spec(values: Mapping[str, Any]) -> RunSpec:

@@ -13,12 +13,14 @@ import numpy as np
 from cotransport.apps import claims
 from cotransport.apps.disturbance_term import disturbance_spread, replayable
 from cotransport.apps.experiments import ACCOUNTINGS, FIGURE_CELL, Sweep, unit_name
+from cotransport.apps.stats import paired_signed_rank
 from cotransport.extras import requires_extra
+from cotransport.numerics.candidates import DESIGNS, DesignName
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
 from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.trajectories import N_POINTS, trajectory
-from cotransport.spec import Cell
+from cotransport.spec import Cell, RunSpec
 
 with requires_extra("plots", "figures"):
     import matplotlib
@@ -27,7 +29,23 @@ with requires_extra("plots", "figures"):
 
     import matplotlib.pyplot as plt
 
-COLUMNS = ("traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n")
+#: A signed-rank p below this is marked.
+SIGNIFICANT = 0.05
+#: |Θ| in the paper's experiments, θ₀ included.
+PAPER_CANDIDATES = 12
+COLUMNS = (
+    "traj", "Q", "q", "algorithm", "accounting", "mean", "std", "ci95", "n", "median", "p95",
+    "max", "over_10cm", "over_20cm", "saturated_fraction", "design",
+)  # fmt: skip
+
+
+def design_label(run: RunSpec) -> str:
+    """What the design's column is: the paper's reproduction, or ours."""
+    if run.candidate_design() != DESIGNS[DesignName.PAPER]:
+        return " (ours, not the paper's: Table I run with this design)"
+    if run.candidates != PAPER_CANDIDATES:
+        return f" (the paper's sampling, but {run.candidates} candidates, not its 12)"
+    return " (the paper's: 12 candidates, θ₀ ± U(−0.05, 0.05), greedy; its reproduction)"
 
 
 def paper_table() -> dict[tuple[str, float, float], dict[str, float]]:
@@ -75,7 +93,7 @@ def write_markdown(
         "# Table I: C_total, ours beside the paper's",
         "",
         f"{run.trials} trials per entry, seed {run.seed}, {run.backend} backend, Σ read "
-        f"as `{run.sigma}`, sampling radius {run.radius_rad} rad ({run.sampling}); "
+        f"as `{run.sigma}`, candidate design `{run.design_name}`{design_label(run)}; "
         f"computed in {seconds:.0f} s. Ours: mean ± 95 % CI (paper's mean in brackets). "
         "**Bold**: the best of the row."
         + "".join(
@@ -130,11 +148,33 @@ def write_markdown(
         lines.append(f"| {traj} | {Q:g} | {q:g} | " + " | ".join(cells) + f" | {best} |")
     lines += [
         "",
+        "### Failures",
+        "",
+        "C_total's tails in the paper's accounting, and how often the person at the other",
+        "end was pulled or pushed: the share of trials whose EE position error ever exceeded",
+        "10 and 20 cm (above 20 cm: a failure), and the share of steps with an actuator at",
+        "its speed cap or a joint at a position limit.",
+        "",
+        "| cell | Q | q | algorithm | median | mean | p95 | max | > 10 cm | > 20 cm | saturated |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (traj, Q, q), entries in by_cell.items():
+        for a in algs:
+            e = entries[a]
+            lines.append(
+                f"| {traj} | {Q:g} | {q:g} | {a} | {e['median']:.1f} | {e['mean']:.1f} | "
+                f"{e['p95']:.1f} | {e['max']:.1f} | {100 * e['over_10cm']:.0f} % | "
+                f"{100 * e['over_20cm']:.0f} % | {100 * e['saturated_fraction']:.1f} % |"
+            )
+    lines += [
+        "",
         "## Paired differences",
         "",
         "Every algorithm meets the same humans (trial i draws from (seed, i)), so the",
         "differences are paired: PO-HU minus each baseline, mean ± 95 % CI of the per-trial",
-        "difference; negative means PO-HU is better, `*` marks a CI that excludes 0.",
+        "difference and the two-sided p of the Wilcoxon signed-rank test (which the tails do",
+        "not dominate); negative means PO-HU is better, `*` marks a CI that excludes 0, `†`",
+        "a signed-rank p below 0.05.",
         "",
         "| cell | Q | q | accounting | "
         + " | ".join(f"PO-HU − {a}" for a in algs if a != "PO-HU")
@@ -150,10 +190,13 @@ def write_markdown(
                 for a in algs:
                     if a == "PO-HU":
                         continue
-                    d = costs["PO-HU"] - costs[a]
-                    ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
-                    star = "*" if abs(d.mean()) > ci else ""
-                    diffs.append(f"{d.mean():+.1f} ± {ci:.1f}{star}")
+                    test = paired_signed_rank(costs["PO-HU"], costs[a])
+                    ci = test.ci95 if len(costs[a]) > 1 else 0.0
+                    star = "*" if abs(test.mean) > ci else ""
+                    dagger = "†" if test.p_value < SIGNIFICANT else ""
+                    diffs.append(
+                        f"{test.mean:+.1f} ± {ci:.1f}{star} (p {test.p_value:.2g}){dagger}"
+                    )
                 lines.append(
                     f"| {cell.name} | {cell.spec.Q:g} | {cell.spec.q:g} | {accounting} | "
                     + " | ".join(diffs)
@@ -214,7 +257,7 @@ def _disturbance_term(sweep: Sweep) -> list[str]:
         "",
         f"PO-HU and PO-NHU differ only by the disturbance term Σ tr(S P(k+1)) of J*. Along "
         f"{SPREAD_TRIALS} PO-HU trials of {cell.name} (Q = {cell.spec.Q:g}·I, q = "
-        f"{cell.spec.q:g}, {cell.spec.sampling} candidates), every 5th step: {spread}.",
+        f"{cell.spec.q:g}, design `{cell.spec.design_name}`), every 5th step: {spread}.",
     ]
 
 

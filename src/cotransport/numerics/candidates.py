@@ -85,6 +85,11 @@ class CandidateDesign:
         turn_rad: With ``adapt = turn``: the turn of the reference over the horizon (rad)
             at which the radii are doubled.
         max_scale: The largest factor ``adapt`` applies.
+        margin_rad: No candidate takes a joint deeper into this band inside its position
+            limits than θ₀ already is (rad; 0: the limits themselves). J* does not see the
+            limits, so a pose optimization free to follow it wanders the arm into them.
+        limit_weight: Candidates are ranked by J* + limit_weight·Σ_j (depth_j / margin)²,
+            depth_j how far joint j is inside the margin's band (0: J* alone, the paper's).
         lookahead: Steps of a scored sequence of pose changes (1: greedy, the paper's).
         beam: Sequences kept at each further step of the look-ahead.
     """
@@ -94,6 +99,8 @@ class CandidateDesign:
     error_m: float = 0.02
     turn_rad: float = 0.5
     max_scale: float = 4.0
+    margin_rad: float = 0.0
+    limit_weight: float = 0.0
     lookahead: int = 1
     beam: int = 4
 
@@ -105,6 +112,10 @@ class CandidateDesign:
         finite_float(self.error_m, "error_m", minimum=0.0, strict=True)
         finite_float(self.turn_rad, "turn_rad", minimum=0.0, strict=True)
         finite_float(self.max_scale, "max_scale", minimum=1.0)
+        finite_float(self.margin_rad, "margin_rad", minimum=0.0)
+        finite_float(self.limit_weight, "limit_weight", minimum=0.0)
+        if self.limit_weight and not self.margin_rad:
+            raise ParameterError("margin_rad", "a margin for limit_weight to act in", "0")
         positive_int(self.lookahead, "lookahead")
         positive_int(self.beam, "beam")
 
@@ -118,7 +129,12 @@ class CandidateDesign:
         """The sampling of a one-part, fixed-radius random or null-space design (drawn as
         they always were, to the bit), else None."""
         (part, *more) = self.parts
-        plain = not more and self.adapt is Adapt.NONE and part.sampling is not Sampling.RING
+        plain = (
+            not more
+            and self.adapt is Adapt.NONE
+            and not self.margin_rad
+            and part.sampling is not Sampling.RING
+        )
         return part.sampling if plain else None
 
     @property
@@ -142,6 +158,14 @@ class CandidateDesign:
         else:
             return np.ones_like(error_m)
         return np.clip(factor, 1.0, self.max_scale)
+
+    def limit_cost(self, theta: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:
+        """The ranking's charge (...,) for poses θ (..., nq) inside the margin's band."""
+        if not self.limit_weight:
+            return np.zeros(theta.shape[:-1])
+        room = np.minimum(theta - lower, upper - theta)  # +inf for unbounded joints
+        depth = np.clip(1.0 - room / self.margin_rad, 0.0, None)
+        return self.limit_weight * np.einsum("...i,...i->...", depth, depth)
 
     def offsets(self, noise: FloatArray, null: FloatArray | None, scale: FloatArray) -> FloatArray:
         """The samples' offsets from θ₀ (trials, N − 1, nq).
@@ -209,3 +233,31 @@ def reference_turn(r_horizon: FloatArray) -> FloatArray:
     heading = np.abs(np.arctan2(cross, np.einsum("ti,ti->t", first, last)))
     yaw = np.abs((r_horizon[:, -1, 5] - r_horizon[:, 0, 5] + np.pi) % (2 * np.pi) - np.pi)
     return np.maximum(np.nan_to_num(heading), yaw)
+
+
+class DesignName(StrEnum):
+    """The named candidate designs (``RunSpec.design``)."""
+
+    PAPER = "paper"  # the paper's: 11 random draws, ρ = 0.05, greedy (Table I)
+    NULLSPACE = "nullspace"  # null-space draws, ρ = 0.02: the default until the rings
+    RINGS = "rings"  # rings at 0.01, 0.02, 0.05 and 0.1 rad in the null space
+
+
+#: The named designs, measured in docs/results.md ("Candidate designs").
+DESIGNS: dict[DesignName, CandidateDesign] = {
+    DesignName.PAPER: CandidateDesign.single(Sampling.RANDOM, 0.05),
+    DesignName.NULLSPACE: CandidateDesign.single(Sampling.NULLSPACE, 0.02),
+    DesignName.RINGS: CandidateDesign(
+        tuple(Part(Sampling.RING, r) for r in (0.01, 0.02, 0.05, 0.1))
+    ),
+}
+#: What each named design is, as the run specification's docs say it.
+DESIGN_DOCS: dict[DesignName, str] = {
+    DesignName.PAPER: "the paper's, every coordinate of θ₀ ± U(−ρ, ρ) with ρ = 0.05, greedy",
+    DesignName.NULLSPACE: "the draws turned into the null space of J(θ₀) (a candidate keeps "
+    "the EE where it is), ρ = 0.02, greedy",
+    DesignName.RINGS: "rings of candidates at 0.01, 0.02, 0.05 and 0.1 rad in the null "
+    "space of J(θ₀), greedy",
+}
+#: The design of a run that names none (docs/results.md, "Candidate designs").
+DEFAULT_DESIGN = DesignName.RINGS

@@ -442,7 +442,7 @@ def run_closed_loop(
         backend or make_backend("kinematic", kinematics, config.dt_s, actuators),
         realized_reference(r_tilde, randomness.disturbance) if human is None else human,
         theta_start,
-        horizon_source or NominalHorizon(r_tilde, config.horizon),
+        horizon_source or NominalHorizon(r_tilde, config.reference_steps),
     )
     planner = Planner(kinematics, config)
     return run_lanes(

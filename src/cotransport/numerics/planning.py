@@ -16,6 +16,7 @@ All functions take a leading trial axis, so independent trials advance in one ca
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -42,6 +43,7 @@ from cotransport.numerics.kinematics import (
     N_THETA,
     FetchKinematics,
 )
+from cotransport.numerics.lookahead import Lookahead
 
 
 class Variant(StrEnum):
@@ -123,6 +125,13 @@ class PlannerConfig:
             raise ParameterError("design", "a CandidateDesign", type(self.design).__name__)
         blind = self.variant is Variant.PO_NHU
         set_(self, "scoring_weights", self.weights.without_uncertainty() if blind else self.weights)
+
+    @property
+    def reference_steps(self) -> int:
+        """Steps of reference ahead a step reads: H, and one more for each further step of
+        a look-ahead's sequences."""
+        assert self.design is not None
+        return self.horizon + self.design.lookahead - 1
 
     def optimizes_at(self, step: int) -> bool:
         """Whether the pose is optimized at control step ``step``."""
@@ -327,6 +336,8 @@ class Planner:
             offsets = self.design.offsets(
                 noise, null, np.ones(len(theta0)) if scale is None else scale
             )
+            if self.design.margin_rad:
+                offsets = self._keep_margin(theta0, offsets)
         trials, samples, nq = offsets.shape
         limits = self.kinematics.limits
         candidates = np.empty((trials, samples + 1, nq))
@@ -337,6 +348,14 @@ class Planner:
         )  # fmt: skip
         return candidates  # θ₀, then θ₀ + offsets within the limits (Limits.clip_theta)
 
+    def _keep_margin(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
+        """Offsets shortened so that no candidate takes a joint deeper into the band of
+        the design's margin inside its position limits than θ₀ already is."""
+        limits, margin = self.kinematics.limits, self.design.margin_rad
+        low = np.minimum(theta0, limits.theta_lower + margin)[:, None]  # -inf stays -inf
+        high = np.maximum(theta0, limits.theta_upper - margin)[:, None]
+        return np.clip(theta0[:, None] + offsets, low, high) - theta0[:, None]
+
     def _null_space(self, theta0: FloatArray) -> FloatArray:
         """(trials, 2, 8) orthonormal rows spanning the null space of J(θ₀) (6 x 8, rank 6)."""
         return null_space(self.kinematics.evaluate(theta0, 1.0).B[..., 1:])
@@ -344,6 +363,14 @@ class Planner:
     def _project_on_null_space(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
         """Keep each offset's norm, turn it into the null space of J(θ₀) (6 x 8, rank 6)."""
         return project_on_null_space(self._null_space(theta0), offsets)
+
+    def ranking(self, candidates: FloatArray, costs: FloatArray) -> FloatArray:
+        """What the candidates (..., 8) are ranked by: J* ``costs`` (...), with the design's
+        charge for poses near the position limits."""
+        if not self.design.limit_weight:
+            return costs
+        limits = self.kinematics.limits
+        return costs + self.design.limit_cost(candidates, limits.theta_lower, limits.theta_upper)
 
     def radius_scale(
         self, base_xy: FloatArray, theta0: FloatArray, r_horizon: FloatArray
@@ -364,8 +391,10 @@ class Planner:
         noise: FloatArray | None,
         step: int,
     ) -> Block:
-        """Algorithm 1, line 3: the step's candidate sets as a scoring block."""
+        """Algorithm 1, line 3: the step's candidate sets as a scoring block (its horizon
+        r(0..H) of ``r_horizon``, which may reach further for a look-ahead)."""
         cfg = self.config
+        r_horizon = r_horizon[:, : cfg.horizon + 1]
         optimizes = cfg.optimizes_at(step)
         scale = self.radius_scale(base_xy, theta0, r_horizon) if optimizes else None
         candidates = self.candidate_set(theta0, noise if optimizes else None, scale)
@@ -373,8 +402,15 @@ class Planner:
             cfg.scoring_weights, candidates, base_xy, theta0, r_horizon, cfg.dt_s, cfg.score_error
         )
 
-    def select(self, block: Block, scores: BlockScores, scorer: Scorer) -> Plan:
-        """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command.
+    def select(
+        self,
+        block: Block,
+        scores: BlockScores,
+        scorer: Scorer,
+        best: NDArray[np.intp] | None = None,
+    ) -> Plan:
+        """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command (or the
+        poses ``best`` indexes, a look-ahead's choice).
 
         Costs that came from elsewhere only rank the candidates: the winner's J* and u*(0)
         are computed here, and so are a random candidate of one trial in
@@ -389,7 +425,7 @@ class Planner:
         """
         costs, u0 = np.array(scores.costs, dtype=np.float64), scores.u0  # a copy
         faults: dict[str, str] = {}
-        best = costs.argmin(axis=1)
+        best = costs.argmin(axis=1) if best is None else np.array(best, dtype=np.intp)
         wrong = None
         if u0 is None:  # (k, 1, 9): the winners' own
             u0, wrong = self._check(block, scores, costs, best, scorer, faults)
@@ -539,7 +575,27 @@ def plan_groups(
     scores: dict[int, BlockScores] = dict(
         zip(remote, scorer([blocks[i] for i in remote]), strict=True)
     )
-    return [
-        planner.select(block, scores.get(i) or planner.local([block])[0], scorer)
-        for i, ((planner, _), block) in enumerate(zip(groups, blocks, strict=True))
-    ]
+    looks = {
+        i: Lookahead(
+            groups[i][0], blocks[i], scores[i], noise[groups[i][1]],
+            r_horizon[groups[i][1]], scorer,
+        )
+        for i in remote
+        if noise is not None and groups[i][0].design.lookahead > 1
+    }  # fmt: skip
+    # each further step of every group's sequences in one call to the scorer
+    while pending := {i: b for i, look in looks.items() if (b := look.next_block()) is not None}:
+        for i, more in zip(pending, scorer(list(pending.values())), strict=True):
+            looks[i].take(more)
+    plans = []
+    for i, ((planner, _), block) in enumerate(zip(groups, blocks, strict=True)):
+        look, scored = looks.get(i), scores.get(i) or planner.local([block])[0]
+        best = None if look is None else look.best
+        if look is None and planner.design.limit_weight and i in scores:
+            best = planner.ranking(block.candidates, scored.costs).argmin(axis=1)
+        plan = planner.select(block, scored, scorer, best)
+        if look is not None:
+            sources = Counter(plan.sources) + look.sources
+            plan = plan._replace(sources=dict(sources), faults={**look.faults, **plan.faults})
+        plans.append(plan)
+    return plans
