@@ -239,8 +239,9 @@ class DesignName(StrEnum):
     """The named candidate designs (``RunSpec.design``)."""
 
     PAPER = "paper"  # the paper's: 11 random draws, ρ = 0.05, greedy (Table I)
-    NULLSPACE = "nullspace"  # null-space draws, ρ = 0.02: the default until the rings
+    NULLSPACE = "nullspace"  # null-space draws, ρ = 0.02: the default until `guarded`
     RINGS = "rings"  # rings at 0.01, 0.02, 0.05 and 0.1 rad in the null space
+    GUARDED = "guarded"  # the rings, kept and ranked away from the position limits
 
 
 #: The named designs, measured in docs/results.md ("Candidate designs").
@@ -250,6 +251,12 @@ DESIGNS: dict[DesignName, CandidateDesign] = {
     DesignName.RINGS: CandidateDesign(
         tuple(Part(Sampling.RING, r) for r in (0.01, 0.02, 0.05, 0.1))
     ),
+    # chosen on the tuning family among 21 greedy designs, judged on the held-out one
+    DesignName.GUARDED: CandidateDesign(
+        tuple(Part(Sampling.RING, r) for r in (0.01, 0.02, 0.05, 0.1)),
+        margin_rad=1.0,
+        limit_weight=3.0,
+    ),
 }
 #: What each named design is, as the run specification's docs say it.
 DESIGN_DOCS: dict[DesignName, str] = {
@@ -258,6 +265,9 @@ DESIGN_DOCS: dict[DesignName, str] = {
     "the EE where it is), ρ = 0.02, greedy",
     DesignName.RINGS: "rings of candidates at 0.01, 0.02, 0.05 and 0.1 rad in the null "
     "space of J(θ₀), greedy",
+    DesignName.GUARDED: "the rings, no candidate deeper than θ₀ into the band of 1 rad "
+    "inside a joint's position limits, ranked by J* + 3·Σ(depth/1 rad)² over that band, "
+    "greedy",
 }
 #: The design of a run that names none (docs/results.md, "Candidate designs").
-DEFAULT_DESIGN = DesignName.RINGS
+DEFAULT_DESIGN = DesignName.GUARDED
