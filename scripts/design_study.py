@@ -6,11 +6,12 @@ families (``tuning``: tuned on; ``heldout``: judged on, numerics/path_family.py)
 (design × path × chunk of trials) run in a process pool and are kept in ``--out``, so a
 rerun resumes. Prints, per path and design, C_total's mean ± 95 % CI, median, p95 and max,
 the shares of trials whose EE error exceeded 10 and 20 cm, the share of steps at a speed cap
-or a position limit, and the paired difference to each of ``--against`` with its signed-rank p; then the same pooled
-over each family, with the count of its paths where a design is better or worse than each
-reference (signed-rank p < 0.05). A design's name is one of numerics/candidates.py's
-DESIGNS, one of SCREENED below, or ``look<depth>x<beam>:<design>`` (that design with a
-look-ahead).
+or a position limit, and the paired difference to each of ``--against`` with its
+signed-rank p; then the same pooled over each family, with the count of its paths where a
+design is better or worse than each reference (signed-rank p < 0.05). A design's name is
+one of numerics/candidates.py's DESIGNS, one of SCREENED below, or
+``look<depth>x<beam>:<design>`` (that design with a look-ahead); ``--step-time`` also
+times one robot's planning step.
 
 Run: ``nice .venv/bin/python scripts/design_study.py --designs paper,nullspace,rings
 --paths A,B,tuning --trials 20 --out results/design_study``.
@@ -30,7 +31,14 @@ from typing import Any
 import numpy as np
 
 from cotransport.apps.stats import outcome_summary, paired_signed_rank
-from cotransport.numerics.candidates import DESIGNS, Adapt, CandidateDesign, Part, Sampling
+from cotransport.numerics.candidates import (
+    DESIGNS,
+    Adapt,
+    CandidateDesign,
+    DesignName,
+    Part,
+    Sampling,
+)
 from cotransport.numerics.closed_loop import run_closed_loop
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
@@ -106,8 +114,9 @@ SCREENED: dict[str, CandidateDesign] = {
 
 
 def design(name: str) -> CandidateDesign:
-    if name in DESIGNS:
-        return DESIGNS[name]
+    """The design of a name: a named one, a screened one, or a look-ahead of either."""
+    if name in set(DesignName):
+        return DESIGNS[DesignName(name)]
     if name.startswith("look"):  # look<depth>x<beam>:<base design>
         shape, _, base = name.partition(":")
         depth, beam = (int(v) for v in shape.removeprefix("look").split("x"))
@@ -217,8 +226,13 @@ def _markdown(
             )
     if per_path:
         designs = list(next(iter(per_path.values())))
-        lines += ["", "Per path: mean ± 95 % CI (share of trials over 20 cm)", "",
-                  "| path | " + " | ".join(designs) + " |", "|" + "---|" * (1 + len(designs))]  # fmt: skip
+        lines += [
+            "",
+            "Per path: mean ± 95 % CI (share of trials over 20 cm)",
+            "",
+            "| path | " + " | ".join(designs) + " |",
+            "|" + "---|" * (1 + len(designs)),
+        ]
         for path, by_design in per_path.items():
             cells = [
                 f"{e['mean']:.0f} ± {e['ci95']:.0f} ({100 * e['over_20cm']:.0f} %)"
@@ -289,7 +303,8 @@ def main() -> None:
             tests = {r: paired_signed_rank(arrays[args.accounting], data[p][r][args.accounting])
                      for r in refs}  # fmt: skip
             summaries["per_path"].setdefault(p, {})[d] = {
-                **s._asdict(), "diff": {r: t._asdict() for r, t in tests.items()}
+                **s._asdict(),
+                "diff": {r: t._asdict() for r, t in tests.items()},
             }
             print(f"  {d:22s} {_line(s, tests)}", flush=True)
     for group, paths in groups.items():
@@ -308,11 +323,11 @@ def main() -> None:
                 )
                 for r in refs
             }
-            per = summaries["per_path"]
-            better = {r: sum(per[p][d]["diff"][r]["p_value"] < 0.05
-                             and per[p][d]["diff"][r]["mean"] < 0 for p in paths) for r in refs}  # fmt: skip
-            worse = {r: sum(per[p][d]["diff"][r]["p_value"] < 0.05
-                            and per[p][d]["diff"][r]["mean"] > 0 for p in paths) for r in refs}  # fmt: skip
+            per_test = {r: [summaries["per_path"][p][d]["diff"][r] for p in paths] for r in refs}
+            better = {r: sum(t["p_value"] < 0.05 and t["mean"] < 0 for t in ts)
+                      for r, ts in per_test.items()}  # fmt: skip
+            worse = {r: sum(t["p_value"] < 0.05 and t["mean"] > 0 for t in ts)
+                     for r, ts in per_test.items()}  # fmt: skip
             summaries["groups"][group][d] = {
                 "summary": s._asdict(),
                 "diff": {r: t._asdict() for r, t in tests.items()},

@@ -131,9 +131,7 @@ def test_the_named_designs(kin: FetchKinematics) -> None:
     noise = np.random.default_rng(7).uniform(-1.0, 1.0, (7, 11, 8))
     got = planner(kin, paper).candidate_set(theta0, noise)
     np.testing.assert_array_equal(got[:, 0], theta0)
-    np.testing.assert_array_equal(
-        got[:, 1:], kin.limits.clip_theta(theta0[:, None] + 0.05 * noise)
-    )
+    np.testing.assert_array_equal(got[:, 1:], kin.limits.clip_theta(theta0[:, None] + 0.05 * noise))
     # Table I's run is the paper's design; a run that names none takes the default
     table1 = Experiment.model_validate({"run": {"trials": 2}}).run
     assert table1.planner_config(Variant.PO_HU).design == paper
