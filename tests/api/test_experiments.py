@@ -80,7 +80,8 @@ def same_rows(got: list[dict[str, Any]], expected: list[dict[str, Any]]) -> None
         (r["traj"], r["algorithm"]) for r in expected
     ]
     for mine, theirs in zip(got, expected, strict=True):
-        for key in ("mean", "std", "ci95", "median", "pose_cost"):
+        for key in ("mean", "std", "ci95", "median", "p95", "max", "pose_cost",
+                    "over_10cm", "over_20cm", "saturated_fraction"):  # fmt: skip
             assert mine[key] == pytest.approx(theirs[key], rel=1e-9, abs=1e-12), (mine, key)
         assert mine["n"] == theirs["n"]
 
@@ -290,7 +291,9 @@ def test_a_sim_that_dies_fails_the_experiment_with_the_reason(tmp_path: Path) ->
             own.kill("sim")
             done = wait(api, run_id)
             assert done["state"] == "failed", done
-            assert "no state message for step" in done["error"], done["error"]
+            # within a batch the state is what went missing; between two, the simulator
+            missing = ("no state message for step", "no simulator (cotransport/sims/*)")
+            assert any(reason in done["error"] for reason in missing), done["error"]
         finally:
             api.stop()
 

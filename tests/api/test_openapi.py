@@ -84,6 +84,7 @@ def test_openapi_document_is_complete(bare_api: ApiServer) -> None:
         ("GET", "/runs/{run_id}/artifacts"),
         ("GET", "/runs/{run_id}/artifacts/{name}"),
         ("GET", "/workers"),
+        ("GET", "/sims"),
         ("POST", "/experiments"),
         ("GET", "/experiments"),
         ("GET", "/experiments/{run_id}"),
@@ -152,7 +153,7 @@ def hypothesis_home(tmp_path: Path) -> Iterator[None]:
 def test_schemathesis_finds_no_server_error(bare_api: ApiServer) -> None:
     schema = schemathesis.openapi.from_url(f"{bare_api.base_url}/openapi.json")
     operations = [r.ok() for r in schema.get_all_operations() if isinstance(r, Ok)]
-    assert len(operations) == 15
+    assert len(operations) == 16
     calls: Counter[str] = Counter()
     for operation in operations:
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):

@@ -63,7 +63,8 @@ def test_a_run_its_planner_ended_is_forgotten(own_sim: OwnSim) -> None:
     finally:
         pool.close()
     assert outcome.steps == 29
-    assert own_sim.sim.sim.run_of("mem0") is None  # its last command freed it
+    # its last command frees it, just after the last state goes out to the planner
+    assert wait_until(lambda: own_sim.sim.sim.run_of("mem0") is None, timeout_s=60.0)
 
 
 def test_a_setup_no_planner_follows_is_forgotten(own_sim: OwnSim) -> None:

@@ -35,7 +35,11 @@ from .foxglove_client import SUBPROTOCOL, V1_SUBPROTOCOL, FoxgloveClient, Refere
 from .helpers import Planner, TrialOutcome, chain_to_world, in_process_cost
 
 ROBOT = "fetch0"  # the view's default robot
-SPEC: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "q": 0.4, "n_points": 40}
+#: A greedy design ranking by J* alone (the default, `guarded`, adds a charge near the joint
+#: limits), so the chosen pose is the cheapest candidate shown.
+SPEC: dict[str, Any] = {
+    "trajectory": "A", "variant": "PO-HU", "q": 0.4, "n_points": 40, "design": "nullspace",
+}  # fmt: skip
 LAYOUT = Path(__file__).parents[2] / "services" / "viz" / "foxglove-layout.json"
 
 
@@ -95,7 +99,14 @@ def test_a_foxglove_client_sees_the_run(viz_stack: Stack, planner: Planner) -> N
     client.send("getParameters", parameterNames=["/robot_description"], id="urdf")
     thread, outcome = run_in_thread(planner)
     log = f"cotransport/{ROBOT}/events/log"
-    assert client.pump_until(lambda: not thread.is_alive() and len(client.messages[log]) >= 2, 120)
+    assert client.pump_until(  # the run over; the model, sent once a second, read too
+        lambda: (
+            not thread.is_alive()
+            and len(client.messages[log]) >= 2
+            and bool(client.messages["/robot_description"])
+        ),
+        120,
+    )
     client.pump(0.5)
     client.close()
     check_the_run(client, outcome)
@@ -119,6 +130,7 @@ def test_the_reference_v1_client_sees_the_run(viz_stack: Stack, planner: Planner
                 and len(messages[f"{PREFIX}/state/links"]) >= T
                 and len(messages[f"{PREFIX}/events/step"]) >= T - 1
                 and len(messages[f"{PREFIX}/events/candidates"]) >= T - 1
+                and bool(messages["/robot_description"])  # sent once a second
             ),
             120,
         )

@@ -42,6 +42,7 @@ import zenoh
 
 from cotransport.extras import requires_extra
 from cotransport.numerics.actuators import FETCH
+from cotransport.numerics.candidates import DesignName
 from cotransport.numerics.closed_loop import ActuatorMirror, Observation, run_lanes
 from cotransport.numerics.dare import (
     NU,
@@ -60,7 +61,6 @@ from cotransport.numerics.planning import (
     Plan,
     Planner,
     PlannerConfig,
-    Sampling,
     ScoreError,
     Variant,
     score_candidates,
@@ -84,7 +84,7 @@ DT = RunSpec().planner_config(Variant.PO_HU).dt_s
 def paper_config(weights: CostWeights, n: int = 12, horizon: int = 8) -> PlannerConfig:
     """The paper's design (random candidates, ρ = 0.05) with ``n`` candidates and horizon
     ``horizon``, made as a run's is (from its RunSpec)."""
-    spec = RunSpec(candidates=n, horizon=horizon, sampling=Sampling.RANDOM, radius=0.05)
+    spec = RunSpec(candidates=n, horizon=horizon, design=DesignName.PAPER)
     return spec.planner_config(Variant.PO_HU, weights)
 
 

@@ -16,6 +16,7 @@ All functions take a leading trial axis, so independent trials advance in one ca
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -27,6 +28,14 @@ from numpy.typing import NDArray
 from cotransport.checks import FloatArray, finite_float, positive_int
 from cotransport.errors import GimbalLockError, ParameterError, UnknownNameError
 from cotransport.numerics import _kernels
+from cotransport.numerics.candidates import (
+    Adapt,
+    CandidateDesign,
+    Sampling,
+    null_space,
+    project_on_null_space,
+    reference_turn,
+)
 from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import (
     GIMBAL_LOCK_MARGIN_RAD,
@@ -34,6 +43,7 @@ from cotransport.numerics.kinematics import (
     N_THETA,
     FetchKinematics,
 )
+from cotransport.numerics.lookahead import Lookahead
 
 
 class Variant(StrEnum):
@@ -52,20 +62,6 @@ class Variant(StrEnum):
             raise UnknownNameError("variant", name, [v.value for v in cls]) from None
 
 
-class Sampling(StrEnum):
-    """How candidates are drawn around θ₀."""
-
-    RANDOM = "random"  # paper: every coordinate of θ₀ moved by U(−ρ, ρ)
-    NULLSPACE = "nullspace"  # the same draws projected on null(J(θ₀)), norm kept
-
-    @classmethod
-    def parse(cls, name: str) -> Sampling:
-        try:
-            return cls(name)
-        except ValueError:
-            raise UnknownNameError("sampling", name, [v.value for v in cls]) from None
-
-
 class ScoreError(StrEnum):
     """Which e₀ a candidate's J* starts from (module docstring)."""
 
@@ -82,7 +78,10 @@ class ScoreError(StrEnum):
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """Configuration of Algorithm 1.
+    """Configuration of Algorithm 1. The defaults are the paper's (12 random candidates,
+    ρ = 0.05, greedy, H = 8, τ = 0.1 s): a run's configuration comes from
+    :meth:`cotransport.spec.RunSpec.planner_config`, whose defaults (ours, labelled) every
+    command line, the API and the benchmarks share.
 
     Attributes:
         weights: Q, R, Σ, κ of the horizon cost.
@@ -92,6 +91,8 @@ class PlannerConfig:
         radius_rad: ρ, the largest change of one coordinate of θ in a sample (rad). With
             τ = 0.1 s the pose change alone asks up to ρ/τ rad/s of a joint.
         sampling: ``random`` (paper) or ``nullspace``.
+        design: How Θ is drawn and its best pose chosen (numerics/candidates.py); None:
+            ``sampling`` at ``radius_rad``, greedy.
         period: pPO-HU optimizes the pose every ``period`` steps (paper: 5).
         dt_s: τ, the control period (s).
         score_error: ``candidate`` or ``current`` (module docstring).
@@ -106,6 +107,7 @@ class PlannerConfig:
     period: int = 5
     dt_s: float = 0.1
     score_error: ScoreError = ScoreError.CANDIDATE
+    design: CandidateDesign | None = None
     scoring_weights: CostWeights = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -120,8 +122,19 @@ class PlannerConfig:
         set_(self, "period", positive_int(self.period, "period"))
         set_(self, "radius_rad", finite_float(self.radius_rad, "radius_rad", minimum=0.0))
         set_(self, "dt_s", finite_float(self.dt_s, "dt_s", minimum=0.0, strict=True))
+        if self.design is None:
+            set_(self, "design", CandidateDesign.single(self.sampling, self.radius_rad))
+        elif not isinstance(self.design, CandidateDesign):
+            raise ParameterError("design", "a CandidateDesign", type(self.design).__name__)
         blind = self.variant is Variant.PO_NHU
         set_(self, "scoring_weights", self.weights.without_uncertainty() if blind else self.weights)
+
+    @property
+    def reference_steps(self) -> int:
+        """Steps of reference ahead a step reads: H, and one more for each further step of
+        a look-ahead's sequences."""
+        assert self.design is not None
+        return self.horizon + self.design.lookahead - 1
 
     def optimizes_at(self, step: int) -> bool:
         """Whether the pose is optimized at control step ``step``."""
@@ -270,11 +283,6 @@ COST_TOLERANCE = 1e-9
 SPOT_EVERY = 16
 
 
-def _norms(x: FloatArray) -> FloatArray:
-    """‖x‖ over the last axis, (..., 1): np.linalg.norm's very sum, without its dispatch."""
-    return np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=True))
-
-
 def _scored_by(origin: NDArray[np.intp], origins: tuple[str, ...]) -> dict[str, int]:
     """How many candidates each of ``origins`` scored, by ``origin`` (indices into it);
     only those that scored some, in the order of ``origins``."""
@@ -302,19 +310,37 @@ class Planner:
         self.scorer = scorer or self.local
         self._spot = np.random.default_rng()  # which extra candidate is checked: not results
 
-    def candidate_set(self, theta0: FloatArray, noise: FloatArray | None) -> FloatArray:
+    @property
+    def design(self) -> CandidateDesign:
+        assert self.config.design is not None  # PlannerConfig sets it
+        return self.config.design
+
+    def candidate_set(
+        self, theta0: FloatArray, noise: FloatArray | None, scale: FloatArray | None = None
+    ) -> FloatArray:
         """Θ for each trial, (trials, N, 8): θ₀ first, then samples inside the joint limits.
 
         Args:
             theta0: (trials, 8) current poses.
             noise: (trials, N−1, 8) uniform draws in [−1, 1] from the trial's seeded
                 generator, or None for Θ = {θ₀}.
+            scale: (trials,) the factor of the design's radii (:meth:`radius_scale`); None:
+                1.
         """
         if noise is None:
             return theta0[:, None, :].copy()
-        offsets = self.config.radius_rad * noise
-        if self.config.sampling is Sampling.NULLSPACE:
-            offsets = self._project_on_null_space(theta0, offsets)
+        legacy = self.design.legacy
+        if legacy is not None:  # drawn as before designs had parts, to the bit
+            offsets = self.design.parts[0].radius_rad * noise
+            if legacy is Sampling.NULLSPACE:
+                offsets = self._project_on_null_space(theta0, offsets)
+        else:
+            null = self._null_space(theta0) if self.design.needs_null_space else None
+            offsets = self.design.offsets(
+                noise, null, np.ones(len(theta0)) if scale is None else scale
+            )
+            if self.design.margin_rad:
+                offsets = self._keep_margin(theta0, offsets)
         trials, samples, nq = offsets.shape
         limits = self.kinematics.limits
         candidates = np.empty((trials, samples + 1, nq))
@@ -325,13 +351,40 @@ class Planner:
         )  # fmt: skip
         return candidates  # θ₀, then θ₀ + offsets within the limits (Limits.clip_theta)
 
+    def _keep_margin(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
+        """Offsets shortened so that no candidate takes a joint deeper into the band of
+        the design's margin inside its position limits than θ₀ already is."""
+        limits, margin = self.kinematics.limits, self.design.margin_rad
+        low = np.minimum(theta0, limits.theta_lower + margin)[:, None]  # -inf stays -inf
+        high = np.maximum(theta0, limits.theta_upper - margin)[:, None]
+        return np.clip(theta0[:, None] + offsets, low, high) - theta0[:, None]
+
+    def _null_space(self, theta0: FloatArray) -> FloatArray:
+        """(trials, 2, 8) orthonormal rows spanning the null space of J(θ₀) (6 x 8, rank 6)."""
+        return null_space(self.kinematics.evaluate(theta0, 1.0).B[..., 1:])
+
     def _project_on_null_space(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
         """Keep each offset's norm, turn it into the null space of J(θ₀) (6 x 8, rank 6)."""
-        J = self.kinematics.evaluate(theta0, 1.0).B[..., 1:]  # (trials, 6, 8)
-        null = np.linalg.svd(J)[2][:, 6:, :]  # (trials, 2, 8), orthonormal rows
-        projected = np.einsum("tki,tni->tnk", null, offsets) @ null  # (trials, N-1, 8)
-        scale = _norms(offsets) / np.maximum(_norms(projected), 1e-300)
-        return projected * scale
+        return project_on_null_space(self._null_space(theta0), offsets)
+
+    def ranking(self, candidates: FloatArray, costs: FloatArray) -> FloatArray:
+        """What the candidates (..., 8) are ranked by: J* ``costs`` (...), with the design's
+        charge for poses near the position limits."""
+        if not self.design.limit_weight:
+            return costs
+        limits = self.kinematics.limits
+        return costs + self.design.limit_cost(candidates, limits.theta_lower, limits.theta_upper)
+
+    def radius_scale(
+        self, base_xy: FloatArray, theta0: FloatArray, r_horizon: FloatArray
+    ) -> FloatArray | None:
+        """The factor (trials,) of the design's radii this step, None where it adapts to
+        nothing."""
+        design = self.design
+        if design.adapt is Adapt.NONE:
+            return None
+        error = self.kinematics.ee_pose(base_xy, theta0)[:, :3] - r_horizon[:, 0, :3]
+        return design.scale(np.linalg.norm(error, axis=1), reference_turn(r_horizon))
 
     def block(
         self,
@@ -341,15 +394,26 @@ class Planner:
         noise: FloatArray | None,
         step: int,
     ) -> Block:
-        """Algorithm 1, line 3: the step's candidate sets as a scoring block."""
+        """Algorithm 1, line 3: the step's candidate sets as a scoring block (its horizon
+        r(0..H) of ``r_horizon``, which may reach further for a look-ahead)."""
         cfg = self.config
-        candidates = self.candidate_set(theta0, noise if cfg.optimizes_at(step) else None)
+        r_horizon = r_horizon[:, : cfg.horizon + 1]
+        optimizes = cfg.optimizes_at(step)
+        scale = self.radius_scale(base_xy, theta0, r_horizon) if optimizes else None
+        candidates = self.candidate_set(theta0, noise if optimizes else None, scale)
         return Block(
             cfg.scoring_weights, candidates, base_xy, theta0, r_horizon, cfg.dt_s, cfg.score_error
         )
 
-    def select(self, block: Block, scores: BlockScores, scorer: Scorer) -> Plan:
-        """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command.
+    def select(
+        self,
+        block: Block,
+        scores: BlockScores,
+        scorer: Scorer,
+        best: NDArray[np.intp] | None = None,
+    ) -> Plan:
+        """Algorithm 1, lines 9-11: the cheapest pose of each trial and the command (or the
+        poses ``best`` indexes, a look-ahead's choice).
 
         Costs that came from elsewhere only rank the candidates: the winner's J* and u*(0)
         are computed here, and so are a random candidate of one trial in
@@ -364,7 +428,7 @@ class Planner:
         """
         costs, u0 = np.array(scores.costs, dtype=np.float64), scores.u0  # a copy
         faults: dict[str, str] = {}
-        best = costs.argmin(axis=1)
+        best = costs.argmin(axis=1) if best is None else np.array(best, dtype=np.intp)
         wrong = None
         if u0 is None:  # (k, 1, 9): the winners' own
             u0, wrong = self._check(block, scores, costs, best, scorer, faults)
@@ -514,7 +578,27 @@ def plan_groups(
     scores: dict[int, BlockScores] = dict(
         zip(remote, scorer([blocks[i] for i in remote]), strict=True)
     )
-    return [
-        planner.select(block, scores.get(i) or planner.local([block])[0], scorer)
-        for i, ((planner, _), block) in enumerate(zip(groups, blocks, strict=True))
-    ]
+    looks = {
+        i: Lookahead(
+            groups[i][0], blocks[i], scores[i], noise[groups[i][1]],
+            r_horizon[groups[i][1]], scorer,
+        )
+        for i in remote
+        if noise is not None and groups[i][0].design.lookahead > 1
+    }  # fmt: skip
+    # each further step of every group's sequences in one call to the scorer
+    while pending := {i: b for i, look in looks.items() if (b := look.next_block()) is not None}:
+        for i, more in zip(pending, scorer(list(pending.values())), strict=True):
+            looks[i].take(more)
+    plans = []
+    for i, ((planner, _), block) in enumerate(zip(groups, blocks, strict=True)):
+        look, scored = looks.get(i), scores.get(i) or planner.local([block])[0]
+        best = None if look is None else look.best
+        if look is None and planner.design.limit_weight and i in scores:
+            best = planner.ranking(block.candidates, scored.costs).argmin(axis=1)
+        plan = planner.select(block, scored, scorer, best)
+        if look is not None:
+            sources = Counter(plan.sources) + look.sources
+            plan = plan._replace(sources=dict(sources), faults={**look.faults, **plan.faults})
+        plans.append(plan)
+    return plans
