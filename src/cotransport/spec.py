@@ -33,8 +33,9 @@ from cotransport.numerics.actuators import PRESETS, Actuators
 from cotransport.numerics.backends import BackendName
 from cotransport.numerics.dare import NU, NX, CostWeights, SigmaConvention, sigma_from_q
 from cotransport.numerics.human import check_recording, human_path
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.kinematics import N_INPUT, RobotKinematics
 from cotransport.numerics.planning import PlannerConfig, Sampling, ScoreError, Variant
+from cotransport.numerics.robots import FETCH_ROBOT
 from cotransport.numerics.trajectories import (
     MAX_PATH_POINTS,
     MAX_STEP_M,
@@ -98,13 +99,13 @@ Entry = Annotated[float, Field(allow_inf_nan=False, ge=-1e9, le=1e9)]
 
 Row3 = Annotated[list[Entry], Field(min_length=3, max_length=3)]
 Row6 = Annotated[list[Entry], Field(min_length=6, max_length=6)]
-Row9 = Annotated[list[Entry], Field(min_length=9, max_length=9)]
+Row9 = Annotated[list[Entry], Field(min_length=N_INPUT, max_length=N_INPUT)]
 Matrix3 = Annotated[list[Row3], Field(min_length=3, max_length=3)]
 Matrix6 = Annotated[list[Row6], Field(min_length=6, max_length=6)]
-Matrix9 = Annotated[list[Row9], Field(min_length=9, max_length=9)]
+Matrix9 = Annotated[list[Row9], Field(min_length=N_INPUT, max_length=N_INPUT)]
 Scale = Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)]
 Rate = Annotated[float, Field(gt=0, le=1e3, allow_inf_nan=False)]
-Rates9 = Annotated[list[Rate], Field(min_length=9, max_length=9)]
+Rates9 = Annotated[list[Rate], Field(min_length=N_INPUT, max_length=N_INPUT)]
 
 
 class ActuatorName(StrEnum):
@@ -122,7 +123,7 @@ class ActuatorSettings(BaseModel):
     wheel_speed: Rate | None = Field(
         None, description="Largest rim speed of a wheel (m/s; the Fetch: 1.053)."
     )
-    track: Rate = Field(0.37476, description="Distance between the wheels (m).")
+    track: Rate = Field(FETCH_ROBOT.track_m or 0.0, description="Distance between the wheels (m).")
     speed: Rates9 | None = Field(
         None,
         description="Speed caps of u = [v (m/s), η (rad/s), 7 joint rates (rad/s)], beside "
@@ -444,14 +445,14 @@ class RunSpec(BaseModel):
         """Control steps of the whole run: algorithms × trials × (T − 1)."""
         return len(self.algorithms) * self.trials * (self.points() - 1)
 
-    def nominal(self, kinematics: FetchKinematics) -> FloatArray:
+    def nominal(self, kinematics: RobotKinematics) -> FloatArray:
         """r̃ (T, 6): the trajectory from the EE pose of the carry posture, base at the origin."""
-        start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+        start = kinematics.ee_pose(np.zeros(2), kinematics.carry_posture)
         if self.path is not None:
             return custom(start, check_path(self.path)).poses[: self.points()]
         return trajectory(self.trajectory, start).poses[: self.points()]
 
-    def human_path(self, trial: int, kinematics: FetchKinematics) -> FloatArray:
+    def human_path(self, trial: int, kinematics: RobotKinematics) -> FloatArray:
         """r (T, 6): the handle the human of trial ``trial`` leads along, simulated or
         recorded (a tracked human's is measured as the run goes).
 
@@ -461,7 +462,7 @@ class RunSpec(BaseModel):
         if self.human is HumanSource.TRACKED:
             raise ParameterError("human", "a simulated or recorded human here", "tracked")
         if self.human_recording is not None:
-            start = kinematics.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
+            start = kinematics.ee_pose(np.zeros(2), kinematics.carry_posture)
             return custom(start, check_recording(self.human_recording)).poses[: self.points()]
         return human_path(self.nominal(kinematics), self.human_sigma(), self.seed, trial)
 

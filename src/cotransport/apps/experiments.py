@@ -37,7 +37,7 @@ from cotransport.errors import ParameterError
 from cotransport.numerics.backends import make_backend
 from cotransport.numerics.closed_loop import ClosedLoopResult, HorizonSource, run_closed_loop
 from cotransport.numerics.human import trial_randomness
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.kinematics import FetchKinematics, RobotKinematics
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Cell, Experiment, HumanSource, Reference, RunSpec
 
@@ -142,7 +142,7 @@ def run_trials(
     variant: Variant,
     trials: Sequence[int],
     lstm_weights: str = "",
-    kinematics: FetchKinematics | None = None,
+    kinematics: RobotKinematics | None = None,
 ) -> ClosedLoopResult:
     """The given trials of one of ``spec``'s algorithms, in this process, in one batch."""
     kin = kinematics or _kinematics()
@@ -161,7 +161,7 @@ def run_trials(
         kin,
         planner,
         r_tilde,
-        np.array(CARRY_POSTURE),
+        kin.carry_posture,
         rnd,
         horizon_source=horizon_source(spec, lstm_weights),
         backend=make_backend(spec.backend, kin, planner.dt_s, actuators),

@@ -44,6 +44,7 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.numerics.kinematics import N_INPUT, Limits
+from cotransport.numerics.robots import FETCH_ROBOT, Robot
 
 #: Coordinate-descent sweeps of :meth:`Actuators.nearest`.
 NEAREST_SWEEPS = 4
@@ -65,7 +66,7 @@ class Actuators:
 
     name: str = "ideal"
     wheel_speed: float | None = None
-    track: float = 0.37476
+    track: float = FETCH_ROBOT.track_m or 0.0
     speed: tuple[float, ...] | None = None
     acceleration: tuple[float, ...] | None = None
     latency_steps: int = 0
@@ -211,7 +212,7 @@ class Actuators:
         half_track = 0.5 * self.track
         rim = np.inf if self.wheel_speed is None else self.wheel_speed
         for _ in range(sweeps):
-            for i in range(N_INPUT):
+            for i in range(len(x)):
                 lo, hi = low[i], high[i]
                 if i == 0:  # the rhombus |v| + |η|·track/2 ≤ rim, given the other entry
                     room = rim - half_track * np.abs(x[1])
@@ -225,20 +226,26 @@ class Actuators:
         return x.T.copy()
 
 
+def robot_actuators(robot: Robot) -> Actuators:
+    """A robot's actuators, from its description: its wheels, the controllers' speed caps
+    and accelerations, its latency and lag."""
+    d = robot.description
+    return Actuators(
+        name=d.name,
+        wheel_speed=robot.wheel_speed_m_s,
+        track=robot.track_m or 0.0,
+        speed=d.speed_caps,
+        acceleration=d.acceleration,
+        latency_steps=d.latency_steps,
+        lag_s=d.lag_s,
+    )
+
+
 #: The paper's robot: every command within the model file's limits, at once and exactly.
 IDEAL = Actuators()
-#: The Fetch (reference/fetch.md): the base controller's wheels, caps and accelerations,
-#: MoveIt's arm limits (upperarm and forearm roll: 1.571 rad/s, 1.5 rad/s², MoveIt's
-#: defaults for them), one period of latency and a 50 ms lag (assumed, not measured).
-FETCH = Actuators(
-    name="fetch",
-    wheel_speed=17.4 * 0.0605,
-    track=0.37476,
-    speed=(1.0, 4.5, 1.256, 1.0, 1.571, 1.5, 1.571, 2.26, 2.26),
-    acceleration=(0.75, 3.0, 1.5, 1.0, 1.5, 1.5, 1.5, 2.5, 2.5),
-    latency_steps=1,
-    lag_s=0.05,
-)
+#: The Fetch (reference/fetch.md, numerics/robots.py): the base controller's wheels, caps
+#: and accelerations, MoveIt's arm limits, one period of latency and a 50 ms lag.
+FETCH = robot_actuators(FETCH_ROBOT)
 PRESETS = {a.name: a for a in (IDEAL, FETCH)}
 
 
@@ -253,13 +260,14 @@ class Motion:
     actuators: Actuators
     lanes: int
     dt_s: float
+    n_input: int = N_INPUT
     velocity: FloatArray = field(init=False)
     queue: deque[FloatArray] = field(init=False)
 
     def __post_init__(self) -> None:
-        self.velocity = np.zeros((self.lanes, N_INPUT))
+        self.velocity = np.zeros((self.lanes, self.n_input))
         self.queue = deque(
-            np.zeros((self.lanes, N_INPUT)) for _ in range(self.actuators.latency_steps)
+            np.zeros((self.lanes, self.n_input)) for _ in range(self.actuators.latency_steps)
         )
 
     def advance(self, command: FloatArray) -> FloatArray:

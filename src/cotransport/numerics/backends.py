@@ -19,7 +19,7 @@ import numpy as np
 from cotransport.checks import FloatArray, finite_float
 from cotransport.errors import UnknownNameError
 from cotransport.numerics.actuators import IDEAL, Actuators, Motion
-from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.kinematics import RobotKinematics
 
 
 class BackendName(StrEnum):
@@ -47,11 +47,11 @@ class Backend(Protocol):
 class KinematicBackend:
     """Exact integration of the kinematic model."""
 
-    def __init__(self, kinematics: FetchKinematics, dt_s: float) -> None:
+    def __init__(self, kinematics: RobotKinematics, dt_s: float) -> None:
         self.kinematics = kinematics
         self.dt_s = finite_float(dt_s, "dt_s", minimum=0.0, strict=True)
         self.base_xy: FloatArray = np.zeros((0, 2))
-        self.theta: FloatArray = np.zeros((0, 8))
+        self.theta: FloatArray = np.zeros((0, kinematics.n_theta))
 
     def reset(self, base_xy: FloatArray, theta: FloatArray) -> None:
         self.base_xy = np.array(base_xy, dtype=np.float64)
@@ -65,7 +65,7 @@ class KinematicBackend:
 
 
 def integrate(
-    kinematics: FetchKinematics, base_xy: FloatArray, theta: FloatArray, u: FloatArray, dt_s: float
+    kinematics: RobotKinematics, base_xy: FloatArray, theta: FloatArray, u: FloatArray, dt_s: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Apply u (trials, 9) for dt_s exactly: returns (base_xy, θ, u as executed)."""
     u = kinematics.limits.clip_command(u, theta, dt_s)
@@ -84,18 +84,18 @@ class ActuatedBackend:
     backend executes it. Reports the limited command as executed: what the robot took."""
 
     def __init__(
-        self, inner: Backend, actuators: Actuators, kinematics: FetchKinematics, dt_s: float
+        self, inner: Backend, actuators: Actuators, kinematics: RobotKinematics, dt_s: float
     ) -> None:
         self.inner, self.actuators, self.kinematics, self.dt_s = inner, actuators, kinematics, dt_s
-        self.theta: FloatArray = np.zeros((0, 8))
-        self.taken: FloatArray = np.zeros((0, 9))
-        self.motion = Motion(actuators, 0, dt_s)
+        self.theta: FloatArray = np.zeros((0, kinematics.n_theta))
+        self.taken: FloatArray = np.zeros((0, kinematics.n_input))
+        self.motion = Motion(actuators, 0, dt_s, kinematics.n_input)
 
     def reset(self, base_xy: FloatArray, theta: FloatArray) -> None:
         self.inner.reset(base_xy, theta)
         self.theta = np.array(theta, dtype=np.float64)
-        self.taken = np.zeros((len(self.theta), 9))
-        self.motion = Motion(self.actuators, len(self.theta), self.dt_s)
+        self.taken = np.zeros((len(self.theta), self.kinematics.n_input))
+        self.motion = Motion(self.actuators, len(self.theta), self.dt_s, self.kinematics.n_input)
 
     def step(self, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         self.taken = self.actuators.limit(
@@ -106,7 +106,7 @@ class ActuatedBackend:
 
 
 def make_backend(
-    name: str, kinematics: FetchKinematics, dt_s: float, actuators: Actuators = IDEAL
+    name: str, kinematics: RobotKinematics, dt_s: float, actuators: Actuators = IDEAL
 ) -> Backend:
     """``"kinematic"`` or ``"mujoco"``, behind ``actuators`` unless they are ideal."""
     backend: Backend

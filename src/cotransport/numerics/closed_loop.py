@@ -32,7 +32,7 @@ from cotransport.numerics.backends import Backend, integrate, make_backend
 from cotransport.numerics.dare import CostWeights, reference_steps
 from cotransport.numerics.disturbance import realized_reference
 from cotransport.numerics.human import TrialRandomness
-from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.kinematics import RobotKinematics
 from cotransport.numerics.planning import (
     Plan,
     Planner,
@@ -173,7 +173,7 @@ class SimulatedWorld:
 
     def __init__(
         self,
-        kinematics: FetchKinematics,
+        kinematics: RobotKinematics,
         backend: Backend,
         human: FloatArray,
         theta_start: FloatArray,
@@ -195,7 +195,7 @@ class SimulatedWorld:
         lanes = len(self.human)
         base, theta = np.zeros((lanes, 2)), np.tile(self.theta_start, (lanes, 1))
         self.backend.reset(base, theta)
-        return self._observe(0, base, theta, np.zeros((lanes, 9)))
+        return self._observe(0, base, theta, np.zeros((lanes, self.kinematics.n_input)))
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
         return self.source.horizon(step, observed)
@@ -223,7 +223,7 @@ class ActuatorMirror:
     def __init__(
         self,
         actuators: Actuators,
-        kinematics: FetchKinematics,
+        kinematics: RobotKinematics,
         weights: CostWeights,
         lanes: int,
         dt_s: float,
@@ -233,7 +233,7 @@ class ActuatorMirror:
         self.actuators, self.kinematics, self.dt_s = actuators, kinematics, dt_s
         self.weights, self.score_error = weights, score_error
         self.compensate = compensate
-        self.motion = Motion(actuators, lanes, dt_s)
+        self.motion = Motion(actuators, lanes, dt_s, kinematics.n_input)
 
     def plan_from(
         self, obs: Observation, horizon: FloatArray
@@ -343,7 +343,7 @@ def run_lanes(
     ee[:, 0], thetas[:, 0], references[:, 0] = obs.ee_pose, obs.theta, obs.human
     bases[:, 0] = obs.base_xy
     costs = np.zeros((4, lanes, steps))  # tracking, MPC input, pose, executed input
-    commands = np.empty((lanes, steps, 9))
+    commands = np.empty((lanes, steps, planner0.kinematics.n_input))
     plan_seconds = np.empty(steps)
     sources: list[dict[str, int]] = []
     for t in range(steps):
@@ -394,7 +394,7 @@ def run_lanes(
 
 
 def run_closed_loop(
-    kinematics: FetchKinematics,
+    kinematics: RobotKinematics,
     config: PlannerConfig,
     r_tilde: FloatArray,
     theta_start: FloatArray,

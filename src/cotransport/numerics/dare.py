@@ -32,9 +32,11 @@ from cotransport.checks import (
 from cotransport.errors import ParameterError, UnknownNameError
 from cotransport.numerics import _kernels
 from cotransport.numerics.pose import ANGLES, wrap_angle
+from cotransport.numerics.robots import FETCH_ROBOT
 
 NX = 6
-NU = 9
+#: m, the inputs of the Fetch's u (its description's): what the wire's shapes follow.
+NU = FETCH_ROBOT.n_input
 #: D maps the positional disturbance ϖ ∈ R³ into the pose: orientation is not disturbed.
 D = np.vstack([np.eye(3), np.zeros((3, 3))])
 

@@ -14,10 +14,7 @@ from cotransport.checks import FloatArray, finite_float
 from cotransport.errors import ParameterError
 from cotransport.extras import requires_extra
 from cotransport.numerics.kinematics import (
-    BASE_JOINTS,
-    THETA_JOINTS,
-    TORSO_JOINT,
-    FetchKinematics,
+    RobotKinematics,
 )
 
 with requires_extra("sim", "MuJoCo backend"):
@@ -41,7 +38,7 @@ class MujocoBackend:
 
     def __init__(
         self,
-        kinematics: FetchKinematics,
+        kinematics: RobotKinematics,
         dt_s: float,
         timestep_s: float = 0.002,
         base_gain: float = 10_000.0,
@@ -49,28 +46,38 @@ class MujocoBackend:
         armature: float = 0.5,
     ) -> None:
         self.kinematics = kinematics
+        description = kinematics.robot.description
+        if description.planar_joints is None or description.torso_joint is None:
+            raise ParameterError(
+                "backend", "'kinematic' for a model without planar base joints and a torso "
+                "(MuJoCo drives the model's own)", "mujoco",
+            )  # fmt: skip
+        self._planar, self._torso_joint = description.planar_joints, description.torso_joint
+        self._theta_joints = kinematics.robot.theta_joints
         self.dt_s = finite_float(dt_s, "dt_s", minimum=0.0, strict=True)
         timestep = finite_float(timestep_s, "timestep_s", minimum=0.0, strict=True)
         self.substeps = round(self.dt_s / timestep)
         if self.substeps < 1 or abs(self.substeps * timestep - self.dt_s) > 1e-9:
             raise ParameterError("timestep_s", f"a whole fraction of dt_s = {dt_s}", timestep)
         self.model = self._build(kinematics, timestep, base_gain, arm_saturation, armature)
-        self._qpos = np.array([self.model.joint(n).qposadr[0] for n in THETA_JOINTS])
-        self._base = np.array([self.model.joint(n).qposadr[0] for n in BASE_JOINTS[:2]])
-        self._act_theta = np.array([self.model.actuator(n).id for n in THETA_JOINTS])
-        self._act_base = np.array([self.model.actuator(n).id for n in BASE_JOINTS[:2]])
-        self._torso = self.model.joint(TORSO_JOINT).qposadr[0]
+        self._qpos = np.array([self.model.joint(n).qposadr[0] for n in self._theta_joints])
+        self._base = np.array([self.model.joint(n).qposadr[0] for n in self._planar[:2]])
+        self._act_theta = np.array([self.model.actuator(n).id for n in self._theta_joints])
+        self._act_base = np.array([self.model.actuator(n).id for n in self._planar[:2]])
+        self._torso = self.model.joint(self._torso_joint).qposadr[0]
 
         self.data: list[mujoco.MjData] = []
 
     @staticmethod
     def _build(
-        kinematics: FetchKinematics,
+        kinematics: RobotKinematics,
         timestep: float,
         base_gain: float,
         arm_saturation: float,
         armature: float,
     ) -> mujoco.MjModel:
+        planar = kinematics.robot.description.planar_joints or ("", "", "")
+        torso = kinematics.robot.description.torso_joint
         spec = mujoco.MjSpec.from_file(str(kinematics.model_path))
         spec.option.timestep = timestep
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # stiff servos
@@ -83,11 +90,11 @@ class MujocoBackend:
             actuator = spec.add_actuator(
                 name=joint.name, target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT
             )
-            if joint.name == TORSO_JOINT:
+            if joint.name == torso:
                 actuator.set_to_position(kp=20_000.0, kv=2_000.0)
-            elif joint.name in BASE_JOINTS[:2]:
+            elif joint.name in planar[:2]:
                 actuator.set_to_velocity(kv=base_gain)
-            elif joint.name == THETA_JOINTS[0]:  # base heading: a velocity-controlled base
+            elif joint.name == planar[2]:  # base heading: a velocity-controlled base
                 actuator.set_to_velocity(kv=base_gain / 2.0)
             else:
                 # a gain above what the effort limit allows makes the clamped servo oscillate
@@ -102,7 +109,7 @@ class MujocoBackend:
             data.qpos[self._base] = xy
             data.qpos[self._qpos] = th
             data.qpos[self._torso] = self.kinematics.torso_height_m
-            data.ctrl[self.model.actuator(TORSO_JOINT).id] = self.kinematics.torso_height_m
+            data.ctrl[self.model.actuator(self._torso_joint).id] = self.kinematics.torso_height_m
             mujoco.mj_forward(self.model, data)
             self.data.append(data)
 

@@ -31,8 +31,7 @@ from cotransport.numerics.dare import CostWeights
 from cotransport.numerics.kinematics import (
     GIMBAL_LOCK_MARGIN_RAD,
     N_INPUT,
-    N_THETA,
-    FetchKinematics,
+    RobotKinematics,
 )
 
 
@@ -157,7 +156,7 @@ _SIN_LOCK_MARGIN = float(np.sin(GIMBAL_LOCK_MARGIN_RAD))
 
 
 def score_candidates(
-    kinematics: FetchKinematics,
+    kinematics: RobotKinematics,
     weights: CostWeights,
     candidates: FloatArray,
     base_xy: FloatArray,
@@ -181,11 +180,11 @@ def score_candidates(
     trials, n = candidates.shape[:2]
     H = r_horizon.shape[1] - 1
     cost = np.empty((trials, n))
-    u0 = np.empty((trials, n, N_INPUT))
+    u0 = np.empty((trials, n, kinematics.n_input))
     pose = np.empty((trials, n, 6))
     locked = np.empty((trials, n), dtype=np.bool_)  # the kernel writes 0 or 1
     _kernels.evaluate(
-        *kinematics.chain, N_THETA, trials * n, n, H,
+        *kinematics.chain, kinematics.n_theta, trials * n, n, H,
         np.ascontiguousarray(candidates), np.ascontiguousarray(base_xy),
         np.ascontiguousarray(theta0), np.ascontiguousarray(r_horizon),
         int(score_error is ScoreError.CURRENT), float(dt_s), _SIN_LOCK_MARGIN,
@@ -245,7 +244,7 @@ class Scorer(Protocol):
 class LocalScorer:
     """:func:`score_candidates` in this process, block by block."""
 
-    def __init__(self, kinematics: FetchKinematics) -> None:
+    def __init__(self, kinematics: RobotKinematics) -> None:
         self.kinematics = kinematics
 
     def score(self, block: Block) -> CandidateScores:
@@ -294,7 +293,7 @@ class Planner:
     """
 
     def __init__(
-        self, kinematics: FetchKinematics, config: PlannerConfig, scorer: Scorer | None = None
+        self, kinematics: RobotKinematics, config: PlannerConfig, scorer: Scorer | None = None
     ) -> None:
         self.kinematics = kinematics
         self.config = config

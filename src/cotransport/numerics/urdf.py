@@ -33,6 +33,7 @@ class Joint:
         axis: (3,) in the joint frame.
         lower, upper: Position limits (m or rad); ±inf where the file gives none.
         velocity: Speed limit (m/s or rad/s); inf where the file gives none.
+        has_limit: Whether the file gives the joint a ``<limit>`` element.
     """
 
     name: str
@@ -44,6 +45,7 @@ class Joint:
     lower: float
     upper: float
     velocity: float
+    has_limit: bool = True
 
 
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> FloatArray:
@@ -100,16 +102,30 @@ def _joint(element: ET.Element) -> Joint:
         lower=lower,
         upper=upper,
         velocity=velocity,
+        has_limit=limit is not None,
     )
 
 
 class UrdfModel:
-    """The joints of a URDF file, by name, and the chain from its root to any link."""
+    """The joints of a URDF file, by name, and the chain from its root to any link.
+
+    Attributes:
+        joints: Every ``<joint>``, by name.
+        links: Every ``<link>``'s name.
+        cylinders: The radius (m) of each link whose first collision shape is a cylinder
+            (a wheel's, where the file models it).
+    """
 
     def __init__(self, path: Path) -> None:
         root = ET.parse(path).getroot()
-        self.joints = {j.name: j for j in map(_joint, root.iter("joint"))}
+        self.joints = {j.name: j for j in map(_joint, root.findall("joint"))}
         self._by_child = {j.child: j for j in self.joints.values()}
+        self.links = frozenset(link.get("name", "") for link in root.findall("link"))
+        self.cylinders: dict[str, float] = {}
+        for link in root.findall("link"):
+            cylinder = link.find("collision/geometry/cylinder")
+            if cylinder is not None and cylinder.get("radius") is not None:
+                self.cylinders[link.get("name", "")] = float(cylinder.get("radius", "0"))
 
     def chain_to(self, link: str) -> list[Joint]:
         """The joints from the root link down to ``link``, in order."""
