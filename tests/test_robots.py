@@ -275,3 +275,18 @@ def test_the_mujoco_backend_refuses_a_model_without_planar_joints(
     with pytest.raises(ParameterError) as caught:
         make_backend("mujoco", tiago, DT)
     assert caught.value.name == "backend"
+
+
+def test_a_model_from_a_missing_package_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    from importlib.metadata import PackageNotFoundError
+
+    from cotransport.errors import MissingExtraError
+    from cotransport.numerics import robots
+
+    def missing(name: str) -> None:
+        raise PackageNotFoundError(name)
+
+    monkeypatch.setattr(robots, "distribution", missing)
+    with pytest.raises(MissingExtraError) as caught:
+        model_file(TIAGO.model)
+    assert (caught.value.extra, caught.value.module) == ("robots", "example-robot-data")
