@@ -19,6 +19,7 @@ from cotransport.numerics.pose import pose_error
 from cotransport.numerics.robots import (
     FETCH,
     FETCH_ROBOT,
+    PR2,
     TIAGO,
     BaseType,
     RobotDescription,
@@ -290,3 +291,89 @@ def test_a_model_from_a_missing_package_names_the_extra(monkeypatch: pytest.Monk
     with pytest.raises(MissingExtraError) as caught:
         model_file(TIAGO.model)
     assert (caught.value.extra, caught.value.module) == ("robots", "example-robot-data")
+
+
+# ---------------------------------------------------------------------------------- PR2
+
+
+@pytest.fixture(scope="module")
+def pr2() -> RobotKinematics:
+    return RobotKinematics(PR2)
+
+
+def test_an_omnidirectional_base_adds_vy_and_nothing_else(pr2: RobotKinematics) -> None:
+    assert (pr2.n_theta, pr2.n_input, pr2.translation_inputs) == (8, 10, 2)
+    assert pr2.robot.input_names[:3] == ("vx", "vy", "eta")
+    rng = np.random.default_rng(5)
+    thetas = random_theta(pr2, rng, 200)
+    base_xy = rng.uniform(-3, 3, (200, 2))
+    result = pr2.evaluate(thetas, DT)
+    poses = pr2.ee_pose(base_xy, thetas)
+    for i in np.flatnonzero(~result.gimbal_locked):
+        ref = pr2.ee_pose_pinocchio(base_xy[i], thetas[i])
+        assert np.max(np.abs(pose_error(poses[i], ref))) < 1e-12
+        np.testing.assert_allclose(
+            result.B[i], pr2.input_matrix_pinocchio(thetas[i], DT), rtol=0, atol=1e-12
+        )
+    phi = thetas[:, 0]
+    np.testing.assert_allclose(result.B[:, 0, 1], -DT * np.sin(phi), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(result.B[:, 1, 1], DT * np.cos(phi), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(result.B[:, 2:, :2], 0.0)
+    # moving the base by (vx, vy) in its own frame moves the EE by the same in the world
+    theta = thetas[0]
+    step = 1e-4 * np.array([np.cos(phi[0]) * 0.3 - np.sin(phi[0]) * 0.7,
+                            np.sin(phi[0]) * 0.3 + np.cos(phi[0]) * 0.7])  # fmt: skip
+    moved = pose_error(pr2.ee_pose(step, theta), pr2.ee_pose(np.zeros(2), theta))
+    np.testing.assert_allclose(moved, result.B[0, :, :2] @ [0.3, 0.7] * 1e-4 / DT, atol=1e-15)
+
+
+def test_pr2s_input_matrix_matches_finite_differences(pr2: RobotKinematics) -> None:
+    rng = np.random.default_rng(6)
+    h = 1e-6
+    for theta in random_theta(pr2, rng, 20):
+        B = pr2.evaluate_checked(theta, DT).B
+        fd = np.empty((6, pr2.n_theta))
+        for j in range(pr2.n_theta):
+            step = np.zeros(pr2.n_theta)
+            step[j] = h
+            plus = pr2.ee_pose(np.zeros(2), theta + step)
+            minus = pr2.ee_pose(np.zeros(2), theta - step)
+            fd[:, j] = pose_error(plus, minus) / (2 * h)
+        np.testing.assert_allclose(B[:, 2:] / DT, fd, rtol=0, atol=1e-6)
+
+
+def test_pr2s_carry_posture_and_limits(pr2: RobotKinematics) -> None:
+    pose = pr2.ee_pose(np.zeros(2), pr2.carry_posture)
+    assert np.max(np.abs(pose[3:])) < 1e-12
+    assert abs(pose[1]) < 1e-12
+    assert 0.7 < pose[0] < 0.72
+    J = pr2.evaluate(pr2.carry_posture, 1.0).B[:, 2:]
+    assert np.linalg.svd(J, compute_uv=False)[-1] > 0.25
+    assert tuple(pr2.limits.u_max[:3]) == (1.0, 1.0, 1.0)
+    # vx on its own, then [vy, η, arm] as a differential base's [v, η, arm]
+    theta = pr2.carry_posture
+    u = np.array([[2.0, -3.0, 0.5, np.nan, 0.0, 100.0, 0.0, 0.0, 0.0, np.inf]])
+    clipped = pr2.limits.clip_command(u, theta[None], DT)
+    assert clipped[0, 0] == 1.0
+    assert clipped[0, 1] == -1.0
+    assert clipped[0, 3] == 0.0
+    low, high = pr2.limits.rate_bounds(theta, DT)
+    assert np.all(clipped[0, 2:] >= low)
+    assert np.all(clipped[0, 2:] <= high)
+    assert clipped[0, 9] == pr2.limits.u_max[9]
+
+
+def test_the_planner_and_the_kinematic_backend_refuse_an_omnidirectional_base(
+    pr2: RobotKinematics,
+) -> None:
+    from cotransport.numerics.backends import KinematicBackend
+    from cotransport.numerics.dare import CostWeights
+    from cotransport.numerics.planning import Planner, PlannerConfig
+
+    config = PlannerConfig(weights=CostWeights.paper(1000.0, 0.4), variant=Variant.PO_HU)
+    with pytest.raises(ParameterError) as caught:
+        Planner(pr2, config)
+    assert caught.value.name == "base"
+    with pytest.raises(ParameterError) as caught:
+        KinematicBackend(pr2, DT)
+    assert caught.value.name == "base"

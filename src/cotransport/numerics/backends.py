@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from cotransport.checks import FloatArray, finite_float
-from cotransport.errors import UnknownNameError
+from cotransport.errors import ParameterError, UnknownNameError
 from cotransport.numerics.actuators import IDEAL, Actuators, Motion
 from cotransport.numerics.kinematics import RobotKinematics
 
@@ -48,6 +48,8 @@ class KinematicBackend:
     """Exact integration of the kinematic model."""
 
     def __init__(self, kinematics: RobotKinematics, dt_s: float) -> None:
+        if kinematics.translation_inputs != 1:  # integrate() drives v along the heading
+            raise ParameterError("base", "a differential base", kinematics.robot.description.base)
         self.kinematics = kinematics
         self.dt_s = finite_float(dt_s, "dt_s", minimum=0.0, strict=True)
         self.base_xy: FloatArray = np.zeros((0, 2))

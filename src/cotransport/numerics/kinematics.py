@@ -80,7 +80,7 @@ class Evaluation(NamedTuple):
     """Kinematics of a batch of configurations θ (shape (..., 8))."""
 
     ee_pose_xi: FloatArray  # (..., 6): EE position in Ξ, then roll, pitch, yaw
-    B: FloatArray  # (..., 6, 9): input matrix of s(k+1) = s(k) + B u(k)
+    B: FloatArray  # (..., 6, m): input matrix of s(k+1) = s(k) + B u(k); the Fetch's m = 9
     gimbal_locked: NDArray[np.bool_]  # (...,): pitch within GIMBAL_LOCK_MARGIN_RAD of ±π/2
 
 
@@ -91,12 +91,15 @@ class Limits:
     Attributes:
         theta_lower: (8,) lower position limits (rad); -inf for continuous joints and φ.
         theta_upper: (8,) upper position limits (rad); +inf for continuous joints and φ.
-        u_max: (9,) symmetric speed limits of u: v (m/s), η and the arm joints (rad/s).
+        u_max: (9,) symmetric speed limits of u: v (m/s), η and the arm joints (rad/s);
+            an omnidirectional base's (10,): vx, vy (m/s), η and the arm joints.
+        translation_inputs: The base's inputs before θ's rates in u: 1 (v), or 2 (vx, vy).
     """
 
     theta_lower: FloatArray
     theta_upper: FloatArray
     u_max: FloatArray
+    translation_inputs: int = 1
 
     def __post_init__(self) -> None:
         for name in ("theta_lower", "theta_upper", "u_max"):  # as the kernels read them
@@ -120,7 +123,7 @@ class Limits:
 
     def rate_bounds(self, theta: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
         """The interval of rates (..., 8) of θ's joints that :meth:`clip_command` allows."""
-        u_max = self.u_max[1:]
+        u_max = self.u_max[self.translation_inputs :]
         theta = np.asarray(theta, dtype=np.float64)
         with np.errstate(invalid="ignore", over="ignore"):  # θ infinite or huge
             low = np.maximum(np.minimum((self.theta_lower - theta) / dt_s, u_max), -u_max)
@@ -142,6 +145,10 @@ class Limits:
         dozen operations on a few numbers, and it runs on every command.
         """
         u = np.ascontiguousarray(u, dtype=np.float64)
+        if self.translation_inputs == 2:  # vx alone, then [vy, η, arm] as [v, η, arm]
+            vx = np.nan_to_num(np.clip(u[..., :1], -self.u_max[0], self.u_max[0]), nan=0.0)
+            inner = Limits(self.theta_lower, self.theta_upper, self.u_max[1:])
+            return np.concatenate([vx, inner.clip_command(u[..., 1:], theta, dt_s)], axis=-1)
         lanes = u.shape[:-1]
         theta = np.ascontiguousarray(theta, dtype=np.float64)
         if theta.shape[:-1] != lanes:
@@ -189,9 +196,9 @@ class RobotKinematics:
                     "torso_height_m", f"a height in [{torso.lower}, {torso.upper}] m", height
                 )
             description = description.with_held(torso_name, height)
-        if description.base is not BaseType.DIFFERENTIAL:
-            raise ParameterError("base", "a differential base (its input map)", description.base)
         self.robot = load_robot(description)
+        #: The base's inputs before θ's rates in u: v, or vx and vy.
+        self.translation_inputs = 1 if description.base is BaseType.DIFFERENTIAL else 2
         self.urdf = self.robot.urdf
         self.model_path = self.robot.model_path
         self.torso_height_m = self.robot.held[torso_name] if torso_name else 0.0
@@ -221,6 +228,7 @@ class RobotKinematics:
             theta_lower=np.array(lower),  # -inf for continuous joints and φ
             theta_upper=np.array(upper),
             u_max=np.array(speed),
+            translation_inputs=self.translation_inputs,
         )
 
     def _read_chain(self) -> Chain:
@@ -324,7 +332,10 @@ class RobotKinematics:
         B = np.zeros((6, self.n_input))
         B[0, 0] = np.cos(theta[0])
         B[1, 0] = np.sin(theta[0])
-        B[:, 1:] = J_theta
+        if self.translation_inputs == 2:
+            B[0, 1] = -np.sin(theta[0])
+            B[1, 1] = np.cos(theta[0])
+        B[:, self.translation_inputs :] = J_theta
         return dt_s * B
 
     # ------------------------------------------------------------------ batched kernel
@@ -339,12 +350,17 @@ class RobotKinematics:
         batch = theta.shape[:-1]
         m = math.prod(batch)
         pose = np.empty((*batch, 6))
-        B = np.empty((*batch, 6, self.n_input))
+        B = np.empty((*batch, 6, self.n_theta + 1))
         status = np.empty(batch, dtype=np.uint8)
         _kernels.chain_fk(
             *self.chain, self.n_theta, m, theta, float(dt_s),
             np.sin(GIMBAL_LOCK_MARGIN_RAD), pose, B, status,
         )  # fmt: skip
+        if self.translation_inputs == 2:  # vy: the base's y axis, (−sin φ, cos φ) in the world
+            vy = np.zeros((*batch, 6, 1))
+            vy[..., 0, 0] = -dt_s * np.sin(theta[..., 0])
+            vy[..., 1, 0] = dt_s * np.cos(theta[..., 0])
+            B = np.concatenate([B[..., :1], vy, B[..., 1:]], axis=-1)
         return Evaluation(pose, B, status.view(np.bool_))
 
     def evaluate_checked(self, theta: FloatArray, dt_s: float) -> Evaluation:

@@ -295,6 +295,11 @@ class Planner:
     def __init__(
         self, kinematics: RobotKinematics, config: PlannerConfig, scorer: Scorer | None = None
     ) -> None:
+        if kinematics.translation_inputs != 1:  # the kernels' u is [v, η, arm]
+            raise ParameterError(
+                "base", "a differential base (the planner's kernels score u = [v, η, arm])",
+                kinematics.robot.description.base,
+            )  # fmt: skip
         self.kinematics = kinematics
         self.config = config
         self.local = LocalScorer(kinematics)

@@ -457,8 +457,45 @@ TIAGO = RobotDescription(
     wheels=("wheel_left_joint", "wheel_right_joint"),
 )
 
+#: Willow Garage's PR2, from example-robot-data's ``pr2.urdf`` (the ``[robots]`` extra): an
+#: omnidirectional base (u = [vx, vy, η, 7 arm rates] ∈ R¹⁰), the right arm to
+#: ``r_gripper_tool_frame``, the torso held at 0.15 m (of 0 to 0.31 m) and the left arm
+#: held up and away from the body. The model's casters are fixed joints, so the base's
+#: speed limits are the record's (1.0 m/s, 1.0 m/s, 1.0 rad/s; assumed, not measured).
+PR2 = RobotDescription(
+    name="pr2",
+    model="example-robot-data:robots/pr2_description/urdf/pr2.urdf",
+    base=BaseType.OMNIDIRECTIONAL,
+    base_link="base_footprint",
+    arm_root="torso_lift_link",
+    tool_frame="r_gripper_tool_frame",
+    # heading 0, the gripper level (to 1e-15) and ahead of the base (0.71 m, y = 0) at
+    # 0.98 m height, every bounded joint at least 0.78 rad from its limits, smallest singular
+    # value of J 0.25; found as TIAGo's.
+    carry_posture=(
+        0.0,
+        -0.16538193450326671,
+        0.2571041468894322,
+        -1.0708561931410692,
+        -1.5149230631897357,
+        2.992132503919546,
+        -1.2476293679653352,
+        -2.063701715734353,
+    ),
+    namespace="pr20",
+    held=(
+        ("torso_lift_joint", 0.15),
+        ("l_shoulder_pan_joint", 1.5),
+        ("l_shoulder_lift_joint", 0.0),
+        ("l_upper_arm_roll_joint", 1.5),
+        ("l_elbow_flex_joint", -2.0),
+    ),
+    torso_joint="torso_lift_joint",
+    base_speed=(1.0, 1.0, 1.0),
+)
+
 #: The robots that come with the project, by name.
-ROBOTS = {d.name: d for d in (FETCH, TIAGO)}
+ROBOTS = {d.name: d for d in (FETCH, TIAGO, PR2)}
 
 
 def robot(name: str) -> RobotDescription:
