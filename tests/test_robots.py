@@ -363,17 +363,57 @@ def test_pr2s_carry_posture_and_limits(pr2: RobotKinematics) -> None:
     assert clipped[0, 9] == pr2.limits.u_max[9]
 
 
-def test_the_planner_and_the_kinematic_backend_refuse_an_omnidirectional_base(
-    pr2: RobotKinematics,
-) -> None:
-    from cotransport.numerics.backends import KinematicBackend
+def test_the_scoring_without_the_fused_kernel_is_the_kernels() -> None:
+    """The pass an omnidirectional base is scored with, on the Fetch: the fused kernel's."""
     from cotransport.numerics.dare import CostWeights
-    from cotransport.numerics.planning import Planner, PlannerConfig
+    from cotransport.numerics.planning import ScoreError, _score_in_numpy, score_candidates
 
-    config = PlannerConfig(weights=CostWeights.paper(1000.0, 0.4), variant=Variant.PO_HU)
+    kin = FetchKinematics()
+    rng = np.random.default_rng(7)
+    theta0 = kin.carry_posture + rng.uniform(-0.2, 0.2, (3, kin.n_theta))
+    candidates = theta0[:, None] + rng.uniform(-0.05, 0.05, (3, 6, kin.n_theta))
+    candidates[:, 0] = theta0
+    base_xy = rng.uniform(-1, 1, (3, 2))
+    r = kin.ee_pose(base_xy, theta0)[:, None] + rng.normal(0, 0.02, (3, 9, 6))
+    weights = CostWeights.paper(1000.0, 0.4, kappa=2.0)
+    for error in (ScoreError.CANDIDATE, ScoreError.CURRENT):
+        fused = score_candidates(kin, weights, candidates, base_xy, theta0, r, DT, error)
+        plain = _score_in_numpy(kin, weights, candidates, base_xy, theta0, r, DT, error)
+        np.testing.assert_allclose(plain.cost, fused.cost, rtol=1e-12)
+        np.testing.assert_allclose(plain.u0, fused.u0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(plain.ee_pose, fused.ee_pose, rtol=0, atol=1e-12)
+
+
+def test_an_omnidirectional_base_moves_on_the_exact_arc(pr2: RobotKinematics) -> None:
+    from cotransport.numerics.backends import integrate
+
+    theta = pr2.carry_posture[None] + 0.0
+    theta[0, 0] = 0.3
+    u = np.zeros((1, pr2.n_input))
+    u[0, :3] = 0.4, -0.3, 0.8
+    base, theta_next, _ = integrate(pr2, np.zeros((1, 2)), theta, u, DT)
+    steps, xy, phi = 10_000, np.zeros(2), 0.3  # the same motion in fine Euler steps
+    for _ in range(steps):
+        heading = phi + 0.5 * 0.8 * DT / steps
+        c, s = np.cos(heading), np.sin(heading)
+        xy += DT / steps * np.array([c * 0.4 + s * 0.3, s * 0.4 - c * 0.3])
+        phi += 0.8 * DT / steps
+    np.testing.assert_allclose(base[0], xy, rtol=0, atol=1e-12)
+    assert theta_next[0, 0] == pytest.approx(0.3 + 0.08)
+
+
+@pytest.mark.parametrize("trajectory", ["A", "B"])
+def test_pr2_runs_in_process(pr2: RobotKinematics, trajectory: str) -> None:
+    for variant in (Variant.PO_HU, Variant.NPO_HU):
+        spec = RunSpec(trajectory=trajectory, trials=2, seed=0, algorithms=[variant])
+        result = run_trials(spec, variant, range(2), kinematics=pr2)
+        assert np.all(np.isfinite(result.cost_total))
+        assert result.commands.shape[-1] == 10
+        assert np.max(np.abs(result.commands[..., 1])) > 0.01  # it drives sideways
+        assert np.all(np.abs(result.commands) <= pr2.limits.u_max)
+        start = spec.nominal(pr2)[0]
+        np.testing.assert_allclose(result.ee_poses[:, 0], np.broadcast_to(start, (2, 6)))
+    spec = RunSpec(trajectory=trajectory, R=np.eye(9).tolist())
     with pytest.raises(ParameterError) as caught:
-        Planner(pr2, config)
-    assert caught.value.name == "base"
-    with pytest.raises(ParameterError) as caught:
-        KinematicBackend(pr2, DT)
-    assert caught.value.name == "base"
+        run_trials(spec, Variant.PO_HU, [0], kinematics=pr2)
+    assert caught.value.name == "R"

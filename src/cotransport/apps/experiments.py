@@ -36,6 +36,7 @@ from cotransport.checks import positive_int
 from cotransport.errors import ParameterError
 from cotransport.numerics.backends import make_backend
 from cotransport.numerics.closed_loop import ClosedLoopResult, HorizonSource, run_closed_loop
+from cotransport.numerics.dare import NU, CostWeights
 from cotransport.numerics.human import trial_randomness
 from cotransport.numerics.kinematics import FetchKinematics, RobotKinematics
 from cotransport.numerics.planning import Variant
@@ -137,6 +138,18 @@ def horizon_source(spec: RunSpec, lstm_weights: str = "") -> HorizonSource | Non
     return LstmPredictor(horizon=spec.horizon_steps, weights=weights)
 
 
+def robot_weights(spec: RunSpec, kinematics: RobotKinematics) -> CostWeights | None:
+    """The run's weights for a robot whose u is not the Fetch's size (None: the run's own):
+    R = c·I_m for the run's scale c; a full R of the run's is the Fetch's size, refused."""
+    n = kinematics.n_input
+    if n == NU:
+        return None
+    if isinstance(spec.R, list):
+        raise ParameterError("R", f"a scale for {kinematics.robot.name} (its u has {n} entries)")
+    w = spec.weights()
+    return CostWeights(Q=w.Q, R=spec.R * np.eye(n), Sigma=w.Sigma, kappa=w.kappa, n_input=n)
+
+
 def run_trials(
     spec: RunSpec,
     variant: Variant,
@@ -151,7 +164,7 @@ def run_trials(
             "human", "a simulated or recorded human in process (a tracked one needs the "
             "services: the sim's or the Fetch bridge's tracker)", "tracked",
         )  # fmt: skip
-    planner = spec.planner_config(variant)
+    planner = spec.planner_config(variant, robot_weights(spec, kin))
     r_tilde = spec.nominal(kin)
     rnd = trial_randomness(spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates)
     recorded = spec.human is HumanSource.RECORDED

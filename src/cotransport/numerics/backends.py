@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from cotransport.checks import FloatArray, finite_float
-from cotransport.errors import ParameterError, UnknownNameError
+from cotransport.errors import UnknownNameError
 from cotransport.numerics.actuators import IDEAL, Actuators, Motion
 from cotransport.numerics.kinematics import RobotKinematics
 
@@ -48,8 +48,6 @@ class KinematicBackend:
     """Exact integration of the kinematic model."""
 
     def __init__(self, kinematics: RobotKinematics, dt_s: float) -> None:
-        if kinematics.translation_inputs != 1:  # integrate() drives v along the heading
-            raise ParameterError("base", "a differential base", kinematics.robot.description.base)
         self.kinematics = kinematics
         self.dt_s = finite_float(dt_s, "dt_s", minimum=0.0, strict=True)
         self.base_xy: FloatArray = np.zeros((0, 2))
@@ -71,6 +69,14 @@ def integrate(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Apply u (trials, 9) for dt_s exactly: returns (base_xy, θ, u as executed)."""
     u = kinematics.limits.clip_command(u, theta, dt_s)
+    if kinematics.translation_inputs == 2:  # (vx, vy) in the base frame, turning at η
+        half_turn = 0.5 * u[:, 2] * dt_s
+        heading = theta[:, 0] + half_turn
+        c, s = np.cos(heading), np.sin(heading)
+        scale = dt_s * np.sinc(half_turn / np.pi)  # the exact arc, as the differential's
+        step = np.column_stack([c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1]])
+        base_next = base_xy + scale[:, None] * step
+        return base_next, kinematics.limits.clip_theta(theta + dt_s * u[:, 2:]), u
     v, eta = u[:, 0], u[:, 1]
     half_turn = 0.5 * eta * dt_s
     chord = v * dt_s * np.sinc(half_turn / np.pi)  # exact arc: chord = 2 v/η sin(η τ / 2)

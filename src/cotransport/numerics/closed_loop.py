@@ -270,7 +270,7 @@ class ActuatorMirror:
             self.weights.Q, self.weights.R, W,
         )  # fmt: skip
         u = u_mpc.copy()
-        u[:, 1:] += (theta_bar - theta0) / self.dt_s
+        u[:, self.kinematics.translation_inputs :] += (theta_bar - theta0) / self.dt_s
         return u, u_mpc
 
     def command(

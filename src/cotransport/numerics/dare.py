@@ -50,32 +50,41 @@ class CostWeights:
         R: (9, 9) input weight, positive definite.
         Sigma: (3, 3) covariance of ϖ (m² per step), positive semi-definite.
         kappa: Weight of the pose change ‖θ̄ − θ₀‖² (per rad²), >= 0.
+        n_input: m, the size of u and of R (the Fetch's 9 unless the robot's differs).
     """
 
     Q: FloatArray
     R: FloatArray
     Sigma: FloatArray
     kappa: float = 1.0
+    n_input: int = NU
     R_inv: FloatArray = field(init=False, repr=False, compare=False)
     S: FloatArray = field(init=False, repr=False, compare=False)  # D Σ Dᵀ, (6, 6)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "Q", symmetric_matrix(self.Q, "Q", NX, definite=False))
-        set_(self, "R", symmetric_matrix(self.R, "R", NU, definite=True))
+        set_(self, "R", symmetric_matrix(self.R, "R", self.n_input, definite=True))
         set_(self, "Sigma", symmetric_matrix(self.Sigma, "Sigma", 3, definite=False))
         set_(self, "kappa", finite_float(self.kappa, "kappa", minimum=0.0))
         set_(self, "R_inv", np.ascontiguousarray(np.linalg.inv(self.R)))
         set_(self, "S", np.ascontiguousarray(D @ self.Sigma @ D.T))
 
     @classmethod
-    def paper(cls, Q_scale: float, q: float, kappa: float = 1.0, sigma: str = "std") -> CostWeights:
-        """Q = Q_scale·I₆, R = I₉ and Σ from :func:`sigma_from_q`: the paper's settings."""
-        return cls(Q=Q_scale * np.eye(NX), R=np.eye(NU), Sigma=sigma_from_q(q, sigma), kappa=kappa)
+    def paper(
+        cls, Q_scale: float, q: float, kappa: float = 1.0, sigma: str = "std", n_input: int = NU
+    ) -> CostWeights:
+        """Q = Q_scale·I₆, R = I_m and Σ from :func:`sigma_from_q`: the paper's settings."""
+        return cls(
+            Q=Q_scale * np.eye(NX), R=np.eye(n_input), Sigma=sigma_from_q(q, sigma), kappa=kappa,
+            n_input=n_input,
+        )  # fmt: skip
 
     def without_uncertainty(self) -> CostWeights:
         """The same weights with Σ = 0 (the PO-NHU baseline scores candidates this way)."""
-        return CostWeights(Q=self.Q, R=self.R, Sigma=np.zeros((3, 3)), kappa=self.kappa)
+        return CostWeights(
+            Q=self.Q, R=self.R, Sigma=np.zeros((3, 3)), kappa=self.kappa, n_input=self.n_input
+        )
 
 
 #: The paper's per-axis magnitudes of the human disturbance (x, y, z), "meters".
@@ -157,7 +166,7 @@ def solve_dare(
         ParameterError: A wrong shape, a non-finite entry, H < 1, an empty batch, or
             batch shapes that do not broadcast.
     """
-    B = as_float_array(B, "B", (*np.shape(B)[:-2], NX, NU))
+    B = as_float_array(B, "B", (*np.shape(B)[:-2], NX, weights.n_input))
     r_tilde = as_float_array(r_tilde, "r_tilde", (*np.shape(r_tilde)[:-2], None, NX))
     if r_tilde.shape[-2] < 2:
         raise ParameterError("r_tilde", "a horizon of H+1 >= 2 poses (H >= 1)", r_tilde.shape)
@@ -197,16 +206,17 @@ def _solve(
     else:
         group = 1
         d_flat = np.ascontiguousarray(np.broadcast_to(d, (*batch, H, NX)))
-    B_flat = np.ascontiguousarray(np.broadcast_to(B, (*batch, NX, NU)))
+    nu = weights.n_input
+    B_flat = np.ascontiguousarray(np.broadcast_to(B, (*batch, NX, nu)))
     e_flat = np.ascontiguousarray(np.broadcast_to(e0, (*batch, NX)))
     c_flat = np.ascontiguousarray(np.broadcast_to(terminal, batch), dtype=np.float64)
     cost = np.empty(batch)
-    u0 = np.empty((*batch, NU))
+    u0 = np.empty((*batch, nu))
     P0 = np.empty((*batch, NX, NX))
     p0 = np.empty((*batch, NX))
     c0 = np.empty(batch)
     _kernels.dare(
-        m, NU, H, group, B_flat, d_flat, e_flat, c_flat,
+        m, nu, H, group, B_flat, d_flat, e_flat, c_flat,
         weights.Q, weights.R_inv, weights.S, cost, u0, P0, p0, c0,
     )  # fmt: skip
     return DareSolution(cost, u0, P0, p0, c0)
@@ -242,7 +252,7 @@ def dare_reference(
     Args:
         B: (6, 9). r_tilde: (H+1, 6). e0: (6,). See :func:`solve_dare`.
     """
-    B = as_float_array(B, "B", (NX, NU))
+    B = as_float_array(B, "B", (NX, weights.n_input))
     r_tilde = as_float_array(r_tilde, "r_tilde", (None, NX))
     e0 = as_float_array(e0, "e0", (NX,))
     H = positive_int(r_tilde.shape[0] - 1, "horizon H")
@@ -251,8 +261,8 @@ def dare_reference(
     P = np.empty((H + 1, NX, NX))
     p = np.empty((H + 1, NX))
     c = np.empty(H + 1)
-    K = np.empty((H, NU, NX))
-    k_ff = np.empty((H, NU))
+    K = np.empty((H, weights.n_input, NX))
+    k_ff = np.empty((H, weights.n_input))
     P[H], p[H], c[H] = Q, 0.0, terminal_cost
     for k in range(H - 1, -1, -1):
         Pn, pn, dk = P[k + 1], p[k + 1], d[k]

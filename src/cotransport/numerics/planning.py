@@ -27,12 +27,13 @@ from numpy.typing import NDArray
 from cotransport.checks import FloatArray, finite_float, positive_int
 from cotransport.errors import GimbalLockError, ParameterError, UnknownNameError
 from cotransport.numerics import _kernels
-from cotransport.numerics.dare import CostWeights
+from cotransport.numerics.dare import CostWeights, _solve, reference_steps
 from cotransport.numerics.kinematics import (
     GIMBAL_LOCK_MARGIN_RAD,
     N_INPUT,
     RobotKinematics,
 )
+from cotransport.numerics.pose import ANGLES, wrap_angle
 
 
 class Variant(StrEnum):
@@ -177,6 +178,10 @@ def score_candidates(
         dt_s: τ (s).
         score_error: Which e₀ scores a candidate (module docstring).
     """
+    if kinematics.translation_inputs != 1:
+        return _score_in_numpy(
+            kinematics, weights, candidates, base_xy, theta0, r_horizon, dt_s, score_error
+        )
     trials, n = candidates.shape[:2]
     H = r_horizon.shape[1] - 1
     cost = np.empty((trials, n))
@@ -191,6 +196,31 @@ def score_candidates(
         weights.kappa, weights.Q, weights.R_inv, weights.S, cost, u0, pose, locked,
     )  # fmt: skip
     return CandidateScores(cost, u0, pose, locked)
+
+
+def _score_in_numpy(
+    kinematics: RobotKinematics,
+    weights: CostWeights,
+    candidates: FloatArray,
+    base_xy: FloatArray,
+    theta0: FloatArray,
+    r_horizon: FloatArray,
+    dt_s: float,
+    score_error: ScoreError,
+) -> CandidateScores:
+    """:func:`score_candidates`' pass for a base the fused kernel does not take (its u is
+    [v, η, arm]): B(θ̄) and the poses by the kinematics, then the same DARE kernel."""
+    ev = kinematics.evaluate(candidates, dt_s)  # (trials, N, 6), (trials, N, 6, m)
+    pose = ev.ee_pose_xi.copy()
+    pose[..., :2] += base_xy[:, None]
+    at = kinematics.ee_pose(base_xy, theta0)[:, None] if score_error is ScoreError.CURRENT else pose
+    e0 = np.broadcast_to(at - r_horizon[:, None, 0], pose.shape).copy()
+    e0[..., ANGLES] = wrap_angle(e0[..., ANGLES])
+    terminal = weights.kappa * np.sum((candidates - theta0[:, None]) ** 2, axis=-1)
+    d = reference_steps(np.array(r_horizon, dtype=np.float64))[:, None]  # (trials, 1, H, 6)
+    solution = _solve(ev.B, d, e0, weights, terminal, candidates.shape[:2])
+    cost = np.where(ev.gimbal_locked, np.inf, solution.cost)
+    return CandidateScores(cost, solution.u0, pose, ev.gimbal_locked)
 
 
 class Block(NamedTuple):
@@ -295,11 +325,6 @@ class Planner:
     def __init__(
         self, kinematics: RobotKinematics, config: PlannerConfig, scorer: Scorer | None = None
     ) -> None:
-        if kinematics.translation_inputs != 1:  # the kernels' u is [v, η, arm]
-            raise ParameterError(
-                "base", "a differential base (the planner's kernels score u = [v, η, arm])",
-                kinematics.robot.description.base,
-            )  # fmt: skip
         self.kinematics = kinematics
         self.config = config
         self.local = LocalScorer(kinematics)
@@ -331,7 +356,7 @@ class Planner:
 
     def _project_on_null_space(self, theta0: FloatArray, offsets: FloatArray) -> FloatArray:
         """Keep each offset's norm, turn it into the null space of J(θ₀) (6 x 8, rank 6)."""
-        J = self.kinematics.evaluate(theta0, 1.0).B[..., 1:]  # (trials, 6, 8)
+        J = self.kinematics.evaluate(theta0, 1.0).B[..., self.kinematics.translation_inputs :]
         null = np.linalg.svd(J)[2][:, 6:, :]  # (trials, 2, 8), orthonormal rows
         projected = np.einsum("tki,tni->tnk", null, offsets) @ null  # (trials, N-1, 8)
         scale = _norms(offsets) / np.maximum(_norms(projected), 1e-300)
@@ -375,14 +400,23 @@ class Planner:
         cfg, theta0, limits = self.config, block.theta0, self.kinematics.limits
         (k, n), nq = costs.shape, theta0.shape[1]
         theta_bar, u0_best, u = np.empty((k, nq)), np.empty((k, nq + 1)), np.empty((k, nq + 1))
+        # an omnidirectional base's vx aside, the rest [vy, η, arm] as [v, η, arm]
+        vx = self.kinematics.translation_inputs == 2
+        u_max = limits.u_max[1:] if vx else limits.u_max
         # θ̄* and u*(0) of the winners, u = u*(0) + (θ̄* − θ₀)/τ within the limits
         # (Limits.clip_command), and θ₀'s refusals, in one compiled pass over the trials
         refused = _kernels.command(
             nq, k, n, u0.shape[1], costs, best, np.ascontiguousarray(block.candidates),
-            np.ascontiguousarray(u0, dtype=np.float64),
+            np.ascontiguousarray(u0[..., 1:] if vx else u0, dtype=np.float64),
             np.ascontiguousarray(theta0, dtype=np.float64), limits.theta_lower,
-            limits.theta_upper, limits.u_max, float(cfg.dt_s), theta_bar, u0_best, u,
+            limits.theta_upper, np.ascontiguousarray(u_max), float(cfg.dt_s), theta_bar,
+            u0_best, u,
         )  # fmt: skip
+        if vx:
+            vx_best = u0[np.arange(k), best if u0.shape[1] == n else 0, :1]
+            top = limits.u_max[0]
+            u0_best = np.concatenate([vx_best, u0_best], axis=1)
+            u = np.concatenate([np.nan_to_num(np.clip(vx_best, -top, top), nan=0.0), u], axis=1)
         if refused:  # θ₀ itself at gimbal lock
             pitch = self.kinematics.evaluate(theta0, cfg.dt_s).ee_pose_xi[:, 4]
             raise GimbalLockError(
@@ -491,7 +525,7 @@ def plan_lanes(
         u (lanes, 9), the command of every lane, and each group's plan.
     """
     plans = plan_groups(groups, scorer, base_xy, theta0, r_horizon, noise, step)
-    u = np.empty((len(theta0), N_INPUT))
+    u = np.empty((len(theta0), groups[0][0].kinematics.n_input if groups else N_INPUT))
     for (_, lanes), plan in zip(groups, plans, strict=True):
         u[lanes] = plan.u
     return u, plans
