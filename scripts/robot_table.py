@@ -42,7 +42,9 @@ def main() -> None:
     for name, kin in robots.items():
         theta = kin.carry_posture
         ee = kin.ee_pose(np.zeros(2), theta)[:3]
-        sigma = np.linalg.svd(kin.evaluate(theta, 1.0).B[:, 1:], compute_uv=False)[-1]
+        sigma = np.linalg.svd(
+            kin.evaluate(theta, 1.0).B[:, kin.translation_inputs :], compute_uv=False
+        )[-1]
         print(f"| {name} | {ee[0]:.3f} ahead, {ee[2]:.3f} high | {sigma:.3f} |")
     print()
     columns = " | ".join(f"{name} C_total (at a limit)" for name in robots)
@@ -68,7 +70,7 @@ def breakdown(robots: dict[str, RobotKinematics], trajectories: list[str], trial
             for name, kin in robots.items():
                 result = run_trials(spec, variant, range(trials), kinematics=kin)
                 at_speed = np.abs(result.commands) >= kin.limits.u_max * (1 - 1e-9)
-                B = kin.evaluate(result.thetas[:, ::10], 1.0).B[..., :3, 1:]
+                B = kin.evaluate(result.thetas[:, ::10], 1.0).B[..., :3, kin.translation_inputs :]
                 sigma = np.median(np.linalg.svd(B, compute_uv=False)[..., -1])
                 shares = np.round(at_speed.mean(axis=(0, 1)), 3)
                 print(
