@@ -166,7 +166,9 @@ def run_trials(
         )  # fmt: skip
     planner = spec.planner_config(variant, robot_weights(spec, kin))
     r_tilde = spec.nominal(kin)
-    rnd = trial_randomness(spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates)
+    rnd = trial_randomness(
+        spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates, kin.n_theta
+    )
     recorded = spec.human is HumanSource.RECORDED
     human = np.stack([spec.human_path(i, kin) for i in trials]) if recorded else None
     actuators = spec.actuator_model()

@@ -14,6 +14,7 @@ import numpy as np
 
 from cotransport.checks import FloatArray
 from cotransport.numerics.disturbance import realized_reference, sample_disturbance
+from cotransport.numerics.kinematics import N_THETA
 from cotransport.numerics.trajectories import DT_S, check_path
 
 #: Fastest a person moves the handle (m/s) and turns it (rad/s): a tracked pose implying
@@ -41,7 +42,7 @@ class TrialRandomness(NamedTuple):
     """Every random draw of a batch of trials, from per-trial seeded generators."""
 
     disturbance: FloatArray  # (trials, T, 3) ϖ(0..T−1)
-    candidate_noise: FloatArray  # (trials, T−1, N−1, 8) uniform in [−1, 1]
+    candidate_noise: FloatArray  # (trials, T−1, N−1, n_theta) uniform in [−1, 1]
 
 
 def human_generator(seed: int, trial: int) -> np.random.Generator:
@@ -54,20 +55,27 @@ def sampler_generator(seed: int, trial: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, 1)))
 
 
-def candidate_noise(seed: int, trial: int, n_points: int, n_candidates: int) -> FloatArray:
-    """(T−1, N−1, 8) uniform draws in [−1, 1] for the candidate sets of one trial."""
+def candidate_noise(
+    seed: int, trial: int, n_points: int, n_candidates: int, n_theta: int = N_THETA
+) -> FloatArray:
+    """(T−1, N−1, n_theta) uniform draws in [−1, 1] for the candidate sets of one trial."""
     sampler = sampler_generator(seed, trial)
-    return sampler.uniform(-1.0, 1.0, (n_points - 1, max(n_candidates - 1, 0), 8))
+    return sampler.uniform(-1.0, 1.0, (n_points - 1, max(n_candidates - 1, 0), n_theta))
 
 
 def trial_randomness(
-    seed: int, trials: Sequence[int], Sigma: FloatArray, n_points: int, n_candidates: int
+    seed: int,
+    trials: Sequence[int],
+    Sigma: FloatArray,
+    n_points: int,
+    n_candidates: int,
+    n_theta: int = N_THETA,
 ) -> TrialRandomness:
     """Draws for the given trial indices. Trial i's numbers depend on (seed, i) only, so a
     trial gives the same result whatever batch it runs in, and every algorithm faces the
     same human (common random numbers)."""
     disturbance = [sample_disturbance(human_generator(seed, i), Sigma, n_points) for i in trials]
-    noise = [candidate_noise(seed, i, n_points, n_candidates) for i in trials]
+    noise = [candidate_noise(seed, i, n_points, n_candidates, n_theta) for i in trials]
     return TrialRandomness(np.stack(disturbance), np.stack(noise))
 
 
