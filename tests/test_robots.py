@@ -417,3 +417,57 @@ def test_pr2_runs_in_process(pr2: RobotKinematics, trajectory: str) -> None:
     with pytest.raises(ParameterError) as caught:
         run_trials(spec, Variant.PO_HU, [0], kinematics=pr2)
     assert caught.value.name == "R"
+
+
+# ---------------------------------------------------------------------------------- files
+
+TIAGO_TOML = f"""
+name = "tiago"
+model = "{TIAGO.model}"
+base = "differential"
+base_link = "base_footprint"
+arm_root = "torso_lift_link"
+tool_frame = "arm_tool_link"
+carry_posture = [{", ".join(repr(v) for v in TIAGO.carry_posture)}]
+namespace = "tiago0"
+torso_joint = "torso_lift_joint"
+wheels = ["wheel_left_joint", "wheel_right_joint"]
+
+[held]
+torso_lift_joint = 0.15
+"""
+
+
+def test_a_description_file_is_the_record(tmp_path: Path) -> None:
+    path = tmp_path / "tiago.toml"
+    path.write_text(TIAGO_TOML)
+    assert robot(str(path)) == TIAGO
+    broken = tiago_without_limit(tmp_path, "arm_2_joint")
+    path.write_text(TIAGO_TOML.replace(TIAGO.model, broken.name))  # relative to the file
+    mine = robot(str(path))
+    assert mine.model == str(broken)
+    with pytest.raises(ParameterError) as caught:
+        load_robot(mine)
+    assert caught.value.name == "arm joint arm_2_joint"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field"),
+    [
+        ('namespace = "tiago0"', 'namespace = "tiago0"\ncolour = "white"', "colour"),
+        ('tool_frame = "arm_tool_link"\n', "", "tool_frame"),
+        ('base = "differential"', 'base = "legged"', "base"),
+        ("torso_lift_joint = 0.15", 'torso_lift_joint = "high"', "held.torso_lift_joint"),
+        ('namespace = "tiago0"', "namespace = 0", "namespace"),
+        ("carry_posture = [", 'carry_posture = ["up", ', "carry_posture"),
+        ('name = "tiago"', 'name = "tiago', "robot"),
+    ],
+)
+def test_a_description_files_mistake_names_its_field(
+    tmp_path: Path, old: str, new: str, field: str
+) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text(TIAGO_TOML.replace(old, new))
+    with pytest.raises(ParameterError) as caught:
+        robot(str(path))
+    assert caught.value.name == field

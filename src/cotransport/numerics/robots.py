@@ -17,12 +17,14 @@ example-robot-data's ``tiago_no_hand.urdf`` (the ``[robots]`` extra).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+import tomllib
+from dataclasses import MISSING, dataclass, fields, replace
 from enum import StrEnum
 from functools import cache
 from importlib.metadata import PackageNotFoundError, distribution
 from importlib.resources import files
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -499,14 +501,81 @@ ROBOTS = {d.name: d for d in (FETCH, TIAGO, PR2)}
 
 
 def robot(name: str) -> RobotDescription:
-    """A robot of :data:`ROBOTS` by name.
+    """A robot of :data:`ROBOTS` by name, or a description file (``*.toml``, see
+    :func:`description_from_file`).
 
     Raises:
-        UnknownNameError: Not one of them.
+        UnknownNameError: Neither one of them nor a ``.toml`` file.
+        ParameterError: A file whose description is not well formed (the field named).
     """
-    if name not in ROBOTS:
-        raise UnknownNameError("robot", name, list(ROBOTS))
-    return ROBOTS[name]
+    if name in ROBOTS:
+        return ROBOTS[name]
+    if name.endswith(".toml") and Path(name).is_file():
+        return description_from_file(Path(name))
+    raise UnknownNameError("robot", name, [*ROBOTS, "FILE.toml"])
+
+
+#: The fields a description file may hold, and which are tuples of numbers or names.
+_FIELDS = {f.name: f for f in fields(RobotDescription)}
+_REQUIRED = [n for n, f in _FIELDS.items() if f.default is MISSING]
+_TUPLES = {
+    "carry_posture", "planar_joints", "wheels", "base_speed", "speed_caps", "acceleration"
+}  # fmt: skip
+
+
+def description_from_file(path: Path) -> RobotDescription:
+    """A description from a TOML file: the fields of :class:`RobotDescription` as keys,
+    ``held`` a table of joint = position, ``model`` a path relative to the file (or
+    ``package:path``). The description is checked against its model by :func:`load_robot`.
+
+    Raises:
+        ParameterError: A key that is no field, a field left out, a value of the wrong kind;
+            the error names the field.
+    """
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ParameterError("robot", "a readable TOML file", f"{path}: {exc}") from exc
+    for key in data:
+        if key not in _FIELDS:
+            raise ParameterError(key, f"a field of a robot description: {', '.join(_FIELDS)}")
+    for key in _REQUIRED:
+        if key not in data:
+            raise ParameterError(key, "a value (the field is required)")
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        if key == "held":
+            if not isinstance(value, dict):
+                raise ParameterError("held", "a table of joint = position", value)
+            value = tuple((str(n), _number(f"held.{n}", p)) for n, p in value.items())
+        elif key in _TUPLES:
+            if not isinstance(value, list):
+                raise ParameterError(key, "a list", value)
+            numbers = key not in {"planar_joints", "wheels"}
+            value = tuple(_number(key, v) if numbers else str(v) for v in value)
+        elif key == "base":
+            if value not in set(BaseType):
+                raise UnknownNameError("base", str(value), [b.value for b in BaseType])
+            value = BaseType(value)
+        elif key in {"wheel_radius_m", "track_m", "wheel_speed_rad_s", "lag_s"}:
+            value = _number(key, value)
+        elif key == "latency_steps":
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ParameterError(key, "a whole number >= 0", value)
+        elif not isinstance(value, str):
+            raise ParameterError(key, "a string", value)
+        values[key] = value
+    model = values["model"]
+    package, _, inside = model.partition(":")
+    if not (inside and (package == "cotransport" or package in _PACKAGE_ROOTS)):
+        values["model"] = str((path.parent / model).resolve())
+    return RobotDescription(**values)
+
+
+def _number(field: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterError(field, "a number", value)
+    return float(value)
 
 
 #: The Fetch, loaded: the module-level dimensions of the code (N_THETA, N_INPUT) are its.
