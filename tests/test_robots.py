@@ -471,3 +471,28 @@ def test_a_description_files_mistake_names_its_field(
     with pytest.raises(ParameterError) as caught:
         robot(str(path))
     assert caught.value.name == field
+
+
+def test_pr2s_scores_are_theorem_1_candidate_by_candidate(pr2: RobotKinematics) -> None:
+    """J* and u*(0) of the PR2's candidates (u ∈ R¹⁰): the paper's recursion, in numpy."""
+    from cotransport.numerics.dare import CostWeights, dare_reference
+    from cotransport.numerics.planning import ScoreError, score_candidates
+
+    rng = np.random.default_rng(8)
+    theta0 = pr2.carry_posture[None] + rng.uniform(-0.1, 0.1, (2, pr2.n_theta))
+    candidates = theta0[:, None] + rng.uniform(-0.05, 0.05, (2, 4, pr2.n_theta))
+    base_xy = rng.uniform(-1, 1, (2, 2))
+    r = pr2.ee_pose(base_xy, theta0)[:, None] + rng.normal(0, 0.02, (2, 6, 6))
+    weights = CostWeights.paper(500.0, 0.4, kappa=2.5, n_input=pr2.n_input)
+    scores = score_candidates(
+        pr2, weights, candidates, base_xy, theta0, r, DT, ScoreError.CANDIDATE
+    )
+    for g in range(2):
+        for i in range(4):
+            theta = candidates[g, i]
+            B = pr2.input_matrix_pinocchio(theta, DT)
+            e0 = pose_error(pr2.ee_pose_pinocchio(base_xy[g], theta), r[g, 0])
+            kappa_term = 2.5 * float(np.sum((theta - theta0[g]) ** 2))
+            ref = dare_reference(B, r[g], e0, weights, kappa_term)
+            assert scores.cost[g, i] == pytest.approx(ref.cost, rel=1e-9)
+            np.testing.assert_allclose(scores.u0[g, i], ref.u0, rtol=0, atol=1e-9)
