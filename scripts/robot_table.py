@@ -7,13 +7,16 @@ joint at a position limit, and the smallest singular value of J at the carry pos
 ``--breakdown`` prints instead, per cell and robot, the tracking and MPC input costs' means,
 the median over trials and every 10th step of the smallest singular value of B's position
 rows over the arm, and the share of commands at a speed limit, entry by entry of u.
+``--grid``: Table I's nominal cells, Q ∈ {1000, 500} × q ∈ {0.4, 0.7}, instead of
+Q = 1000, q = 0.4 alone.
 Run: ``.venv/bin/python scripts/robot_table.py [--trials 100] [--robots fetch,tiago]
-[--breakdown]`` (a minute for 100 trials on two robots).
+[--breakdown] [--grid]`` (a minute for 100 trials on two robots, four with --grid).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import numpy as np
 
@@ -32,6 +35,7 @@ def main() -> None:
     parser.add_argument("--robots", default="fetch,tiago")
     parser.add_argument("--trajectories", default="A,B")
     parser.add_argument("--breakdown", action="store_true")
+    parser.add_argument("--grid", action="store_true", help="Table I's Q × q cells (nominal)")
     args = parser.parse_args()
     robots = {name: RobotKinematics(robot(name)) for name in args.robots.split(",")}
     if args.breakdown:
@@ -48,19 +52,22 @@ def main() -> None:
         print(f"| {name} | {ee[0]:.3f} ahead, {ee[2]:.3f} high | {sigma:.3f} |")
     print()
     columns = " | ".join(f"{name} C_total (at a limit)" for name in robots)
-    print(f"| trajectory | algorithm | {columns} |")
-    print("|---|---|" + "---|" * len(robots))
-    for trajectory in args.trajectories.split(","):
-        for variant in VARIANTS:
-            spec = RunSpec(trajectory=trajectory, trials=args.trials, algorithms=[variant])
-            cells = []
-            for kin in robots.values():
-                result = run_trials(spec, variant, range(args.trials), kinematics=kin)
-                costs = result.cost_total
-                half = 1.96 * costs.std(ddof=1) / np.sqrt(len(costs)) if len(costs) > 1 else 0
-                limit = kin.limits.at_position_limit(result.thetas).mean()
-                cells.append(f"{costs.mean():,.0f} ± {half:,.0f} ({limit:.1%})")
-            print(f"| {trajectory} | {variant.value} | " + " | ".join(cells) + " |", flush=True)
+    print(f"| trajectory | Q | q | algorithm | {columns} |")
+    print("|---|---|---|---|" + "---|" * len(robots))
+    cells = [(Q, q) for Q in (1000.0, 500.0) for q in (0.4, 0.7)] if args.grid else [(1000.0, 0.4)]
+    for trajectory, (Q, q), variant in itertools.product(
+        args.trajectories.split(","), cells, VARIANTS
+    ):
+        spec = RunSpec(trajectory=trajectory, trials=args.trials, algorithms=[variant], Q=Q, q=q)
+        results = []
+        for kin in robots.values():
+            result = run_trials(spec, variant, range(args.trials), kinematics=kin)
+            costs = result.cost_total
+            half = 1.96 * costs.std(ddof=1) / np.sqrt(len(costs)) if len(costs) > 1 else 0
+            limit = kin.limits.at_position_limit(result.thetas).mean()
+            results.append(f"{costs.mean():,.0f} ± {half:,.0f} ({limit:.1%})")
+        row = " | ".join(results)
+        print(f"| {trajectory} | {Q:.0f} | {q} | {variant.value} | {row} |", flush=True)
 
 
 def breakdown(robots: dict[str, RobotKinematics], trajectories: list[str], trials: int) -> None:
