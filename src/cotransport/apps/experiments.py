@@ -36,8 +36,9 @@ from cotransport.checks import positive_int
 from cotransport.errors import ParameterError
 from cotransport.numerics.backends import make_backend
 from cotransport.numerics.closed_loop import ClosedLoopResult, run_closed_loop
+from cotransport.numerics.dare import NU, CostWeights
 from cotransport.numerics.human import trial_randomness
-from cotransport.numerics.kinematics import CARRY_POSTURE, FetchKinematics
+from cotransport.numerics.kinematics import FetchKinematics, RobotKinematics
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Cell, Experiment, HumanSource, Reference, RunSpec
 
@@ -127,12 +128,24 @@ def _kinematics() -> FetchKinematics:
     return _KINEMATICS
 
 
+def robot_weights(spec: RunSpec, kinematics: RobotKinematics) -> CostWeights | None:
+    """The run's weights for a robot whose u is not the Fetch's size (None: the run's own):
+    R = c·I_m for the run's scale c; a full R of the run's is the Fetch's size, refused."""
+    n = kinematics.n_input
+    if n == NU:
+        return None
+    if isinstance(spec.R, list):
+        raise ParameterError("R", f"a scale for {kinematics.robot.name} (its u has {n} entries)")
+    w = spec.weights()
+    return CostWeights(Q=w.Q, R=spec.R * np.eye(n), Sigma=w.Sigma, kappa=w.kappa, n_input=n)
+
+
 def run_trials(
     spec: RunSpec,
     variant: Variant,
     trials: Sequence[int],
     lstm_weights: str = "",
-    kinematics: FetchKinematics | None = None,
+    kinematics: RobotKinematics | None = None,
 ) -> ClosedLoopResult:
     """The given trials of one of ``spec``'s algorithms, in this process, in one batch."""
     kin = kinematics or _kinematics()
@@ -141,9 +154,11 @@ def run_trials(
             "human", "a simulated or recorded human in process (a tracked one needs the "
             "services: the sim's or the Fetch bridge's tracker)", "tracked",
         )  # fmt: skip
-    planner = spec.planner_config(variant)
+    planner = spec.planner_config(variant, robot_weights(spec, kin))
     r_tilde = spec.nominal(kin)
-    rnd = trial_randomness(spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates)
+    rnd = trial_randomness(
+        spec.seed, trials, spec.human_sigma(), len(r_tilde), spec.candidates, kin.n_theta
+    )
     recorded = spec.human is HumanSource.RECORDED
     human = np.stack([spec.human_path(i, kin) for i in trials]) if recorded else None
     actuators = spec.actuator_model()
@@ -151,7 +166,7 @@ def run_trials(
         kin,
         planner,
         r_tilde,
-        np.array(CARRY_POSTURE),
+        kin.carry_posture,
         rnd,
         horizon_source=spec.horizon_source(kin, lstm_weights),
         backend=make_backend(spec.backend, kin, planner.dt_s, actuators),

@@ -32,7 +32,7 @@ from cotransport.numerics.backends import Backend, integrate, make_backend
 from cotransport.numerics.dare import CostWeights, reference_steps
 from cotransport.numerics.disturbance import realized_reference
 from cotransport.numerics.human import TrialRandomness
-from cotransport.numerics.kinematics import FetchKinematics
+from cotransport.numerics.kinematics import RobotKinematics
 from cotransport.numerics.planning import (
     Plan,
     Planner,
@@ -199,7 +199,7 @@ class SimulatedWorld:
 
     def __init__(
         self,
-        kinematics: FetchKinematics,
+        kinematics: RobotKinematics,
         backend: Backend,
         human: FloatArray,
         theta_start: FloatArray,
@@ -221,7 +221,7 @@ class SimulatedWorld:
         lanes = len(self.human)
         base, theta = np.zeros((lanes, 2)), np.tile(self.theta_start, (lanes, 1))
         self.backend.reset(base, theta)
-        return self._observe(0, base, theta, np.zeros((lanes, 9)))
+        return self._observe(0, base, theta, np.zeros((lanes, self.kinematics.n_input)))
 
     def horizon(self, step: int, observed: FloatArray) -> FloatArray:
         return self.source.horizon(step, observed)
@@ -249,7 +249,7 @@ class ActuatorMirror:
     def __init__(
         self,
         actuators: Actuators,
-        kinematics: FetchKinematics,
+        kinematics: RobotKinematics,
         weights: CostWeights,
         lanes: int,
         dt_s: float,
@@ -259,7 +259,7 @@ class ActuatorMirror:
         self.actuators, self.kinematics, self.dt_s = actuators, kinematics, dt_s
         self.weights, self.score_error = weights, score_error
         self.compensate = compensate
-        self.motion = Motion(actuators, lanes, dt_s)
+        self.motion = Motion(actuators, lanes, dt_s, kinematics.n_input)
 
     def plan_from(
         self, obs: Observation, horizon: FloatArray
@@ -296,7 +296,7 @@ class ActuatorMirror:
             self.weights.Q, self.weights.R, W,
         )  # fmt: skip
         u = u_mpc.copy()
-        u[:, 1:] += (theta_bar - theta0) / self.dt_s
+        u[:, self.kinematics.translation_inputs :] += (theta_bar - theta0) / self.dt_s
         return u, u_mpc
 
     def command(
@@ -369,7 +369,7 @@ def run_lanes(
     ee[:, 0], thetas[:, 0], references[:, 0] = obs.ee_pose, obs.theta, obs.human
     bases[:, 0] = obs.base_xy
     costs = np.zeros((4, lanes, steps))  # tracking, MPC input, pose, executed input
-    commands = np.empty((lanes, steps, 9))
+    commands = np.empty((lanes, steps, planner0.kinematics.n_input))
     plan_seconds = np.empty(steps)
     sources: list[dict[str, int]] = []
     limits = planner0.kinematics.limits
@@ -424,7 +424,7 @@ def run_lanes(
 
 
 def run_closed_loop(
-    kinematics: FetchKinematics,
+    kinematics: RobotKinematics,
     config: PlannerConfig,
     r_tilde: FloatArray,
     theta_start: FloatArray,
