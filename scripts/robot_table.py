@@ -1,9 +1,10 @@
 """The method on other robots: Table I's PO-HU, NPO-HU and PO-NHU on A and B, robot by robot.
 
-In process, kinematic backend, nominal r̃, the run's defaults (Q = 1000·I, q = 0.4, seed 0,
-the paper's random candidates), the same trials (the same human paths, the same candidate
-draws) on every robot: C_total's mean and 95 % CI half-width, the share of steps with a
-joint at a position limit, and the smallest singular value of J at the carry posture.
+In process, kinematic backend, nominal r̃, the run's defaults (Q = 1000·I, q = 0.4, seed 0)
+with ``--design`` (``nullspace`` by default: the figures in docs/results.md), the same
+trials (the same human paths, the same candidate draws) on every robot: C_total's mean and
+95 % CI half-width, the share of steps with a joint at a position limit, and the smallest
+singular value of J at the carry posture.
 ``--breakdown`` prints instead, per cell and robot, the tracking and MPC input costs' means,
 the median over trials and every 10th step of the smallest singular value of B's position
 rows over the arm, and the share of commands at a speed limit, entry by entry of u.

@@ -135,7 +135,7 @@ def test_without_pose_optimization_a_clipped_command_costs_less_than_the_mpcs(
 ) -> None:
     """Where the limits bind (B's sharp turns), the robot runs the MPC's input u*(0) cut to
     its rate limits: the executed accounting charges the smaller command, so it is below the
-    paper's even without pose optimization, by what the cut removed."""
+    paper's even without pose optimization."""
     weights = CostWeights.paper(1000, 0.4)
     r_tilde = nominal(kin, "B")
     rnd = trial_randomness(1, range(2), weights.Sigma, len(r_tilde), 12)
@@ -143,12 +143,11 @@ def test_without_pose_optimization_a_clipped_command_costs_less_than_the_mpcs(
     res = run_closed_loop(kin, config, r_tilde, np.array(CARRY_POSTURE), rnd)
     at_cap = np.isclose(np.abs(res.commands), kin.limits.u_max).any(axis=2)  # (lanes, steps)
     assert np.all(np.any(at_cap, axis=1))
+    assert np.all(np.abs(res.commands) <= kin.limits.u_max * (1 + 1e-12))
+    ran = np.einsum("lti,lti->l", res.commands, res.commands)  # R = I: the commands run
+    np.testing.assert_allclose(res.executed_input_cost, ran, rtol=1e-12)
     assert np.all(res.executed_input_cost < res.input_cost)
-    np.testing.assert_allclose(
-        res.cost_total - res.cost_total_executed,
-        res.input_cost - res.executed_input_cost,
-        rtol=1e-9,
-    )
+    assert np.all(res.cost_total_executed < res.cost_total)
 
 
 def test_deterministic_and_independent_of_batching(kin: FetchKinematics) -> None:

@@ -138,6 +138,23 @@ def test_a_cut_unit_file_and_leftovers_are_computed_again(tmp_path: Path) -> Non
     assert sorted(p.suffix for p in units.iterdir()) == [".npz"] * 6
 
 
+def test_a_unit_of_an_older_layout_is_computed_again(tmp_path: Path) -> None:
+    """A unit written before the failure columns (no worst EE error, no saturated share) is
+    not taken as done: it is computed again, and the summary has them."""
+    one_cell = {**SMALL, "reference": ["nominal"], "Q": [1000.0], "q": [0.4], "n_points": 20}
+    config = SweepConfig(**one_cell)
+    first = summarize(config, run_sweep(tmp_path, config, jobs=1, progress=lambda s: None))
+    old = sorted((tmp_path / "units").glob("*.npz"))[1]
+    new = {"ee_error_max", "saturated_fraction"}
+    with np.load(old) as stored:
+        kept = {k: stored[k] for k in stored.files if k not in new}
+    np.savez(old, **kept)
+    messages: list[str] = []
+    again = summarize(config, run_sweep(tmp_path, config, jobs=1, progress=messages.append))
+    assert messages[0] == "resuming: 5 of 6 units already done"
+    assert again == first
+
+
 def test_a_resume_with_another_configuration_is_refused(tmp_path: Path) -> None:
     one_cell = {**SMALL, "reference": ["nominal"], "Q": [1000.0], "q": [0.4], "n_points": 20}
     run_sweep(tmp_path, SweepConfig(**one_cell), jobs=1, progress=lambda s: None)

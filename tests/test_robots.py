@@ -10,11 +10,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cotransport.apps.experiments import run_trials
+from cotransport.apps.experiments import robot_weights, run_trials
 from cotransport.errors import ParameterError, UnknownNameError
 from cotransport.numerics import actuators, dare, kinematics
+from cotransport.numerics.candidates import DESIGNS, DesignName
 from cotransport.numerics.kinematics import FetchKinematics, RobotKinematics
-from cotransport.numerics.planning import Variant
+from cotransport.numerics.planning import Planner, PlannerConfig, Variant
 from cotransport.numerics.pose import pose_error
 from cotransport.numerics.robots import (
     FETCH,
@@ -34,7 +35,7 @@ DT = 0.1
 # C_total (float.hex) and the SHA-256 of the EE paths (float64 bytes) of 3 trials, seed 7,
 # before the robot descriptions (commit 97ad613), from:
 #   PYTHONPATH=src python -c 'import hashlib, numpy as np
-#   from cotransport.apps.experiments import run_trials
+#   from cotransport.apps.experiments import robot_weights, run_trials
 #   from cotransport.numerics.planning import Variant; from cotransport.spec import RunSpec
 #   for t in "AB":
 #       for v in (Variant.PO_HU, Variant.NPO_HU):
@@ -419,6 +420,22 @@ def test_pr2_runs_in_process(pr2: RobotKinematics, trajectory: str) -> None:
     with pytest.raises(ParameterError) as caught:
         run_trials(spec, Variant.PO_HU, [0], kinematics=pr2)
     assert caught.value.name == "R"
+
+
+def test_pr2_looks_ahead(pr2: RobotKinematics) -> None:
+    """Sequences of pose changes on an omnidirectional base: the pose change rides on the
+    arm's inputs, after [vx, vy], and the command stays within the limits."""
+    weights = robot_weights(RunSpec(), pr2)
+    assert weights is not None
+    design = replace(DESIGNS[DesignName.GUARDED], lookahead=3, beam=3)
+    planner = Planner(pr2, PlannerConfig(weights, n_candidates=12, design=design))
+    r = RunSpec(trajectory="B").nominal(pr2)[None, 120 : 120 + 8 + 3]  # H + depth − 1 + 1
+    theta0 = np.asarray(pr2.carry_posture)[None]
+    noise = np.random.default_rng(3).uniform(-1.0, 1.0, (1, 11, len(pr2.carry_posture)))
+    plan = planner.plan(np.zeros((1, 2)), theta0, r, noise, 0)
+    assert plan.u.shape == (1, 10)
+    assert np.all(np.isfinite(plan.u))
+    assert np.all(np.abs(plan.u) <= pr2.limits.u_max)
 
 
 # ---------------------------------------------------------------------------------- files

@@ -218,6 +218,10 @@ def test_a_named_design_or_a_sampling() -> None:
     assert (given.design, given.candidate_design().parts[0].radius_rad) == (None, 0.05)
     named = Experiment.model_validate({"run": {"design": "rings"}}).run
     assert named.candidate_design() == DESIGNS[DesignName.RINGS]
+    # null is the default's: a whole RunSpec dumped (every field, null included) keeps the paper's
+    dumped = RunSpec(trials=3).model_dump(mode="json")
+    assert dumped["design"] is None
+    assert Experiment.model_validate({"run": dumped}).run.design == DesignName.PAPER
     parser = argparse.ArgumentParser()
     add_spec_arguments(parser, defaults=TABLE1_RUN)
     for argv, design in (

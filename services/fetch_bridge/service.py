@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -55,6 +57,8 @@ EXIT_NO_ROBOT = 3
 
 #: Arm speed of --go-to-carry (rad/s, before --speed-scale).
 CARRY_SPEED_RADPS = 0.3
+#: Closing joins the bridge's threads (2 s each at most) after the robot is stopped.
+CLOSE_TIMEOUT_S = 8.0
 
 
 def _positive(text: str) -> float:
@@ -187,8 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 class BridgeService:
     """What the bridge declared on its session, closed in the order that leaves the robot
-    still: the keys first (no command comes in), then the bridge (a zero Twist, the arm
-    held), then ROS."""
+    still: the bridge first (its runs ended, a zero Twist, the arm held: nothing that comes
+    in after can move it), then the keys, then ROS."""
 
     def __init__(
         self,
@@ -203,9 +207,9 @@ class BridgeService:
         self.entities, self.tracker, self.name = entities, tracker, name
 
     def close(self) -> None:
+        self.bridge.close()  # before anything that may block on a router that is gone
         for entity in self.entities:
             entity.undeclare()
-        self.bridge.close()
         if self.tracker is not None:
             log.info("robot %s: handle poses: %s", self.name, self.tracker.summary())
         self.publishers.close()
@@ -247,6 +251,8 @@ def _calibrate(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    for sig in (signal.SIGTERM, signal.SIGINT):  # nothing moves yet: exit at once, status 0
+        signal.signal(sig, lambda *_: exit_now(0))
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
@@ -305,10 +311,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         tracker = HandleTracker(calibration, limits)
         robot.track_handle(args.tracker_topic, tracker, args.robot)
 
+    halted = threading.Event()  # a signal while starting
+    started: list[Bridge] = []
+
     def build(session: zenoh.Session) -> BridgeService:
         publishers = zenoh_config.Publishers(session)
         bridge = Bridge(robot, config, publishers, kinematics=kinematics, tracker=tracker)
         bridge.start()
+        started.append(bridge)
         # The e-stop first: it must work before anything can move the robot.
         entities: list[Any] = [
             session.declare_subscriber(
@@ -321,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 duration_s = bridge.move_arm_to(
                     np.array(CARRY_POSTURE[1:]), CARRY_SPEED_RADPS * args.speed_scale
                 )
-                time.sleep(duration_s + 0.5)  # a signal still ends it: serve() waits apart
+                halted.wait(duration_s + 0.5)
             except (CommandRefusedError, RobotDataError) as exc:
                 log.error("robot %s: not moved to the carry posture: %s", args.robot, exc)
         entities += robot_side.serve(session, bridge, args.robot)  # setups, then commands
@@ -351,4 +361,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.error("robot %s: ROS shut this node down; stopping", args.robot)
         return EXIT_NO_ROBOT
 
-    serve(zenoh_config.from_args(args), "fetch bridge", build, failing=failing)
+    def stop_starting() -> None:
+        """A signal while the bridge starts (the arm perhaps on its way to the carry
+        posture): hold the arm and stop the base, then let ROS go."""
+        halted.set()
+        for bridge in started:
+            bridge.close()
+        robot.shutdown("cotransport fetch bridge stopped while starting")
+
+    serve(
+        zenoh_config.from_args(args), "fetch bridge", build, close_timeout_s=CLOSE_TIMEOUT_S,
+        failing=failing, stopped_while_building=stop_starting,
+    )  # fmt: skip

@@ -181,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     zenoh_config.add_arguments(run)
     add_spec_arguments(run)
     run.add_argument("--spec-json", help="the whole RunSpec as JSON (instead of the run's flags)")
-    api = ApiSettings.model_fields  # the API's defaults: one run means the same either way
+    api = ApiSettings.model_fields  # the API's defaults (its settings' environment aside)
     run.add_argument("--robot", default=api["sim_robot"].default)
     run.add_argument("--workers", type=int, default=0, help="wait for this many pose workers")
     deadline_s = api["worker_deadline_s"].default

@@ -88,9 +88,12 @@ TABLE1_RUN: dict[str, Any] = {
 
 def over_defaults(defaults: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
     """``given`` over ``defaults``, where a design given in either form (a name, or a
-    sampling and radius) replaces the defaults' design as a whole."""
+    sampling and radius) replaces the defaults' design as a whole, and one given as null
+    (the default's) leaves the defaults' in place."""
     if any(given.get(name) is not None for name in DESIGN_FIELDS):
         defaults = {k: v for k, v in defaults.items() if k not in DESIGN_FIELDS}
+    else:
+        given = {k: v for k, v in given.items() if k not in DESIGN_FIELDS}
     return {**defaults, **given}
 
 
@@ -522,7 +525,7 @@ class RunSpec(BaseModel):
 
             weights = Path(lstm_weights) if lstm_weights else DEFAULT_WEIGHTS
             return LstmPredictor(horizon=self.horizon_steps, weights=weights)
-        return NominalHorizon(self.nominal(kinematics), self.horizon_steps)
+        return NominalHorizon(self.nominal(kinematics), self.reference_steps)
 
     def human_path(self, trial: int, kinematics: RobotKinematics) -> FloatArray:
         """r (T, 6): the handle the human of trial ``trial`` leads along, simulated or

@@ -106,6 +106,7 @@ def test_planner_command_sends_every_step_to_the_workers_when_told(stack: Stack)
     base = [
         sys.executable, "-m", "cotransport.services.planner", "run", "--json",
         "--connect", stack.endpoint, "--robot", "entry-local", "--workers", "2", *one_robot,
+        "--deadline", "1.0",  # a busy machine's late share would be scored here
     ]  # fmt: skip
     env = {**os.environ, "COTRANSPORT_LOCAL_CHOICE": "false"}
     proc = subprocess.run(base, capture_output=True, text=True, timeout=600, env=env)

@@ -380,3 +380,37 @@ def test_go_to_carry_brings_the_arm_to_the_carry_posture(
     # 1.6 rad of elbow at 0.3 rad/s: no faster than that.
     assert elapsed_s > 1.6 / 0.3
     assert "arm to" in log
+
+
+def test_a_signal_on_the_way_to_the_carry_posture_holds_the_arm(
+    ros_gen_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGTERM while --go-to-carry moves the arm (at a tenth of its speed: 53 s of elbow
+    from the fake's zeros, the bridge still starting): the arm is held where it is and the
+    base stopped before the bridge exits, with status 0."""
+    torso = (f"_torso_lift_m:={DEFAULT_TORSO_HEIGHT_M}",)
+    with running_graph(tmp_path, ros_gen_dir, torso) as graph:
+        for name, value in ros_client_env(graph).items():
+            monkeypatch.setenv(name, value)
+        with local_stack(tmp_path / "stack", workers=0, services=()) as stack:
+            bridge = ["--robot", ROBOT, "--ros-gen", str(ros_gen_dir), "--speed-scale", "0.1"]
+            stack.start("bridge", BRIDGE_MODULE, *bridge, "--go-to-carry")
+            probe = graph.start_probe("listen", "--duration-s", "60", "--until-file", str(
+                tmp_path / "seen"))  # fmt: skip
+            probe.wait_ready()  # the bridge's publishers are up
+            log = stack.log_dir / "bridge.log"
+            deadline = time.monotonic() + 60
+            while "arm to" not in log.read_text() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert "arm to" in log.read_text()
+            assert "fetch bridge ready" not in log.read_text()  # still on its way
+            stack.kill("bridge", signal.SIGTERM)
+            assert stack.processes["bridge"].returncode == 0
+            text = log.read_text()
+        (tmp_path / "seen").touch()
+        report = probe.report()
+    hold = report["goals"][-1]
+    assert hold["points"][0]["velocities"] == [0.0] * 7
+    assert report["cmd_vel"][-1][1:] == [0.0, 0.0]
+    assert "fetch bridge: stopped before starting" in text
+    assert "stopped (bridge shutting down)" in text

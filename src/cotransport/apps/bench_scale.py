@@ -29,9 +29,11 @@ from cotransport.numerics.planning import Variant
 from cotransport.spec import RunSpec
 
 #: The experiment of each backend: (trials, points). Sized for a run of tens of seconds on
-#: one host of a quarter core; MuJoCo's step is the heavier one.
-WORKLOADS = {"kinematic": (200, 150), "mujoco": (48, 100)}
-#: Lanes per batch: a cell's trials in several batches, for several simulators to share.
+#: one host of a quarter core (MuJoCo's step is the heavier one), in 8 batches of
+#: :data:`LANES_PER_BATCH` (the API's smallest, a unit's 25 trials), so that 4 hosts with 2
+#: batches in flight each all have one.
+WORKLOADS = {"kinematic": (200, 150), "mujoco": (200, 50)}
+#: Lanes per batch.
 LANES_PER_BATCH = 25
 
 

@@ -179,7 +179,7 @@ def run_trials(
 #: What :func:`unit_arrays` writes into every unit file (the figures' cell's hold more).
 UNIT_ARRAYS = frozenset(
     {"trials", "cost_total", "cost_total_executed", "tracking", "input", "input_executed",
-     "pose", "joint_limit_fraction", "seconds"}
+     "pose", "joint_limit_fraction", "ee_error_max", "saturated_fraction", "seconds"}
 )  # fmt: skip
 
 

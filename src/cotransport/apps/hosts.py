@@ -157,9 +157,17 @@ def simulated_hosts(
         for host in hosts:
             _ip("netns", "del", host.namespace, check=False)  # the veth pair goes with it
             _remove_group(host.cgroup)
+        for i in range(1, len(hosts) + 1):  # gone once the namespace's last process is
+            _wait_gone(f"{tag}-{i}")  # reaped: the next hosts reuse the names and addresses
         for i in range(1, count + 1):  # made before its namespace, if that failed
             with contextlib.suppress(OSError):
                 (CGROUP_CPU / f"{tag}-h{i}").rmdir()
+
+
+def _wait_gone(link: str, timeout_s: float = 10.0) -> None:
+    end = time.monotonic() + timeout_s
+    while _ip("link", "show", link, check=False) and time.monotonic() < end:
+        time.sleep(0.05)
 
 
 def cpu_seconds(pid: int) -> float:

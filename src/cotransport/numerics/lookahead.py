@@ -133,7 +133,7 @@ class Lookahead:
         )
         self.acc = self.acc + np.where(np.isfinite(own.cost[:, 0]), stage, np.inf).reshape(k, -1)
         u = u0.copy()
-        u[:, 1:] += delta / dt
+        u[:, planner.kinematics.translation_inputs :] += delta / dt  # after [v] or [vx, vy]
         self.base, self.theta, _ = integrate(planner.kinematics, base, theta, u, dt)
 
     def _check(self, mine: FloatArray, claimed: FloatArray, who: list[str]) -> None:

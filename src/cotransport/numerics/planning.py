@@ -79,7 +79,8 @@ class ScoreError(StrEnum):
 @dataclass(frozen=True)
 class PlannerConfig:
     """Configuration of Algorithm 1. The defaults are the paper's (12 random candidates,
-    ρ = 0.05, greedy, H = 8, τ = 0.1 s): a run's configuration comes from
+    ρ = 0.05, greedy, H = 8, τ = 0.1 s), but for ``score_error`` (ours, ``candidate``; the
+    paper's is ``current``): a run's configuration comes from
     :meth:`cotransport.spec.RunSpec.planner_config`, whose defaults (ours, labelled) every
     command line, the API and the benchmarks share.
 

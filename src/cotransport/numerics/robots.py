@@ -399,7 +399,8 @@ def _base_speed(
     return (rim, rim, 2.0 * rim / track)
 
 
-#: The Fetch (reference/fetch.md): the project's own model file, the torso at mid-travel.
+#: The Fetch (fetch_ros, robot_controllers): the project's own model file, the torso at 0.2 m
+#: (of its 0-0.386 m).
 #: Its wheels are not in the model: radius 0.0605 m, track 0.37476 m, 17.4 rad/s. Speed caps
 #: and accelerations are the base controller's and MoveIt's (upperarm and forearm roll:
 #: 1.571 rad/s, 1.5 rad/s², MoveIt's defaults); one period of latency and a 50 ms lag

@@ -59,6 +59,7 @@ def serve(
     build: Callable[[zenoh.Session], Service],
     close_timeout_s: float = 3.0,
     failing: Callable[[], int] | None = None,
+    stopped_while_building: Callable[[], object] | None = None,
 ) -> NoReturn:
     """The life of a service process: open the session, build the service on it, serve
     until SIGTERM or SIGINT, undeclare, close the session, exit with status 0.
@@ -66,6 +67,8 @@ def serve(
     ``failing()``, asked every :data:`SIGNAL_POLL_S` while it serves, is the exit status of
     a service that can no longer serve (what it drives has gone), 0 while it can: the
     service is closed as on a signal and the process exits with that status.
+    ``stopped_while_building()`` runs when a signal comes before ``build`` has returned
+    (what it started must stop: a robot's motion), and the process exits with status 0.
 
     Zenoh can block where a signal cannot interrupt it: ``zenoh.open`` waiting for a router
     that is not up, a declaration or a close whose router is gone. Opening, building and
@@ -78,7 +81,9 @@ def serve(
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     stop = stop_on_signals()
     session = interruptibly(stop, name, "reaching the Zenoh network", lambda: zenoh.open(conf))
-    service = interruptibly(stop, name, "starting", lambda: build(session))
+    service = interruptibly(
+        stop, name, "starting", lambda: build(session), on_stop=stopped_while_building
+    )
     log.info("%s ready", name)
     status = 0
     while not stop.wait(SIGNAL_POLL_S) and not status:
@@ -113,14 +118,23 @@ def close_within(
     return closed.is_set()
 
 
-def interruptibly(stop: threading.Event, name: str, what: str, work: Callable[[], T]) -> T:
+def interruptibly(
+    stop: threading.Event,
+    name: str,
+    what: str,
+    work: Callable[[], T],
+    on_stop: Callable[[], object] | None = None,
+) -> T:
     """``work()`` in a helper thread while the main thread waits where signals reach it:
-    a stop exits at once (status 0), a failure (its traceback printed) with status 1."""
+    a stop runs ``on_stop()`` and exits (status 0), a failure (its traceback printed) with
+    status 1."""
     done: list[T] = []
     thread = _in_thread(lambda: done.append(work()))
     while thread.is_alive():
         if stop.wait(0.1):
             log.info("%s: stopped before %s", name, what)
+            if on_stop is not None:
+                on_stop()
             exit_now()
     if not done:
         log.error("%s: failed while %s", name, what)

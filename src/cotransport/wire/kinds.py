@@ -189,7 +189,8 @@ CHANNELS: tuple[Channel, ...] = (
         "one per human observation",
     ),
     Channel(
-        keys.command, Qos.CONTROL, "command", ("planner",), ROBOT_SIDES, "one per control step",
+        keys.command, Qos.CONTROL, "command", ("planner",),
+        (" / ".join(ROBOT_SIDES), "predictor (its run's liveness)"), "one per control step",
     ),
     Channel(
         keys.events, Qos.EVENTS, "run_event", ("planner",),
