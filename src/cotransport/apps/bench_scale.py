@@ -51,11 +51,15 @@ def in_process(body: dict[str, Any], out: Path) -> tuple[list[dict[str, Any]], f
     from cotransport.apps.experiments import Sweep, run_sweep, summarize
     from cotransport.spec import Experiment
 
-    sweep = Sweep(Experiment.model_validate(body), chunk=25)
+    grid = body.get("grid")  # the API's "table1" is the experiment's default grid
+    sweep = Sweep(
+        Experiment.model_validate(body if grid != "table1" else {"run": body["run"]}), chunk=25
+    )
     started = time.perf_counter()
     rows = summarize(sweep, run_sweep(out, sweep, progress=lambda _: None))
-    run = body["run"]
-    return rows, run["trials"] * (run["n_points"] - 1) / (time.perf_counter() - started)
+    run = sweep.run
+    steps = len(sweep.cells) * len(run.algorithms) * run.trials * (run.points() - 1)
+    return rows, steps / (time.perf_counter() - started)
 
 
 def over_hosts(
