@@ -26,7 +26,7 @@ from cotransport.apps.bench_experiments import _follow, _http
 from cotransport.apps.hosts import SimulatedHost, check_can_make_hosts, cpu_seconds, simulated_hosts
 from cotransport.apps.stack import Stack, free_port
 from cotransport.numerics.planning import Variant
-from cotransport.spec import RunSpec
+from cotransport.spec import Experiment, RunSpec
 
 #: The experiment of each backend: (trials, points). Sized for a run of tens of seconds on
 #: one host of a quarter core (MuJoCo's step is the heavier one), in 8 batches of
@@ -45,21 +45,29 @@ def experiment(backend: str, trials: int, points: int) -> dict[str, Any]:
     return {"grid": grid, "run": run.model_dump(mode="json")}
 
 
+def experiment_of(body: dict[str, Any]) -> Experiment:
+    """The experiment a ``POST /experiments`` body asks for (its ``"table1"`` grid is the
+    experiment's default)."""
+    grid = body.get("grid")
+    return Experiment.model_validate(body if grid != "table1" else {"run": body["run"]})
+
+
+def trial_steps(body: dict[str, Any]) -> int:
+    """Trial-steps of the experiment ``body``: cells × algorithms × trials × steps."""
+    experiment = experiment_of(body)
+    run = experiment.run
+    return len(experiment.cells()) * len(run.algorithms) * run.trials * (run.points() - 1)
+
+
 def in_process(body: dict[str, Any], out: Path) -> tuple[list[dict[str, Any]], float]:
     """Table I's rows of ``body`` by ``cotransport table1``'s engine, and its trial-steps/s
     on every core of this machine (the reference the hosts are compared with)."""
     from cotransport.apps.experiments import Sweep, run_sweep, summarize
-    from cotransport.spec import Experiment
 
-    grid = body.get("grid")  # the API's "table1" is the experiment's default grid
-    sweep = Sweep(
-        Experiment.model_validate(body if grid != "table1" else {"run": body["run"]}), chunk=25
-    )
+    sweep = Sweep(experiment_of(body), chunk=25)
     started = time.perf_counter()
     rows = summarize(sweep, run_sweep(out, sweep, progress=lambda _: None))
-    run = sweep.run
-    steps = len(sweep.cells) * len(run.algorithms) * run.trials * (run.points() - 1)
-    return rows, steps / (time.perf_counter() - started)
+    return rows, trial_steps(body) / (time.perf_counter() - started)
 
 
 def over_hosts(
@@ -105,8 +113,7 @@ def over_hosts(
         stack.stop()
     if done["state"] != "finished":
         raise RuntimeError(f"the experiment ended {done['state']}: {done.get('error')}")
-    run = body["run"]
-    return done, run["trials"] * (run["n_points"] - 1) / wall, shares
+    return done, trial_steps(body) / wall, shares
 
 
 def _wait_for(base: str, what: str, count: int, timeout_s: float = 120.0) -> None:
