@@ -266,7 +266,9 @@ def test_a_worker_killed_mid_run(compose: Compose, api: Api, tmp_path: Path) -> 
     )
     assert len(steps) == 149
     assert any(victim_id in sources for t, _, sources in steps if t < killed_ns)
-    after = [sources for t, _, sources in steps if t > killed_ns]
+    # a reply the victim sent before it died may still complete the step in flight; two
+    # periods later nothing of it can arrive
+    after = [sources for t, _, sources in steps if t > killed_ns + 200_000_000]
     assert len(after) > 50  # about 11 s of the run were left
     assert all(victim_id not in sources for sources in after)
     assert victim_id not in {w["id"] for w in api.request("GET", "/workers")["workers"]}

@@ -341,9 +341,10 @@ def test_cutting_a_hosts_link_mid_run_loses_no_step(stack: Stack, hosts: Hosts) 
     assert not any("w-b" in s["sources"] for s in after)  # nothing crosses a dead link
     # C goes on (a part late on this 2-core machine is scored locally now and then)
     assert sum("w-c" in s["sources"] for s in after) >= 0.9 * len(after)
+    # B's part is scored in the planner until B is dropped, or never, where B's token went
+    # before its next share did (a fast machine): both keep every step
     fallback = [s for s in after if "local" in s["sources"]]
-    assert fallback, "B's part was never scored in the planner"
-    lease_s = (fallback[-1]["t_ns"] - cut_ns) / 1e9
+    lease_s = (fallback[-1]["t_ns"] - cut_ns) / 1e9 if fallback else 0.0
     hosts.timings.update(
         link_cut_steps_past_tau=sum(not s["deadline_met"] for s in done.steps),
         link_cut_steps_after=len(after),
