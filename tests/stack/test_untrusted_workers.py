@@ -134,23 +134,33 @@ def step_events(session: zenoh.Session, contract: Contract) -> tuple[Any, list[d
     "lie", [zeros, minus_inf, plus_inf, locked_pose, keep_the_pose], ids=lambda f: f.__name__
 )
 def test_a_lying_worker_is_caught_and_changes_nothing(
-    stack: Stack, planner: Planner, lie: Lie
+    stack: Stack, patient_planner: Planner, lie: Lie
 ) -> None:
+    """The patient planner takes every reply, however loaded the machine: a rogue's share is
+    never scored here instead for being late. A lie that only the random spot check can see
+    (one candidate a step, in the rogue's share or not) is given up to three runs."""
+    planner = patient_planner
     rogue = Rogue(
         stack.endpoint, keys.worker_evaluate("rogue"), lie, keys.worker_token("rogue"),
         truthful=lie in (keep_the_pose, locked_pose),
     )  # fmt: skip
     subscriber, events = step_events(planner.session, planner.contract)
+    results = []
     try:
         assert planner.pool.wait_for(3, 30.0), "the rogue did not join"
-        result = planner.run(robot=ROBOT, **SPEC)
+        runs = 3 if lie in (plus_inf, keep_the_pose) else 1
+        while len(results) < runs and not (results and planner.pool.stats["rogue"].faulty):
+            results.append(planner.run(robot=ROBOT, **SPEC))
+        # every run's events, the last step's faults included, reach the subscriber
+        assert wait_until(lambda: sum(e["kind"] == "finished" for e in events) == len(results))
     finally:
         subscriber.undeclare()
         rogue.close()
     expected = in_process_cost(SPEC)
-    print(f"{lie.__name__}: asked {rogue.asked} times; C_total {result.cost_total:.6f}")
+    print(f"{lie.__name__}: {len(results)} runs, asked {rogue.asked} times")
     assert rogue.asked >= 1
-    assert abs(result.cost_total - expected) <= 1e-9 * expected
+    for result in results:
+        assert abs(result.cost_total - expected) <= 1e-9 * expected
     stats = planner.pool.stats["rogue"]
     assert all(not planner.pool.stats[w].faulty for w in planner.pool.live() if w != "rogue")
     if lie is minus_inf:  # its probe's answer is refused: never pinned, never asked
