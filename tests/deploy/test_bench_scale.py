@@ -36,6 +36,7 @@ def test_one_small_host_gives_the_numbers_of_in_process(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     figures = json.loads(out.read_text())
     assert figures["equal_to_inprocess"] is True
+    assert figures["lanes_per_batch"] == 25
     assert figures["trial_steps_per_s"]["kinematic"]["1"] > 0
     shares = figures["cpu_shares"]["kinematic_1"]
     assert {"planner", "worker-h1", "sim-h1"} <= set(shares)

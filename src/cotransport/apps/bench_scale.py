@@ -28,12 +28,13 @@ from cotransport.apps.stack import Stack, free_port
 from cotransport.numerics.planning import Variant
 from cotransport.spec import Experiment, RunSpec
 
-#: The experiment of each backend: (trials, points). Sized for a run of tens of seconds on
-#: one host of a quarter core (MuJoCo's step is the heavier one), in 8 batches of
-#: :data:`LANES_PER_BATCH` (the API's smallest, a unit's 25 trials), so that 4 hosts with 2
-#: batches in flight each all have one.
-WORKLOADS = {"kinematic": (200, 150), "mujoco": (200, 50)}
-#: Lanes per batch.
+#: The experiment of each backend: its points, in :data:`BATCHES` batches of the lanes asked
+#: for (by default :data:`LANES_PER_BATCH`, the API's smallest: a unit's 25 trials). Sized
+#: for a run of tens of seconds on one host of a quarter core (MuJoCo's step is the heavier
+#: one); 8 batches, so that 4 hosts with 2 batches in flight each all have one.
+WORKLOADS = {"kinematic": 150, "mujoco": 50}
+BATCHES = 8
+#: Lanes per batch by default.
 LANES_PER_BATCH = 25
 
 
@@ -71,10 +72,14 @@ def in_process(body: dict[str, Any], out: Path) -> tuple[list[dict[str, Any]], f
 
 
 def over_hosts(
-    hosts: Sequence[SimulatedHost], body: dict[str, Any], tmp: Path
+    hosts: Sequence[SimulatedHost],
+    body: dict[str, Any],
+    tmp: Path,
+    lanes_per_batch: int = LANES_PER_BATCH,
 ) -> tuple[dict[str, Any], float, dict[str, float]]:
-    """The experiment through a stack whose workers and simulators are on ``hosts``: its
-    finished body, trial-steps/s, and CPU shares by process."""
+    """The experiment through a stack whose workers and simulators are on ``hosts``, in
+    batches of ``lanes_per_batch`` lanes: its finished body, trial-steps/s, and CPU shares
+    by process."""
     port = free_port()
     listen = ["--listen", f"tcp/127.0.0.1:{port}"]
     for host in hosts:
@@ -95,7 +100,7 @@ def over_hosts(
         stack.start(
             "planner", "cotransport.services.planner", "serve", "--port", str(api_port),
             "--data-dir", str(tmp / "api"), "--log-level", "warning",
-            env={"COTRANSPORT_LANES_PER_BATCH": str(LANES_PER_BATCH),
+            env={"COTRANSPORT_LANES_PER_BATCH": str(lanes_per_batch),
                  "COTRANSPORT_BATCHES_IN_FLIGHT": "2", "COTRANSPORT_LOCAL_CHOICE": "false"},
         )  # fmt: skip
         base = f"http://127.0.0.1:{api_port}"
@@ -143,33 +148,41 @@ def run(
     cores: float = 0.25,
     delay_ms: float = 0.5,
     scale: float = 1.0,
+    lanes_per_batch: int = LANES_PER_BATCH,
 ) -> dict[str, Any]:
     """Every figure of the module docstring; prints them, writes ``json_path``.
 
     Args:
         scale: Multiplies each workload's trials (0.25: a quick look).
+        lanes_per_batch: The lanes of a batch: the planner's cost per trial-step falls as
+            they grow (its per-step work is shared by more lanes), and so does the number
+            of batches a workload of :data:`BATCHES` × this × ``scale`` trials makes.
     """
     check_can_make_hosts()
     figures: dict[str, Any] = {
-        "hosts": list(host_counts), "cores_per_host": cores, "trial_steps_per_s": {},
+        "hosts": list(host_counts), "cores_per_host": cores,
+        "lanes_per_batch": lanes_per_batch, "trial_steps_per_s": {},
         "inprocess_trial_steps_per_s": {}, "cpu_shares": {}, "equal_to_inprocess": True,
     }  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for backend in backends:
-            trials, points = WORKLOADS[backend]
-            trials = max(LANES_PER_BATCH, round(trials * scale))
+            points = WORKLOADS[backend]
+            trials = max(lanes_per_batch, round(BATCHES * lanes_per_batch * scale))
             body = experiment(backend, trials, points)
             expected, inprocess = in_process(body, Path(tmp) / f"{backend}-inprocess")
             figures["inprocess_trial_steps_per_s"][backend] = inprocess
             print(
-                f"{backend}: PO-HU on A_N, {trials} trials x {points} points; in process on "
+                f"{backend}: PO-HU on A_N, {trials} trials x {points} points in batches of "
+                f"{lanes_per_batch}; in process on "
                 f"{os.cpu_count()} cores: {inprocess:,.0f} trial-steps/s"
             )
             rates: dict[str, float] = {}
             for n in host_counts:
                 with simulated_hosts(n, cores, delay_ms) as hosts:
                     figures["link_delay_ms"] = hosts[0].delay_ms
-                    done, rate, shares = over_hosts(hosts, body, Path(tmp) / f"{backend}-{n}")
+                    done, rate, shares = over_hosts(
+                        hosts, body, Path(tmp) / f"{backend}-{n}", lanes_per_batch
+                    )
                 equal = same_rows(done["table"], expected)
                 figures["equal_to_inprocess"] &= equal
                 rates[str(n)] = rate

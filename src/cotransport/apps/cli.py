@@ -311,6 +311,7 @@ def cmd_bench_scale(args: argparse.Namespace) -> int:
             cores=args.cores,
             delay_ms=args.delay_ms,
             scale=args.scale,
+            lanes_per_batch=args.lanes,
         )
     except HostsError as exc:
         print(f"cotransport bench-scale: {exc}", file=sys.stderr)
@@ -448,6 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--delay-ms", type=float, default=0.5, help="link delay each way (ms; netem)"
     )
     scale.add_argument("--scale", type=float, default=1.0, help="multiplies the workloads' trials")
+    scale.add_argument(
+        "--lanes", type=int, default=25, help="lanes per batch (the workload is 8 batches)"
+    )
     scale.add_argument(
         "--table1-trials",
         type=int,
