@@ -26,7 +26,7 @@ from cotransport.services.pose_worker.service import PoseWorker
 from cotransport.wire import keys
 from cotransport.wire.messages import Contract
 
-from .helpers import Planner, in_process_cost, wait_until
+from .helpers import Planner, TrialOutcome, in_process_cost, wait_until
 
 ROBOT = "fetch0"
 SPEC: dict[str, Any] = {"trajectory": "A", "variant": "PO-HU", "trial": 1, "n_points": 60}
@@ -145,7 +145,7 @@ def test_a_lying_worker_is_caught_and_changes_nothing(
         truthful=lie in (keep_the_pose, locked_pose),
     )  # fmt: skip
     subscriber, events = step_events(planner.session, planner.contract)
-    results = []
+    results: list[TrialOutcome] = []
     try:
         assert planner.pool.wait_for(3, 30.0), "the rogue did not join"
         runs = 3 if lie in (plus_inf, keep_the_pose) else 1
