@@ -136,5 +136,10 @@ def test_the_named_designs(kin: FetchKinematics) -> None:
     table1 = Experiment.model_validate({"run": {"trials": 2}}).run
     assert table1.planner_config(Variant.PO_HU).design == paper
     assert RunSpec().planner_config(Variant.PO_HU).design == DESIGNS[DEFAULT_DESIGN]
-    for name in DesignName:
-        assert DESIGNS[name].lookahead == 1  # the named designs are greedy
+    for name in DesignName:  # the named designs are greedy but one, guarded over sequences
+        assert DESIGNS[name].lookahead == (3 if name is DesignName.LOOKAHEAD else 1)
+    guarded, ahead = DESIGNS[DesignName.GUARDED], DESIGNS[DesignName.LOOKAHEAD]
+    assert (ahead.parts, ahead.margin_rad, ahead.limit_weight, ahead.beam) == (
+        guarded.parts, guarded.margin_rad, guarded.limit_weight, 4
+    )  # fmt: skip
+    assert RunSpec(design="lookahead").reference_steps == RunSpec().horizon_steps + 2

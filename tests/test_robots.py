@@ -422,6 +422,24 @@ def test_pr2_runs_in_process(pr2: RobotKinematics, trajectory: str) -> None:
     assert caught.value.name == "R"
 
 
+def test_actuators_that_do_not_fit_the_robot_fail_naming_their_field(
+    pr2: RobotKinematics,
+) -> None:
+    """The actuator models are a differential base's (wheels, [v, η, arm]): on the PR2 they
+    are refused at the start of a run, as are per-input caps sized for another robot's u."""
+    spec = RunSpec(trajectory="A", n_points=5, actuators="fetch")
+    with pytest.raises(ParameterError) as caught:
+        run_trials(spec, Variant.PO_HU, [0], kinematics=pr2)
+    assert caught.value.name == "actuators"
+    assert "omnidirectional" in str(caught.value)
+    short = actuators.Actuators(name="mine", speed=(1.0,) * 8)
+    with pytest.raises(ParameterError) as caught:
+        short.check_fits(FetchKinematics().robot)
+    assert caught.value.name == "actuators.speed"
+    actuators.PRESETS["fetch"].check_fits(FetchKinematics().robot)  # the Fetch's own fit
+    actuators.IDEAL.check_fits(pr2.robot)  # ideal ones fit any robot
+
+
 def test_pr2_looks_ahead(pr2: RobotKinematics) -> None:
     """Sequences of pose changes on an omnidirectional base: the pose change rides on the
     arm's inputs, after [vx, vy], and the command stays within the limits."""

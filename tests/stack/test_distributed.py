@@ -6,6 +6,7 @@ import signal
 import threading
 import time
 import uuid
+from collections import Counter
 from typing import Any
 
 import pytest
@@ -40,6 +41,31 @@ def test_same_numbers_as_in_process(patient_planner: Planner, spec: dict[str, An
     sets = [r for r in result.records if sum(r["sources"].values()) > 1]
     assert sets
     assert all("local" not in r["sources"] for r in sets)
+    print(f"{result.deadline_misses} of {result.steps} steps planned in more than τ")
+
+
+def test_a_lookahead_is_scored_by_the_workers(patient_planner: Planner) -> None:
+    """The named look-ahead (guarded's candidates over sequences of 3 pose changes): each
+    further level of a step's tree is one request to the pool, and the planner scores again
+    only the sequences it keeps. C_total as in process."""
+    spec: dict[str, Any] = {
+        "trajectory": "B",
+        "variant": "PO-HU",
+        "design": "lookahead",
+        "trial": 2,
+        **SHORT,
+    }
+    result = patient_planner.run(**spec)
+    expected = in_process_cost(spec)
+    assert abs(result.cost_total - expected) <= 1e-9 * expected
+    scored: Counter[str] = Counter()
+    for record in result.records:
+        scored.update(record["sources"])
+    by_workers = sum(n for who, n in scored.items() if who != LOCAL)
+    # a step: 12 candidates, then 2 levels of 4 kept sequences × 12 go out; the 4 kept at
+    # each of the first two levels are scored here
+    steps = len(result.records)
+    assert (by_workers, scored[LOCAL]) == (108 * steps, 8 * steps)
     print(f"{result.deadline_misses} of {result.steps} steps planned in more than τ")
 
 

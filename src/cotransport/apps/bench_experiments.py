@@ -11,7 +11,8 @@ candidates, 500 steps):
   × batches in flight), routed through the router and peer to peer;
 * the planning step of a single robot with two workers live (p50, p99), routed and peer to
   peer: as the pool chooses (the step is scored in the planner when that is faster than a
-  worker's round trip) and with every step sent to a worker;
+  worker's round trip) and with every step sent to a worker, with the default design and
+  with the named look-ahead;
 * where the CPU goes while the stack runs an experiment: each process's share of the
   wall time (1.0 is one core), which is what bounds 2 workers / 1 worker on few cores.
 
@@ -38,6 +39,7 @@ import zenoh
 
 from cotransport.apps.experiments import run_trials
 from cotransport.apps.stack import PEER_LISTEN, Stack, free_port, local_stack
+from cotransport.numerics.candidates import DesignName
 from cotransport.numerics.kinematics import FetchKinematics
 from cotransport.numerics.planning import Variant
 from cotransport.runtime import zenoh_config
@@ -207,19 +209,24 @@ def stack_figures(
 def single_robot_figures(
     mode: str, planner: Planner, spec: RunSpec, repeats: int, progress: Callable[[str], None]
 ) -> dict[str, float]:
-    """One robot's planning step, as the pool chooses and with every step to a worker."""
+    """One robot's planning step, as the pool chooses and with every step to a worker: with
+    the run's design, and with the named look-ahead (whose tree goes to the workers a level
+    at a time)."""
     out = {}
-    for label, choice in (("", True), ("_workers_only", False)):
-        single = np.concatenate(
-            [planner.single_robot_steps_us(spec, choice) for _ in range(repeats)]
-        )
-        p50, p99 = np.percentile(single, 50), np.percentile(single, 99)
-        out[f"single_robot_w2{label}_p50_us"] = float(p50)
-        out[f"single_robot_w2{label}_p99_us"] = float(p99)
-        how = "pool's choice" if choice else "every step to a worker"
-        progress(
-            f"  {mode}: single robot, 2 workers live, {how}: step p50 {p50:.0f}, p99 {p99:.0f} us"
-        )
+    for design, suffix in ((spec.design, ""), (DesignName.LOOKAHEAD, "_lookahead")):
+        run = spec.model_copy(update={"design": design})
+        for label, choice in (("", True), ("_workers_only", False)):
+            single = np.concatenate(
+                [planner.single_robot_steps_us(run, choice) for _ in range(repeats)]
+            )
+            p50, p99 = np.percentile(single, 50), np.percentile(single, 99)
+            out[f"single_robot_w2{suffix}{label}_p50_us"] = float(p50)
+            out[f"single_robot_w2{suffix}{label}_p99_us"] = float(p99)
+            how = "pool's choice" if choice else "every step to a worker"
+            progress(
+                f"  {mode}: single robot ({run.design_name}), 2 workers live, {how}: step "
+                f"p50 {p50:.0f}, p99 {p99:.0f} us"
+            )
     planner.pool.local_choice = True
     return out
 

@@ -43,8 +43,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cotransport.checks import FloatArray
+from cotransport.errors import ParameterError
 from cotransport.numerics.kinematics import N_INPUT, Limits
-from cotransport.numerics.robots import FETCH_ROBOT, Robot
+from cotransport.numerics.robots import FETCH_ROBOT, BaseType, Robot
 
 #: Coordinate-descent sweeps of :meth:`Actuators.nearest`.
 NEAREST_SWEEPS = 4
@@ -82,6 +83,26 @@ class Actuators:
             and self.latency_steps == 0
             and self.lag_s == 0.0
         )
+
+    def check_fits(self, robot: Robot) -> None:
+        """Raises ParameterError where this model cannot act on ``robot``'s u: speed caps or
+        accelerations sized for another robot's inputs, or a base other than the
+        differential one whose wheels it models. Ideal actuators fit every robot."""
+        if self.ideal:
+            return
+        name, n = robot.description.name, robot.n_input
+        if robot.description.base is not BaseType.DIFFERENTIAL:
+            raise ParameterError(
+                "actuators", f"ideal for the {name}'s {robot.description.base.value} base "
+                "(the models are a differential base's)", self.name,
+            )  # fmt: skip
+        for field_name in ("speed", "acceleration"):
+            values = getattr(self, field_name)
+            if values is not None and len(values) != n:
+                raise ParameterError(
+                    f"actuators.{field_name}", f"{n} entries, one per input of the {name}'s u",
+                    f"{len(values)} entries",
+                )  # fmt: skip
 
     def lag_gain(self, dt_s: float) -> float:
         """α: the share of the gap to its command a velocity closes in one period."""

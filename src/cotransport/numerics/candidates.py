@@ -20,7 +20,7 @@ of one (numerics/lookahead.py).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numpy as np
@@ -242,8 +242,15 @@ class DesignName(StrEnum):
     NULLSPACE = "nullspace"  # null-space draws, ρ = 0.02: the default until `guarded`
     RINGS = "rings"  # rings at 0.01, 0.02, 0.05 and 0.1 rad in the null space
     GUARDED = "guarded"  # the rings, kept and ranked away from the position limits
+    LOOKAHEAD = "lookahead"  # guarded, over sequences of 3 pose changes, a beam of 4
 
 
+# chosen on the tuning family among 21 greedy designs, judged on the held-out one
+_GUARDED = CandidateDesign(
+    tuple(Part(Sampling.RING, r) for r in (0.01, 0.02, 0.05, 0.1)),
+    margin_rad=1.0,
+    limit_weight=3.0,
+)
 #: The named designs, measured in docs/results.md ("Candidate designs").
 DESIGNS: dict[DesignName, CandidateDesign] = {
     DesignName.PAPER: CandidateDesign.single(Sampling.RANDOM, 0.05),
@@ -251,12 +258,9 @@ DESIGNS: dict[DesignName, CandidateDesign] = {
     DesignName.RINGS: CandidateDesign(
         tuple(Part(Sampling.RING, r) for r in (0.01, 0.02, 0.05, 0.1))
     ),
-    # chosen on the tuning family among 21 greedy designs, judged on the held-out one
-    DesignName.GUARDED: CandidateDesign(
-        tuple(Part(Sampling.RING, r) for r in (0.01, 0.02, 0.05, 0.1)),
-        margin_rad=1.0,
-        limit_weight=3.0,
-    ),
+    DesignName.GUARDED: _GUARDED,
+    # the held-out family's best ("look3x4:guarded"): 108 candidates scored a step, not 12
+    DesignName.LOOKAHEAD: replace(_GUARDED, lookahead=3, beam=4),
 }
 #: What each named design is, as the run specification's docs say it.
 DESIGN_DOCS: dict[DesignName, str] = {
@@ -268,6 +272,8 @@ DESIGN_DOCS: dict[DesignName, str] = {
     DesignName.GUARDED: "the rings, no candidate deeper than θ₀ into the band of 1 rad "
     "inside a joint's position limits, ranked by J* + 3·Σ(depth/1 rad)² over that band, "
     "greedy",
+    DesignName.LOOKAHEAD: "guarded's candidates scored over sequences of 3 pose changes (the "
+    "4 best kept at each), the first change of the best sequence taken",
 }
 #: The design of a run that names none (docs/results.md, "Candidate designs").
 DEFAULT_DESIGN = DesignName.GUARDED

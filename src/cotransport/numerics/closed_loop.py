@@ -256,6 +256,7 @@ class ActuatorMirror:
         compensate: bool,
         score_error: ScoreError = ScoreError.CANDIDATE,
     ) -> None:
+        actuators.check_fits(kinematics.robot)
         self.actuators, self.kinematics, self.dt_s = actuators, kinematics, dt_s
         self.weights, self.score_error = weights, score_error
         self.compensate = compensate
