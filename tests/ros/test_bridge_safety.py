@@ -801,14 +801,38 @@ def test_the_tracked_handle_is_published_in_the_run_frame(make: Any) -> None:
 
 
 def test_a_quiet_tracker_stops_the_robot_latches_and_halts_the_run(make: Any) -> None:
+    """The tracker is fed (every 20 ms) until the run is moving, however long its setup
+    takes on a loaded machine, then falls quiet."""
     tracker = HandleTracker(limits=TrackerLimits(stale_s=0.2))
     h = make(tracker=tracker)
     gripper = KIN.ee_pose(np.zeros(2), np.array(CARRY_POSTURE))
-    last_pose = time.monotonic()  # at most the pose's own stamp: the stop's lower bound holds
-    assert tracker.offer("world", gripper[:3].tolist(), quaternion_z(gripper[5])) == ""
-    assert h.setup(**TRACKED)["ok"]
-    h.command(0, u_of(v=0.2))  # moving, and the watchdog fed by the next command
-    assert h.out.state(1) is not None
+    feeding, offered, refused = threading.Event(), [0.0], []
+
+    def offer() -> None:
+        # read before the offer, at most the pose's own stamp: the stop's lower bound holds
+        offered[0] = time.monotonic()
+        why = tracker.offer("world", gripper[:3].tolist(), quaternion_z(gripper[5]))
+        if why:
+            refused.append(why)
+
+    def feed() -> None:
+        while feeding.is_set():
+            time.sleep(0.02)
+            offer()
+
+    offer()
+    feeding.set()
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        assert h.setup(**TRACKED)["ok"]
+        h.command(0, u_of(v=0.2))  # moving, and the watchdog fed by the next command
+        assert h.out.state(1) is not None
+    finally:
+        feeding.clear()
+        feeder.join(5.0)  # its last offer made
+    assert not refused
+    last_pose = offered[0]
     h.command(1, u_of(v=0.2))
     halt = h.out.halt()  # at whatever step the run is when the handle's pose is 0.2 s old
     assert halt is not None
