@@ -99,7 +99,9 @@ def submitted(page: Page, form: str) -> str:
     """Submit ``form``; the id of the run it started (the form names it)."""
     before = page.locator(form).get_attribute("data-started")
     page.locator(f"{form} button[type=submit]").click()
-    until(page, f"document.querySelector('{form}').dataset.started !== {json.dumps(before)}")
+    # an attribute not set is undefined in the page and None here: both read as null
+    started = f"(document.querySelector('{form}').dataset.started ?? null)"
+    until(page, f"{started} !== {json.dumps(before)}")
     return str(page.locator(form).get_attribute("data-started"))
 
 
