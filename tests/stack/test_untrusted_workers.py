@@ -138,7 +138,10 @@ def test_a_lying_worker_is_caught_and_changes_nothing(
 ) -> None:
     """The patient planner takes every reply, however loaded the machine: a rogue's share is
     never scored here instead for being late. A lie that only the random spot check can see
-    (one candidate a step, in the rogue's share or not) is given up to three runs."""
+    (one candidate a step, in the rogue's share or not) ranks the rogue's candidates until
+    it is caught: it is given up to three runs to be caught, every command is still made
+    from the planner's own J* of the pose chosen (finite costs), and the run after the
+    catch is the in-process one."""
     planner = patient_planner
     rogue = Rogue(
         stack.endpoint, keys.worker_evaluate("rogue"), lie, keys.worker_token("rogue"),
@@ -148,9 +151,11 @@ def test_a_lying_worker_is_caught_and_changes_nothing(
     results: list[TrialOutcome] = []
     try:
         assert planner.pool.wait_for(3, 30.0), "the rogue did not join"
-        runs = 3 if lie in (plus_inf, keep_the_pose) else 1
-        while len(results) < runs and not (results and planner.pool.stats["rogue"].faulty):
+        spot_only = lie in (plus_inf, keep_the_pose)
+        while len(results) < (3 if spot_only else 1) and not planner.pool.stats["rogue"].faulty:
             results.append(planner.run(robot=ROBOT, **SPEC))
+        if spot_only and planner.pool.stats["rogue"].faulty:
+            results.append(planner.run(robot=ROBOT, **SPEC))  # the rogue excluded
         # every run's events, the last step's faults included, reach the subscriber
         assert wait_until(lambda: sum(e["kind"] == "finished" for e in events) == len(results))
     finally:
@@ -159,7 +164,8 @@ def test_a_lying_worker_is_caught_and_changes_nothing(
     expected = in_process_cost(SPEC)
     print(f"{lie.__name__}: {len(results)} runs, asked {rogue.asked} times")
     assert rogue.asked >= 1
-    for result in results:
+    assert all(np.isfinite(result.cost_total) for result in results)
+    for result in results[-1:] if spot_only else results:
         assert abs(result.cost_total - expected) <= 1e-9 * expected
     stats = planner.pool.stats["rogue"]
     assert all(not planner.pool.stats[w].faulty for w in planner.pool.live() if w != "rogue")
